@@ -1,0 +1,533 @@
+"""The weight-predicting network of paper section 4.2: MLP, min-max normalisation, model file.
+
+The network maps one flock state of ``k`` UAVs to the ``k x k`` flocking-controller
+weights (MODEL.md, "Neural network"):
+
+- input (eq 17): ``6k`` values, per UAV slot ``(P_x, P_y, V_x, V_y, efv_x, efv_y)``
+  (metres, m/s, m/s), slots row-major;
+- 4 hidden layers of ``6k`` tanh ("tansig") units, linear ("purelin") output of ``k*k``
+  values, row-major: row ``i`` is ``W^i``.
+
+Inputs and targets are each mapped to ``[-1, 1]`` column by column with MATLAB's
+``mapminmax`` semantics (:class:`MinMax`), and the ranges are stored with the model.
+
+Arithmetic is float64 throughout (torch ``float64`` for training, numpy ``float64`` for
+inference). The reasons: the scaled-conjugate-gradient optimiser takes a finite-difference
+Hessian-vector product with a step of ``sigma / |p| = 5e-5 / |p|``; in float32 the
+gradient difference would keep only ~2-3 significant digits. MATLAB trains in double as
+well. At this size (3,700 parameters, batch 49) float64 costs nothing measurable.
+
+:class:`WeightModel` bundles the layer arrays, both normalisations and plain-python
+metadata; :func:`save_model` / :func:`load_model` write and read it as one file that
+``torch.load(weights_only=True)`` reads without executing code (a dict of tensors and
+plain values, see :data:`FORMAT`). Any unreadable or inconsistent file raises
+:class:`ModelError`.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import zipfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from .errors import PlannerError
+
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "ModelError",
+    "MinMax",
+    "WeightModel",
+    "layer_sizes_for",
+    "build_module",
+    "init_layers",
+    "save_model",
+    "load_model",
+]
+
+FORMAT = "flockbridge.weight_model"
+"""Value of the ``"format"`` key of a model file."""
+FORMAT_VERSION = 1
+"""Value of the ``"format_version"`` key this code writes and reads."""
+
+HIDDEN_LAYERS = 4
+"""Number of hidden tanh layers (paper section 4.2)."""
+
+
+class ModelError(PlannerError, ValueError):
+    """A model file (or in-memory model) cannot be used.
+
+    Attributes: ``path`` (the file, or ``"<memory>"``) and ``reason`` (one line saying
+    what is wrong). ``str(err)`` is ``"{path}: {reason}"``, a single line.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], reason: str) -> None:
+        self.path = os.fspath(path)
+        self.reason = " ".join(str(reason).split())
+        super().__init__(f"{self.path}: {self.reason}")
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    if len(text) > 160:
+        text = text[:157] + "..."
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+# --------------------------------------------------------------------------- normalisation
+
+
+@dataclass(frozen=True, eq=False)
+class MinMax:
+    """Column-wise min-max map to ``[ymin, ymax]``, exactly MATLAB's ``mapminmax``.
+
+    ``xmin``, ``xmax``: ``(D,)`` float64, the data range per column (data units).
+    Forward: ``y = (x - xoffset) * gain + ymin`` with ``gain = (ymax - ymin) / (xmax - xmin)``
+    and ``xoffset = xmin``. A constant column (``xmax == xmin``) or one with
+    ``gain > 1e14`` gets ``gain = 1`` and ``xoffset = ymin``, i.e. it passes through
+    unchanged (MATLAB's rule), so nothing is ever divided by zero.
+    """
+
+    xmin: np.ndarray
+    xmax: np.ndarray
+    ymin: float = -1.0
+    ymax: float = 1.0
+    gain: np.ndarray = field(init=False, repr=False)
+    xoffset: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        xmin = np.array(self.xmin, dtype=np.float64).reshape(-1)
+        xmax = np.array(self.xmax, dtype=np.float64).reshape(-1)
+        if xmin.shape != xmax.shape:
+            raise ValueError(f"xmin {xmin.shape} and xmax {xmax.shape} differ in shape")
+        if not (np.all(np.isfinite(xmin)) and np.all(np.isfinite(xmax))):
+            raise ValueError("normalisation ranges must be finite")
+        if np.any(xmax < xmin):
+            raise ValueError("normalisation range with xmax < xmin")
+        ymin, ymax = float(self.ymin), float(self.ymax)
+        if not (math.isfinite(ymin) and math.isfinite(ymax) and ymin < ymax):
+            raise ValueError("need finite ymin < ymax")
+        xrange = xmax - xmin
+        with np.errstate(divide="ignore", invalid="ignore"):
+            gain = (ymax - ymin) / xrange
+        fix = ~np.isfinite(gain) | (np.abs(gain) > 1e14) | (xrange == 0)
+        gain = np.where(fix, 1.0, gain)
+        xoffset = np.where(fix, ymin, xmin)
+        for name, arr in (("xmin", xmin), ("xmax", xmax), ("gain", gain), ("xoffset", xoffset)):
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+        object.__setattr__(self, "ymin", ymin)
+        object.__setattr__(self, "ymax", ymax)
+
+    @classmethod
+    def fit(cls, data: np.ndarray, ymin: float = -1.0, ymax: float = 1.0) -> MinMax:
+        """Settings from ``data`` ``(S, D)``: per-column min and max over the S rows."""
+        data = np.asarray(data, dtype=np.float64)
+        if data.ndim != 2 or data.shape[0] < 1:
+            raise ValueError(f"need a (S, D) array with S >= 1, got shape {data.shape}")
+        return cls(data.min(axis=0), data.max(axis=0), ymin, ymax)
+
+    @property
+    def size(self) -> int:
+        """D, the number of columns."""
+        return int(self.xmin.shape[0])
+
+    def apply(self, x: np.ndarray) -> np.ndarray:
+        """Data units -> normalised units; ``x`` ``(..., D)``, float64 out."""
+        return (np.asarray(x, dtype=np.float64) - self.xoffset) * self.gain + self.ymin
+
+    def reverse(self, y: np.ndarray) -> np.ndarray:
+        """Normalised units -> data units; ``y`` ``(..., D)``, float64 out."""
+        return (np.asarray(y, dtype=np.float64) - self.ymin) / self.gain + self.xoffset
+
+    def to_plain(self) -> dict[str, Any]:
+        """Plain-python form (lists of floats) for metadata."""
+        return {"xmin": self.xmin.tolist(), "xmax": self.xmax.tolist(),
+                "ymin": self.ymin, "ymax": self.ymax}
+
+
+# --------------------------------------------------------------------------- architecture
+
+
+def layer_sizes_for(k: int, hidden_layers: int = HIDDEN_LAYERS) -> tuple[int, ...]:
+    """Layer widths ``(6k, 6k x hidden_layers, k*k)``; k = 5 gives 30-30-30-30-30-25."""
+    if not isinstance(k, int) or k < 1:
+        raise ValueError(f"k must be an integer >= 1, got {k!r}")
+    return (6 * k, *([6 * k] * hidden_layers), k * k)
+
+
+def init_layers(
+    sizes: Sequence[int], rng: np.random.Generator
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """MATLAB's default initialisation of a tansig/purelin stack (``initnw``), float64.
+
+    Hidden (tanh) layers, Nguyen-Widrow for inputs already in ``[-1, 1]``: rows of
+    uniform ``[-1, 1]`` values scaled to length ``2 * 0.7 * S^(1/R)`` (S units, R inputs;
+    the factor 2 maps onto tansig's active input range ``[-2, 2]``), biases evenly spaced
+    over ``[-1, 1]`` times the same magnitude and the sign of the row's first weight.
+    The linear output layer: uniform ``[-1, 1]`` weights and biases (what ``initnw`` does
+    for a transfer function with an unbounded active range).
+    Returns ``[(W (out, in), b (out,)), ...]``.
+    """
+    layers = []
+    n = len(sizes) - 1
+    for i in range(n):
+        r, s = int(sizes[i]), int(sizes[i + 1])
+        if i < n - 1:
+            w = rng.uniform(-1.0, 1.0, size=(s, r))
+            norms = np.linalg.norm(w, axis=1, keepdims=True)
+            w = w / np.where(norms == 0, 1.0, norms)
+            mag = 0.7 * s ** (1.0 / r)
+            b = mag * np.linspace(-1.0, 1.0, s) * np.sign(w[:, 0]) if s > 1 else np.zeros(1)
+            w, b = 2.0 * mag * w, 2.0 * b
+        else:
+            w = rng.uniform(-1.0, 1.0, size=(s, r))
+            b = rng.uniform(-1.0, 1.0, size=s)
+        layers.append((w, b))
+    return layers
+
+
+def build_module(layers: Sequence[tuple[np.ndarray, np.ndarray]]) -> torch.nn.Sequential:
+    """A float64 ``torch.nn.Sequential`` (Linear, Tanh, ..., Linear) holding ``layers``."""
+    mods: list[torch.nn.Module] = []
+    for i, (w, b) in enumerate(layers):
+        lin = torch.nn.Linear(w.shape[1], w.shape[0], dtype=torch.float64)
+        with torch.no_grad():
+            lin.weight.copy_(torch.as_tensor(np.asarray(w, dtype=np.float64)))
+            lin.bias.copy_(torch.as_tensor(np.asarray(b, dtype=np.float64)))
+        mods.append(lin)
+        if i < len(layers) - 1:
+            mods.append(torch.nn.Tanh())
+    return torch.nn.Sequential(*mods)
+
+
+def layers_from_module(module: torch.nn.Module) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The ``(W, b)`` float64 numpy copies of every ``Linear`` of ``module``, in order."""
+    out = []
+    for m in module.modules():
+        if isinstance(m, torch.nn.Linear):
+            out.append((m.weight.detach().to(torch.float64).cpu().numpy().copy(),
+                        m.bias.detach().to(torch.float64).cpu().numpy().copy()))
+    return out
+
+
+# --------------------------------------------------------------------------- model
+
+
+class WeightModel:
+    """A trained (or freshly initialised) weight predictor: layers + normalisation + metadata.
+
+    - ``k``: UAVs per input; ``sizes``: layer widths ``(6k, ..., k*k)``.
+    - ``layers``: ``[(W (out, in), b (out,)), ...]`` float64, read-only.
+    - ``x_norm``: :class:`MinMax` of the ``6k`` inputs; ``y_norm``: of the ``k*k`` targets.
+    - ``metadata``: plain python (str/int/float/bool/None, lists, dicts): ``provenance``
+      (the data set's), ``seed``, ``versions``, ``training`` (a :class:`TrainReport` as
+      a dict), anything else the producer adds.
+
+    :meth:`forward` is the numpy inference path (float64); :meth:`forward_torch` is the
+    torch oracle it is tested against. Both take raw inputs and return raw (denormalised,
+    unclipped) weights.
+    """
+
+    def __init__(
+        self,
+        layers: Sequence[tuple[np.ndarray, np.ndarray]],
+        x_norm: MinMax,
+        y_norm: MinMax,
+        metadata: Mapping[str, Any] | None = None,
+        *,
+        source: str = "<memory>",
+    ) -> None:
+        frozen = []
+        for w, b in layers:
+            w = np.array(w, dtype=np.float64)
+            b = np.array(b, dtype=np.float64)
+            w.setflags(write=False)
+            b.setflags(write=False)
+            frozen.append((w, b))
+        self.layers: tuple[tuple[np.ndarray, np.ndarray], ...] = tuple(frozen)
+        self.x_norm = x_norm
+        self.y_norm = y_norm
+        self.metadata: dict[str, Any] = dict(metadata or {})
+        self.sizes = _check_structure(self.layers, x_norm, y_norm, source)
+        self.k = _k_from_sizes(self.sizes, source)
+        # Pre-folded first and last layers for the numpy path: normalisation is affine,
+        # so fold x -> (x - xoffset) * gain + ymin into W1, b1 (and likewise reverse).
+        w1, b1 = self.layers[0]
+        xg, xo, xy = x_norm.gain, x_norm.xoffset, x_norm.ymin
+        self._w1t = np.ascontiguousarray((w1 * xg).T)
+        self._b1 = b1 + w1 @ (xy - xo * xg)
+        self._mid = tuple((np.ascontiguousarray(w.T), b) for w, b in self.layers[1:-1])
+        wl, bl = self.layers[-1]
+        inv = 1.0 / y_norm.gain
+        self._wlt = np.ascontiguousarray((wl * inv[:, None]).T)
+        self._bl = (bl - y_norm.ymin) * inv + y_norm.xoffset
+
+    @classmethod
+    def initialise(
+        cls,
+        x_norm: MinMax,
+        y_norm: MinMax,
+        seed: int | np.random.Generator,
+        metadata: Mapping[str, Any] | None = None,
+    ) -> WeightModel:
+        """A new model with MATLAB-default initial weights (:func:`init_layers`)."""
+        k = int(round(math.sqrt(y_norm.size)))
+        rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+        return cls(init_layers(layer_sizes_for(k), rng), x_norm, y_norm, metadata)
+
+    @property
+    def n_params(self) -> int:
+        """Number of weights and biases."""
+        return int(sum(w.size + b.size for w, b in self.layers))
+
+    def with_metadata(self, **changes: Any) -> WeightModel:
+        """A copy whose metadata has ``changes`` merged in."""
+        meta = dict(self.metadata)
+        meta.update(changes)
+        return WeightModel(self.layers, self.x_norm, self.y_norm, meta)
+
+    def to_module(self) -> torch.nn.Sequential:
+        """A fresh float64 torch module holding these weights (normalised units in and out)."""
+        return build_module(self.layers)
+
+    def forward(self, inputs: np.ndarray) -> np.ndarray:
+        """Raw weights ``(B, k*k)`` float64 for raw inputs ``(B, 6k)`` (numpy path).
+
+        Normalisation is folded into the first and last layer; the result equals
+        :meth:`forward_torch` to rounding (~1e-15 relative).
+        """
+        x = np.asarray(inputs, dtype=np.float64)
+        h = np.tanh(x @ self._w1t + self._b1)
+        for wt, b in self._mid:
+            h = np.tanh(h @ wt + b)
+        return h @ self._wlt + self._bl
+
+    def forward_normalised(self, xn: np.ndarray) -> np.ndarray:
+        """Normalised outputs ``(B, k*k)`` for normalised inputs ``(B, 6k)`` (numpy)."""
+        h = np.asarray(xn, dtype=np.float64)
+        for i, (w, b) in enumerate(self.layers):
+            h = h @ w.T + b
+            if i < len(self.layers) - 1:
+                h = np.tanh(h)
+        return h
+
+    def forward_torch(self, inputs: np.ndarray) -> np.ndarray:
+        """The torch oracle of :meth:`forward`: normalise, torch module, denormalise.
+
+        Runs single-threaded under ``inference_mode`` (restoring the thread count after).
+        """
+        xn = self.x_norm.apply(inputs)
+        module = self.to_module()
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            with torch.inference_mode():
+                yn = module(torch.as_tensor(xn, dtype=torch.float64)).numpy()
+        finally:
+            torch.set_num_threads(threads)
+        return self.y_norm.reverse(yn)
+
+
+def _k_from_sizes(sizes: Sequence[int], source: str) -> int:
+    n_out = sizes[-1]
+    k = int(round(math.sqrt(n_out)))
+    if k < 1 or k * k != n_out:
+        raise ModelError(source, f"output width {n_out} is not k*k for an integer k")
+    if sizes[0] != 6 * k:
+        raise ModelError(source, f"input width {sizes[0]} does not match k = {k} (expected {6 * k})")
+    return k
+
+
+def _check_structure(
+    layers: Sequence[tuple[np.ndarray, np.ndarray]], x_norm: MinMax, y_norm: MinMax, source: str
+) -> tuple[int, ...]:
+    if len(layers) < 1:
+        raise ModelError(source, "no layers")
+    sizes = [int(layers[0][0].shape[1])] if layers[0][0].ndim == 2 else []
+    for i, (w, b) in enumerate(layers):
+        if w.ndim != 2 or b.ndim != 1:
+            raise ModelError(source, f"layer {i}: weight must be 2-D and bias 1-D")
+        if w.shape[1] != sizes[-1]:
+            raise ModelError(source, f"layer {i}: takes {w.shape[1]} inputs, previous layer "
+                                     f"gives {sizes[-1]}")
+        if b.shape[0] != w.shape[0]:
+            raise ModelError(source, f"layer {i}: bias length {b.shape[0]} != {w.shape[0]} units")
+        if not (np.all(np.isfinite(w)) and np.all(np.isfinite(b))):
+            raise ModelError(source, f"layer {i}: non-finite weights")
+        sizes.append(int(w.shape[0]))
+    if x_norm.size != sizes[0]:
+        raise ModelError(source, f"input normalisation has {x_norm.size} columns, network "
+                                 f"takes {sizes[0]}")
+    if y_norm.size != sizes[-1]:
+        raise ModelError(source, f"target normalisation has {y_norm.size} columns, network "
+                                 f"gives {sizes[-1]}")
+    return tuple(sizes)
+
+
+# --------------------------------------------------------------------------- file format
+
+
+def versions() -> dict[str, str]:
+    """Versions of python, torch, numpy and flockbridge, for model metadata."""
+    import platform
+
+    from . import __version__
+
+    return {"python": platform.python_version(), "torch": torch.__version__,
+            "numpy": np.__version__, "flockbridge": __version__}
+
+
+def save_model(path: str | os.PathLike[str], model: WeightModel) -> Path:
+    """Write ``model`` to ``path`` as one file, atomically (temp file + rename).
+
+    Layout (a dict, read with ``torch.load(path, weights_only=True)``)::
+
+        {"format": "flockbridge.weight_model", "format_version": 1,
+         "k": int, "layer_sizes": [int, ...],
+         "weights": [tensor (out, in) float64, ...], "biases": [tensor (out,), ...],
+         "x_min", "x_max", "y_min", "y_max": tensor float64 (input / target ranges),
+         "norm_range": [-1.0, 1.0],
+         "metadata": {plain python: provenance, seed, versions, training, ...}}
+
+    Metadata must be plain python (str, int, float, bool, None, list, tuple, dict with str
+    keys); anything else raises :class:`ModelError` before the file is touched.
+    """
+    path = Path(path)
+    _check_plain(model.metadata, "metadata", str(path))
+    meta = dict(model.metadata)
+    meta.setdefault("versions", versions())
+    blob = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "k": model.k,
+        "layer_sizes": list(model.sizes),
+        "weights": [torch.from_numpy(w.copy()) for w, _ in model.layers],
+        "biases": [torch.from_numpy(b.copy()) for _, b in model.layers],
+        "x_min": torch.from_numpy(model.x_norm.xmin.copy()),
+        "x_max": torch.from_numpy(model.x_norm.xmax.copy()),
+        "y_min": torch.from_numpy(model.y_norm.xmin.copy()),
+        "y_max": torch.from_numpy(model.y_norm.xmax.copy()),
+        "norm_range": [model.x_norm.ymin, model.x_norm.ymax],
+        "metadata": meta,
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            torch.save(blob, fh)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def _check_plain(value: Any, where: str, source: str) -> None:
+    if value is None or isinstance(value, (bool, int, str)):
+        return
+    if isinstance(value, float):
+        return
+    if isinstance(value, (list, tuple)):
+        for i, v in enumerate(value):
+            _check_plain(v, f"{where}[{i}]", source)
+        return
+    if isinstance(value, dict):
+        for key, v in value.items():
+            if not isinstance(key, str):
+                raise ModelError(source, f"{where}: key {key!r} is not a string")
+            _check_plain(v, f"{where}.{key}", source)
+        return
+    raise ModelError(source, f"{where}: {type(value).__name__} is not plain data "
+                             "(str, int, float, bool, None, list, dict)")
+
+
+def load_model(path: str | os.PathLike[str]) -> WeightModel:
+    """Read a model written by :func:`save_model`; never executes code from the file.
+
+    Raises :class:`ModelError` (one line naming the file and the problem) when the file
+    is missing, unreadable, truncated or corrupt, not a flockbridge model, of another
+    format version, or internally inconsistent (k vs layer sizes, tensor shapes,
+    normalisation lengths, non-finite values).
+    """
+    source = os.fspath(path)
+    if not os.path.exists(source):
+        raise ModelError(source, "no such file")
+    if os.path.isdir(source):
+        raise ModelError(source, "is a directory, not a model file")
+    try:
+        blob = torch.load(source, map_location="cpu", weights_only=True)
+    except (zipfile.BadZipFile, EOFError, RuntimeError, OSError, ValueError, KeyError,
+            AttributeError, TypeError, IndexError, ImportError) as exc:
+        raise ModelError(source, f"not a readable torch model file ({_one_line(exc)})") from exc
+    except Exception as exc:  # pickle.UnpicklingError and friends from weights_only
+        raise ModelError(source, f"not loadable as plain data ({_one_line(exc)})") from exc
+    return _from_blob(blob, source)
+
+
+def _from_blob(blob: Any, source: str) -> WeightModel:
+    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+        raise ModelError(source, f"not a flockbridge weight model (no format = {FORMAT!r})")
+    version = blob.get("format_version")
+    if version != FORMAT_VERSION:
+        raise ModelError(source, f"format_version {version!r} is not supported "
+                                 f"(this code reads {FORMAT_VERSION})")
+    for key in ("k", "layer_sizes", "weights", "biases", "x_min", "x_max", "y_min", "y_max",
+                "norm_range", "metadata"):
+        if key not in blob:
+            raise ModelError(source, f"missing entry {key!r}")
+    k = blob["k"]
+    if not isinstance(k, int) or isinstance(k, bool) or k < 1:
+        raise ModelError(source, f"k = {k!r} is not an integer >= 1")
+    sizes = blob["layer_sizes"]
+    if not (isinstance(sizes, (list, tuple)) and all(isinstance(s, int) for s in sizes)
+            and len(sizes) >= 2):
+        raise ModelError(source, "layer_sizes is not a list of at least two integers")
+    if sizes[0] != 6 * k or sizes[-1] != k * k:
+        raise ModelError(source, f"k = {k} but layer sizes {list(sizes)} (expected input "
+                                 f"{6 * k} and output {k * k})")
+    ws, bs = blob["weights"], blob["biases"]
+    if not (isinstance(ws, (list, tuple)) and isinstance(bs, (list, tuple))
+            and len(ws) == len(bs) == len(sizes) - 1):
+        raise ModelError(source, f"expected {len(sizes) - 1} weight and bias tensors for "
+                                 f"layer sizes {list(sizes)}")
+    layers = []
+    for i, (w, b) in enumerate(zip(ws, bs, strict=True)):
+        if not (isinstance(w, torch.Tensor) and isinstance(b, torch.Tensor)):
+            raise ModelError(source, f"layer {i}: weights are not tensors")
+        if not (w.dtype.is_floating_point and b.dtype.is_floating_point):
+            raise ModelError(source, f"layer {i}: weights are not floating point")
+        if tuple(w.shape) != (sizes[i + 1], sizes[i]) or tuple(b.shape) != (sizes[i + 1],):
+            raise ModelError(source, f"layer {i}: weight {tuple(w.shape)} / bias "
+                                     f"{tuple(b.shape)} do not match layer sizes {list(sizes)}")
+        layers.append((w.to(torch.float64).numpy(), b.to(torch.float64).numpy()))
+    rng = blob["norm_range"]
+    if not (isinstance(rng, (list, tuple)) and len(rng) == 2
+            and all(isinstance(v, (int, float)) for v in rng)):
+        raise ModelError(source, "norm_range is not two numbers")
+    norms = []
+    for lo_key, hi_key, n in (("x_min", "x_max", 6 * k), ("y_min", "y_max", k * k)):
+        lo, hi = blob[lo_key], blob[hi_key]
+        if not (isinstance(lo, torch.Tensor) and isinstance(hi, torch.Tensor)):
+            raise ModelError(source, f"{lo_key}/{hi_key} are not tensors")
+        if tuple(lo.shape) != (n,) or tuple(hi.shape) != (n,):
+            raise ModelError(source, f"{lo_key}/{hi_key} have shapes {tuple(lo.shape)}/"
+                                     f"{tuple(hi.shape)}, expected ({n},) for k = {k}")
+        try:
+            norms.append(MinMax(lo.to(torch.float64).numpy(), hi.to(torch.float64).numpy(),
+                                float(rng[0]), float(rng[1])))
+        except ValueError as exc:
+            raise ModelError(source, f"{lo_key}/{hi_key}: {exc}") from exc
+    meta = blob["metadata"]
+    if not isinstance(meta, dict):
+        raise ModelError(source, "metadata is not a dict")
+    return WeightModel(layers, norms[0], norms[1], meta, source=source)

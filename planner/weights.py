@@ -1,0 +1,82 @@
+"""Weight planners: what picks the influence weights W (N, N) at each tick.
+
+* :class:`FixedWeights`: constant weights (all 1 by default), the baseline;
+* :class:`MopsoWeights`: MOPSO over (obj1, obj2) per UAV (paper section 4.1);
+* the neural network (paper section 4.2) lives in :mod:`planner.nn`.
+
+A planner is any object with ``weights(snapshot, cfg, rng) -> (N, N)``, row i = W^i.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from .config import FlockConfig, MopsoConfig
+from .control import collision_term, interaction_terms, velocity_target_candidates
+from .errors import ConfigError
+from .mopso import optimise
+from .objectives import Snapshot, objectives
+
+__all__ = ["WeightPlanner", "FixedWeights", "MopsoWeights", "candidate_objectives"]
+
+
+class WeightPlanner(Protocol):
+    """Chooses W (N, N) for a snapshot."""
+
+    name: str
+
+    def weights(self, snapshot: Snapshot, cfg: FlockConfig,
+                rng: np.random.Generator) -> np.ndarray: ...
+
+
+def candidate_objectives(snapshot: Snapshot, cfg: FlockConfig):
+    """A function scoring candidate weights (N, C, N) -> objectives (N, C, 2) on ``snapshot``
+    (the pairwise terms are computed once here, not per candidate)."""
+    inter = interaction_terms(snapshot.positions, snapshot.velocities, cfg)
+    coll = collision_term(snapshot.positions, cfg)
+
+    def evaluate(candidates: np.ndarray) -> np.ndarray:
+        vt = velocity_target_candidates(inter, coll, snapshot.efv, candidates, cfg)
+        o1, o2 = objectives(snapshot, vt, cfg)
+        return np.stack([o1, o2], axis=-1)
+
+    return evaluate
+
+
+@dataclass(frozen=True)
+class FixedWeights:
+    """Constant weights: W^i_i = ``self_weight``, W^i_j = ``other_weight``."""
+
+    self_weight: float = 1.0
+    """Self (flocking-velocity) weight, in [1, 1.1] for the paper's bounds."""
+    other_weight: float = 1.0
+    """Weight of every other UAV, in [0, 1]."""
+    name: str = "fixed"
+
+    def __post_init__(self) -> None:
+        for key in ("self_weight", "other_weight"):
+            value = getattr(self, key)
+            if not np.isfinite(value) or value < 0:
+                raise ConfigError(key, value, "a finite number >= 0")
+
+    def weights(self, snapshot: Snapshot, cfg: FlockConfig,
+                rng: np.random.Generator) -> np.ndarray:
+        w = np.full((snapshot.n, snapshot.n), self.other_weight)
+        np.fill_diagonal(w, self.self_weight)
+        return w
+
+
+@dataclass(frozen=True)
+class MopsoWeights:
+    """MOPSO per UAV, all swarms batched (see :mod:`planner.mopso`)."""
+
+    config: MopsoConfig = field(default_factory=MopsoConfig)
+    """Particles, generations, inertia and weight bounds."""
+    name: str = "mopso"
+
+    def weights(self, snapshot: Snapshot, cfg: FlockConfig,
+                rng: np.random.Generator) -> np.ndarray:
+        return optimise(snapshot.n, candidate_objectives(snapshot, cfg), self.config, rng).weights
