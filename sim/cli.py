@@ -1,0 +1,191 @@
+"""``flock-sim``: the command line of the simulator (and ``flock-sim bench``).
+
+Only this module calls ``sys.exit``: a bad flag, a bad scenario or a port in use print
+one line on stderr and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import signal
+import sys
+from collections.abc import Sequence
+
+from .errors import SimError
+from .faults import FaultConfig, parse_kill
+from .physics import AirframeConfig
+from .simulator import SimConfig, Simulator, parse_udp_address
+
+__all__ = ["main", "build_parser", "config_from_args"]
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, status 2, no usage dump
+        raise _UsageError(message)
+
+
+class _UsageError(Exception):
+    pass
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="flock-sim", description="MAVLink-speaking kinematic simulator of N "
+                "vehicles in one process (ArduPilot or PX4 conventions).")
+    g = p.add_argument_group("fleet")
+    g.add_argument("--count", type=int, default=None, help="number of vehicles (default 1)")
+    g.add_argument("--scenario", help="planner scenario (paper-5, paper-49, train, or a "
+                   "TOML path): homes at its initial positions, its obstacles")
+    g.add_argument("--sysid-offset", type=int, default=0,
+                   help="vehicle i has sysid OFFSET + i + 1 (default 0)")
+    g.add_argument("--home", default="-35.363261,149.165230,584",
+                   help="fleet origin LAT,LON,ALT (deg, deg, m AMSL)")
+    g.add_argument("--spacing", type=float, default=10.0,
+                   help="grid spacing of the homes without a scenario, m")
+    g.add_argument("--airborne", action="store_true",
+                   help="start armed, in GUIDED/OFFBOARD, flying the initial velocity")
+    g.add_argument("--airborne-alt", type=float, default=20.0, help="m above home")
+    g.add_argument("--autopilot", choices=("ardupilot", "px4"), default="ardupilot")
+    g.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="parameter override for every vehicle (repeatable)")
+    g.add_argument("--seed", type=int, default=0, help="seed of random starts and faults")
+    lk = p.add_argument_group("links")
+    lk.add_argument("--gcs", default="udp:127.0.0.1:14550",
+                    help="shared link: every vehicle sends to udp:HOST:PORT ('none': off)")
+    lk.add_argument("--gcs-bind", type=int, default=0,
+                    help="local UDP port of the shared link (default: any)")
+    lk.add_argument("--tcp-base", type=int, help="vehicle i listens on TCP BASE + 10 i")
+    lk.add_argument("--udp-base", type=int, help="vehicle i listens on UDP BASE + i")
+    lk.add_argument("--udp-out-base", type=int,
+                    help="vehicle i sends to UDP BASE + i (PX4 SITL style)")
+    lk.add_argument("--bind", default="127.0.0.1", help="address of the per-vehicle ports")
+    t = p.add_argument_group("time and physics")
+    t.add_argument("--speedup", type=float, default=1.0, help="simulated s per wall s")
+    t.add_argument("--rate", type=float, default=50.0, help="physics rate, Hz (sim time)")
+    t.add_argument("--ekf-delay", type=float, default=3.0,
+                   help="s before the position estimate is ready (arming refused before)")
+    t.add_argument("--duration", type=float, help="stop after this many simulated s")
+    t.add_argument("--body-radius", type=float, default=1.0, help="collision radius, m")
+    f = p.add_argument_group("faults")
+    f.add_argument("--loss", type=float, default=0.0, help="packet loss probability")
+    f.add_argument("--latency", type=float, default=0.0, help="one-way latency, sim ms")
+    f.add_argument("--gps-noise", type=float, default=0.0, help="position noise std, m")
+    f.add_argument("--kill", action="append", default=[], metavar="SYSID@SECONDS",
+                   help="vehicle falls silent at that simulated time (repeatable)")
+    p.add_argument("--stats", action="store_true", help="print a JSON summary on exit")
+    return p
+
+
+def _floats(text: str, n: int, flag: str) -> tuple[float, ...]:
+    from .errors import SimConfigError
+    try:
+        values = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise SimConfigError(flag, text, f"{n} comma-separated numbers") from None
+    if len(values) != n:
+        raise SimConfigError(flag, text, f"{n} comma-separated numbers")
+    return values
+
+
+def config_from_args(args: argparse.Namespace) -> SimConfig:
+    """A validated :class:`SimConfig` from parsed flags (raises SimError or ScenarioError)."""
+    from .errors import SimConfigError
+    home = _floats(args.home, 3, "--home")
+    params = []
+    for item in args.param:
+        name, sep, value = item.partition("=")
+        try:
+            params.append((name.strip(), float(value)))
+        except ValueError:
+            sep = ""
+        if not sep or not name.strip():
+            raise SimConfigError("--param", item, "NAME=VALUE")
+    positions = velocities = None
+    obstacles: tuple = ()
+    count = args.count if args.count is not None else 1
+    if args.scenario:
+        import numpy as np
+
+        from planner.scenario import load_scenario
+        sc = load_scenario(args.scenario)
+        pos, vel = sc.initial_state(np.random.default_rng(args.seed))
+        if args.count is not None and args.count != len(pos):
+            raise SimConfigError("--count", args.count,
+                                 f"{len(pos)} (scenario {sc.name}) or no --count")
+        positions = tuple(map(tuple, pos.tolist()))
+        velocities = tuple(map(tuple, vel.tolist()))
+        obstacles = tuple(map(tuple, np.asarray(sc.obstacles).tolist()))
+        count = len(pos)
+    if not (args.body_radius > 0):
+        raise SimConfigError("--body-radius", args.body_radius, "a number > 0 m")
+    airframe = AirframeConfig(rate=args.rate, body_radius=args.body_radius)
+    faults = FaultConfig(loss=args.loss, latency_ms=args.latency, gps_noise=args.gps_noise,
+                         kills=tuple(parse_kill(k) for k in args.kill), seed=args.seed)
+    if not 0 <= args.gcs_bind <= 65535:
+        raise SimConfigError("--gcs-bind", args.gcs_bind, "a port 0..65535")
+    return SimConfig(
+        count=count, sysid_offset=args.sysid_offset, autopilot=args.autopilot,
+        home=home, spacing=args.spacing, positions=positions, velocities=velocities,
+        obstacles=obstacles, airborne=args.airborne, airborne_alt=args.airborne_alt,
+        gcs=parse_udp_address(args.gcs), shared_bind=(args.bind, args.gcs_bind),
+        tcp_base=args.tcp_base, udp_base=args.udp_base, udp_out_base=args.udp_out_base,
+        bind_host=args.bind, speedup=args.speedup, airframe=airframe,
+        ekf_delay=args.ekf_delay, duration=args.duration, faults=faults,
+        params=tuple(params))
+
+
+async def _serve(sim: Simulator) -> None:
+    await sim.open()
+    loop = asyncio.get_running_loop()
+    task = asyncio.ensure_future(sim.run())
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(sig, task.cancel)
+    try:
+        await task
+    except asyncio.CancelledError:
+        pass
+    finally:
+        sim.close()
+
+
+def _describe(sim: Simulator) -> str:
+    cfg = sim.cfg
+    first, last = sim.vehicles[0].sysid, sim.vehicles[-1].sysid
+    parts = [f"flock-sim: {cfg.n} {cfg.autopilot} vehicles, sysids {first}..{last}"]
+    if cfg.gcs is not None:
+        parts.append(f"shared udp -> {cfg.gcs[0]}:{cfg.gcs[1]}")
+    if cfg.tcp_base is not None:
+        parts.append(f"tcp {cfg.bind_host}:{cfg.tcp_base}+10i")
+    if cfg.udp_base is not None:
+        parts.append(f"udp {cfg.bind_host}:{cfg.udp_base}+i")
+    if cfg.udp_out_base is not None:
+        parts.append(f"udp out -> {cfg.bind_host}:{cfg.udp_out_base}+i")
+    parts.append(f"speedup {cfg.speedup:g}")
+    return ", ".join(parts)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["bench"]:
+        from .bench import main as bench_main
+        return bench_main(argv[1:])
+    try:
+        args = build_parser().parse_args(argv)
+        sim = Simulator(config_from_args(args))
+        print(_describe(sim), file=sys.stderr, flush=True)
+        asyncio.run(_serve(sim))
+    except _UsageError as exc:
+        print(f"flock-sim: error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    except (SimError, ValueError) as exc:  # ScenarioError and ConfigError are ValueErrors
+        print(f"flock-sim: error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    except KeyboardInterrupt:
+        pass
+    else:
+        if args.stats:
+            print(json.dumps(sim.summary()), flush=True)
+    return 0

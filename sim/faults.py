@@ -1,0 +1,70 @@
+"""Fault injection hooks for the reliability work (issue 7).
+
+* ``loss``: probability in [0, 1) that a datagram (or TCP chunk) is dropped, each way;
+* ``latency_ms``: one-way delay added to every packet, simulated milliseconds (wall
+  delay = latency / speedup);
+* ``gps_noise``: standard deviation (m) of white noise on reported horizontal positions
+  (GPS_RAW_INT, GLOBAL_POSITION_INT, LOCAL_POSITION_NED; the true state is not disturbed);
+* ``kills``: (sysid, t) pairs: vehicle ``sysid`` falls silent at simulated time ``t`` s
+  (it keeps flying its last command, sends and hears nothing).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import SimConfigError
+
+__all__ = ["FaultConfig", "Faults", "parse_kill"]
+
+
+@dataclass(frozen=True)
+class FaultConfig:
+    """Validated fault settings (all off by default)."""
+
+    loss: float = 0.0
+    latency_ms: float = 0.0
+    gps_noise: float = 0.0
+    kills: tuple[tuple[int, float], ...] = ()
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.loss) and 0.0 <= self.loss < 1.0):
+            raise SimConfigError("--loss", self.loss, "a probability in [0, 1)")
+        if not (math.isfinite(self.latency_ms) and 0.0 <= self.latency_ms <= 60_000):
+            raise SimConfigError("--latency", self.latency_ms, "0 to 60000 ms")
+        if not (math.isfinite(self.gps_noise) and 0.0 <= self.gps_noise <= 1000):
+            raise SimConfigError("--gps-noise", self.gps_noise, "0 to 1000 m")
+        for sysid, t in self.kills:
+            if not (1 <= sysid <= 255 and math.isfinite(t) and t >= 0):
+                raise SimConfigError("--kill", f"{sysid}@{t}", "SYSID@SECONDS, sysid 1..255")
+
+
+def parse_kill(text: str) -> tuple[int, float]:
+    """``"SYSID@SECONDS"`` -> (sysid, seconds); raises SimConfigError."""
+    try:
+        sysid, t = text.split("@", 1)
+        return int(sysid), float(t)
+    except ValueError:
+        raise SimConfigError("--kill", text, "SYSID@SECONDS, e.g. 3@20") from None
+
+
+class Faults:
+    """Runtime side of :class:`FaultConfig` (one seeded generator)."""
+
+    def __init__(self, cfg: FaultConfig, speedup: float = 1.0) -> None:
+        self.cfg = cfg
+        self.rng = np.random.default_rng(cfg.seed)
+        self.delay = cfg.latency_ms / 1000.0 / speedup
+        """Wall-clock delay per packet, s."""
+        self.dropped = 0
+
+    def drop(self) -> bool:
+        """True if this packet is lost."""
+        if self.cfg.loss > 0.0 and self.rng.random() < self.cfg.loss:
+            self.dropped += 1
+            return True
+        return False

@@ -1,0 +1,235 @@
+"""Sockets: the shared ground-station link and the per-vehicle ports.
+
+Every transport is an asyncio protocol on the simulator's one event loop; pymavlink only
+encodes (one ``MAVLink`` encoder per :class:`Channel`, its ``seq`` advanced here) and
+parses (one robust parser per remote address, fed whole datagrams or TCP chunks).
+
+* :class:`SharedUdpLink` - one UDP socket; every vehicle sends to the ground-station
+  address; received messages reach the vehicle named by ``target_system`` (0: all);
+* :class:`VehicleUdpLink` - vehicle i listens on its own UDP port and answers the last
+  peer heard (``--udp-base``), or sends to a fixed port (``--udp-out-base``, PX4 style);
+* :class:`VehicleTcpServer` - vehicle i listens on its own TCP port (``--tcp-base``,
+  5760 + 10 i as ArduPilot SITL); each connection is a channel with its own rates.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import errno
+from collections.abc import Callable
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from .errors import PortInUseError
+from .faults import Faults
+from .telemetry import StreamTable, Telemetry
+
+__all__ = ["Channel", "SharedUdpLink", "VehicleUdpLink", "VehicleTcpServer", "new_parser",
+           "TCP_BUFFER_LIMIT"]
+
+TCP_BUFFER_LIMIT = 256 * 1024
+"""Bytes queued to a TCP client beyond which telemetry is dropped (a client not reading)."""
+
+
+def new_parser() -> Any:
+    """A robust MAVLink 2 parser (bad bytes come back as BAD_DATA, never raise)."""
+    parser = mavlink2.MAVLink(None)
+    parser.robust_parsing = True
+    return parser
+
+
+class Channel:
+    """One vehicle on one link endpoint: its encoder (sequence numbers) and stream rates.
+
+    ``write(bytes)`` puts a frame on the wire; ``faults`` may drop or delay it.
+    """
+
+    def __init__(self, vehicle: Any, name: str, write: Callable[[bytes], None],
+                 faults: Faults, streams: StreamTable) -> None:
+        self.vehicle = vehicle
+        self.name = name
+        self._write = write
+        self.faults = faults
+        self.streams = streams
+        self.mav = mavlink2.MAVLink(None, srcSystem=vehicle.sysid, srcComponent=1)
+        self.sent = 0
+        self.closed = False
+
+    def send(self, msg: Any) -> None:
+        """Encode and send one message (nothing if the vehicle is silent or closed)."""
+        if self.closed or self.vehicle.silent:
+            return
+        mav = self.mav
+        buf = msg.pack(mav)
+        mav.seq = (mav.seq + 1) & 0xFF
+        self.sent += 1
+        faults = self.faults
+        if faults.cfg.loss and faults.drop():
+            return
+        if faults.delay > 0:
+            asyncio.get_running_loop().call_later(faults.delay, self._write_safe, buf)
+        else:
+            self._write(buf)
+
+    def _write_safe(self, buf: bytes) -> None:
+        if not self.closed:
+            self._write(buf)
+
+    def pump(self, now: float, telemetry: Telemetry) -> None:
+        """Send the messages of this channel due at ``now``."""
+        streams = self.streams
+        if now < streams.earliest or self.closed:
+            return
+        vehicle = self.vehicle
+        for msgid in streams.due(now):
+            msg = telemetry.encode(msgid, vehicle)
+            if msg is not None:
+                self.send(msg)
+
+
+Receive = Callable[[Any, Any, bytes, dict[int, Channel]], None]
+"""``receive(link, remote_address, data, channels_by_sysid)``: the simulator's input."""
+
+
+def _bind_error(protocol: str, host: str, port: int, exc: OSError) -> PortInUseError:
+    if exc.errno == errno.EADDRINUSE:
+        reason = "address already in use"
+    else:
+        reason = exc.strerror or str(exc)
+    return PortInUseError(protocol, host, port, reason)
+
+
+class _Datagram(asyncio.DatagramProtocol):
+    def __init__(self, on_data: Callable[[bytes, Any], None]) -> None:
+        self.on_data = on_data
+        self.errors = 0
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        self.on_data(data, addr)
+
+    def error_received(self, exc: Exception) -> None:  # e.g. ICMP port unreachable
+        self.errors += 1
+
+
+class SharedUdpLink:
+    """All vehicles on one UDP socket, sending to ``dest`` (host, port)."""
+
+    def __init__(self, dest: tuple[str, int], bind: tuple[str, int], receive: Receive) -> None:
+        self.dest = dest
+        self.bind = bind
+        self.receive = receive
+        self.channels: dict[int, Channel] = {}
+        self.transport: asyncio.DatagramTransport | None = None
+
+    async def open(self) -> None:
+        loop = asyncio.get_running_loop()
+        try:
+            self.transport, _ = await loop.create_datagram_endpoint(
+                lambda: _Datagram(self._on_data), local_addr=self.bind)
+        except OSError as exc:
+            raise _bind_error("UDP", self.bind[0], self.bind[1], exc) from None
+
+    @property
+    def local_port(self) -> int:
+        assert self.transport is not None
+        return self.transport.get_extra_info("sockname")[1]
+
+    def write(self, buf: bytes) -> None:
+        if self.transport is not None:
+            self.transport.sendto(buf, self.dest)
+
+    def _on_data(self, data: bytes, addr: Any) -> None:
+        self.receive(self, addr, data, self.channels)
+
+    def close(self) -> None:
+        if self.transport is not None:
+            self.transport.close()
+
+
+class VehicleUdpLink:
+    """One vehicle's own UDP port: listens on ``bind`` and answers the last peer, or
+    (``dest`` given) sends to that fixed address from an ephemeral port."""
+
+    def __init__(self, sysid: int, bind: tuple[str, int], receive: Receive,
+                 dest: tuple[str, int] | None = None) -> None:
+        self.sysid = sysid
+        self.bind = bind
+        self.dest = dest
+        self.receive = receive
+        self.channel: Channel | None = None
+        self.transport: asyncio.DatagramTransport | None = None
+
+    async def open(self) -> None:
+        loop = asyncio.get_running_loop()
+        try:
+            self.transport, _ = await loop.create_datagram_endpoint(
+                lambda: _Datagram(self._on_data), local_addr=self.bind)
+        except OSError as exc:
+            raise _bind_error("UDP", self.bind[0], self.bind[1], exc) from None
+
+    def write(self, buf: bytes) -> None:
+        if self.transport is not None and self.dest is not None:
+            self.transport.sendto(buf, self.dest)
+
+    def _on_data(self, data: bytes, addr: Any) -> None:
+        self.dest = addr
+        if self.channel is not None:
+            self.receive(self, addr, data, {self.sysid: self.channel})
+
+    def close(self) -> None:
+        if self.transport is not None:
+            self.transport.close()
+
+
+class _TcpConnection(asyncio.Protocol):
+    def __init__(self, server: VehicleTcpServer) -> None:
+        self.server = server
+        self.transport: asyncio.Transport | None = None
+        self.channel: Channel | None = None
+        self.peer: Any = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        assert isinstance(transport, asyncio.Transport)
+        self.transport = transport
+        self.peer = transport.get_extra_info("peername")
+        self.channel = self.server.on_connect(self)
+
+    def write(self, buf: bytes) -> None:
+        t = self.transport
+        if t is not None and not t.is_closing() and t.get_write_buffer_size() < TCP_BUFFER_LIMIT:
+            t.write(buf)
+
+    def data_received(self, data: bytes) -> None:
+        if self.channel is not None:
+            self.server.receive(self, self.peer, data, {self.server.sysid: self.channel})
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        if self.channel is not None:
+            self.server.on_disconnect(self.channel)
+            self.channel = None
+
+
+class VehicleTcpServer:
+    """One vehicle's TCP port; ``on_connect(conn) -> Channel`` registers each client."""
+
+    def __init__(self, sysid: int, bind: tuple[str, int], receive: Receive,
+                 on_connect: Callable[[_TcpConnection], Channel],
+                 on_disconnect: Callable[[Channel], None]) -> None:
+        self.sysid = sysid
+        self.bind = bind
+        self.receive = receive
+        self.on_connect = on_connect
+        self.on_disconnect = on_disconnect
+        self.server: asyncio.base_events.Server | None = None
+
+    async def open(self) -> None:
+        loop = asyncio.get_running_loop()
+        try:
+            self.server = await loop.create_server(lambda: _TcpConnection(self), *self.bind)
+        except OSError as exc:
+            raise _bind_error("TCP", self.bind[0], self.bind[1], exc) from None
+
+    def close(self) -> None:
+        if self.server is not None:
+            self.server.close()

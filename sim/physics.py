@@ -1,0 +1,228 @@
+"""Batched flight physics of the whole fleet on one simulated clock.
+
+State over N vehicles (numpy arrays, index = vehicle slot):
+
+* ``pos`` (N, 2) m North/East of the fleet origin; ``speed`` (N,) horizontal speed m/s;
+  ``yaw`` (N,) rad from North toward East (course = heading, as in MODEL.md);
+* ``alt`` (N,) m above the vehicle's home, ``vz`` (N,) m/s, positive *up*.
+
+Each vehicle is in one *motion* (set by its autopilot, :mod:`sim.vehicle`):
+
+* ``GROUND``  - on the ground, nothing moves;
+* ``VEL``     - flies the velocity setpoint ``v_cmd`` (N, 2): the *ideal airframe* follows
+  :func:`planner.dynamics.integrate` exactly (zero-order hold of the last setpoint over
+  each physics step, RK4), so V_xy stays in [V_min, V_max]. From a hover (speed below
+  V_min) it first accelerates with the simple model below until it reaches V_min;
+* ``HOLD``    - brakes to zero horizontal velocity and holds;
+* ``POS``     - flies to ``pos_cmd`` (N, 2) at up to ``speed_cmd`` (N,) m/s;
+* ``TAKEOFF`` / ``LAND`` - vertical only, horizontal braking.
+
+The simple model (HOLD, POS, transitions) is a first-order velocity response, time
+constant ``tau`` s, with the acceleration limited to ``accel_max`` m/s^2. Vertically
+every airborne motion tracks either a climb rate ``vz_cmd`` (``vz_mode`` True) or an
+altitude ``alt_cmd`` (P gain ``alt_gain`` 1/s), limited to [-descent, climb] m/s.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner.config import FlockConfig
+from planner.dynamics import integrate, speed_yaw_of, velocity_of, wrap_angle
+
+from .errors import SimConfigError
+
+__all__ = ["GROUND", "HOLD", "VEL", "POS", "TAKEOFF", "LAND", "MOTION_NAMES",
+           "AirframeConfig", "Fleet", "contacts"]
+
+GROUND, HOLD, VEL, POS, TAKEOFF, LAND = range(6)
+MOTION_NAMES = ("GROUND", "HOLD", "VEL", "POS", "TAKEOFF", "LAND")
+GRAVITY = 9.80665
+
+
+@dataclass(frozen=True)
+class AirframeConfig:
+    """Physics settings shared by every vehicle."""
+
+    flock: FlockConfig = field(default_factory=FlockConfig)
+    """The paper's model constants (V_min, V_max, n_max g)."""
+    rate: float = 50.0
+    """Physics steps per simulated second."""
+    rk4_substeps: int = 1
+    """RK4 sub-steps per physics step for the ideal airframe (h = 1 / (rate * this))."""
+    accel_max: float = 5.0
+    """Horizontal acceleration limit of the simple model, m/s^2."""
+    vertical_accel_max: float = 5.0
+    """Vertical acceleration limit, m/s^2."""
+    tau: float = 0.5
+    """Time constant of the simple model's velocity response, s."""
+    alt_gain: float = 2.0
+    """Altitude-hold gain, 1/s."""
+    body_radius: float = 1.0
+    """Collision radius of a vehicle, m (two vehicles collide closer than twice this)."""
+
+    def __post_init__(self) -> None:
+        for name in ("rate", "accel_max", "vertical_accel_max", "tau", "alt_gain",
+                     "body_radius"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise SimConfigError(name, value, "a finite number > 0")
+        if not 1.0 <= self.rate <= 1000.0:
+            raise SimConfigError("rate", self.rate, "1 to 1000 Hz")
+        if not isinstance(self.rk4_substeps, int) or self.rk4_substeps < 1:
+            raise SimConfigError("rk4_substeps", self.rk4_substeps, "an integer >= 1")
+
+    @property
+    def dt(self) -> float:
+        """Physics step, s."""
+        return 1.0 / self.rate
+
+
+class Fleet:
+    """State arrays of N vehicles and the vectorised physics step."""
+
+    def __init__(self, home_ne: np.ndarray, airframe: AirframeConfig | None = None) -> None:
+        self.airframe = airframe or AirframeConfig()
+        self._cfg = self.airframe.flock.replace(substeps=self.airframe.rk4_substeps)
+        home_ne = np.asarray(home_ne, dtype=float).reshape(-1, 2)
+        n = home_ne.shape[0]
+        self.n = n
+        self.home = home_ne.copy()
+        """(N, 2) home of each vehicle, m from the fleet origin (its EKF origin too)."""
+        self.pos = home_ne.copy()
+        self.speed = np.zeros(n)
+        self.yaw = np.zeros(n)
+        self.alt = np.zeros(n)
+        self.vz = np.zeros(n)
+        self.motion = np.full(n, GROUND, dtype=np.int8)
+        self.v_cmd = np.zeros((n, 2))
+        self.pos_cmd = home_ne.copy()
+        self.speed_cmd = np.full(n, 5.0)
+        self.alt_cmd = np.zeros(n)
+        self.vz_cmd = np.zeros(n)
+        self.vz_mode = np.zeros(n, dtype=bool)
+        self.climb = np.full(n, 2.5)
+        self.descent = np.full(n, 1.5)
+        self.yaw_rate = np.zeros(n)
+        """(N,) rad/s over the last step (for ATTITUDE)."""
+        self.accel = np.zeros(n)
+        """(N,) forward acceleration over the last step, m/s^2."""
+        self.nonfinite_steps = 0
+        """Steps in which a non-finite value was computed and discarded."""
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """(N, 2) horizontal velocity North/East, m/s."""
+        return velocity_of(self.speed, self.yaw)
+
+    def place(self, i: int, ne: np.ndarray, alt: float, velocity: np.ndarray) -> None:
+        """Put vehicle ``i`` at ``ne`` (m), ``alt`` (m) with horizontal ``velocity`` (m/s)."""
+        self.pos[i] = ne
+        self.alt[i] = alt
+        self.vz[i] = 0.0
+        s, y = speed_yaw_of(np.asarray(velocity, dtype=float))
+        self.speed[i] = float(s)
+        self.yaw[i] = float(y) if float(s) > 0 else self.yaw[i]
+
+    def step(self) -> None:
+        """Advance every vehicle by one physics step (``airframe.dt`` s)."""
+        af = self.airframe
+        dt = af.dt
+        cfg = self._cfg
+        motion = self.motion
+        speed, yaw, pos = self.speed, self.yaw, self.pos
+        ground = motion == GROUND
+
+        # Ideal airframe: the paper's model, v* held over the step.
+        p_id, s_id, y_id = integrate(pos, speed, yaw, self.v_cmd, cfg, duration=dt)
+
+        # Simple model: first-order, acceleration-limited velocity response.
+        vel = velocity_of(speed, yaw)
+        vd = np.zeros_like(vel)
+        is_pos = motion == POS
+        if is_pos.any():
+            d = self.pos_cmd - pos
+            dist = np.hypot(d[:, 0], d[:, 1])
+            sp = np.minimum(self.speed_cmd, np.sqrt(2.0 * af.accel_max * 0.5 * dist))
+            sp = np.minimum(sp, dist / af.tau)
+            unit = d / np.maximum(dist, 1e-9)[:, None]
+            vd = np.where(is_pos[:, None], unit * sp[:, None], vd)
+        is_vel = motion == VEL
+        if is_vel.any():
+            cs, cy = speed_yaw_of(self.v_cmd)
+            vcmd = velocity_of(np.clip(cs, cfg.v_min, cfg.v_max), cy)
+            vd = np.where(is_vel[:, None], vcmd, vd)
+        dv = (vd - vel) * min(1.0, dt / af.tau)
+        dvn = np.hypot(dv[:, 0], dv[:, 1])
+        lim = af.accel_max * dt
+        dv = dv * np.minimum(1.0, lim / np.maximum(dvn, 1e-12))[:, None]
+        vel_new = vel + dv
+        p_simple = pos + 0.5 * (vel + vel_new) * dt
+        s_simple, y_simple = speed_yaw_of(vel_new)
+        y_simple = np.where(s_simple > 1e-3, y_simple, yaw)
+
+        airborne = (self.alt > 0.3) & ~ground
+        ideal = is_vel & (speed >= cfg.v_min - 1e-9) & airborne
+        frozen = ~airborne
+        new_pos = np.where(ideal[:, None], p_id, p_simple)
+        new_speed = np.where(ideal, s_id, s_simple)
+        new_yaw = np.where(ideal, y_id, y_simple)
+        # On the ground (or below 0.3 m) nothing moves horizontally.
+        new_pos = np.where(frozen[:, None], pos, new_pos)
+        new_speed = np.where(frozen, 0.0, new_speed)
+        new_yaw = np.where(frozen, yaw, new_yaw)
+
+        # Vertical.
+        alt, vz = self.alt, self.vz
+        vzd = np.where(self.vz_mode, self.vz_cmd, af.alt_gain * (self.alt_cmd - alt))
+        vzd = np.clip(vzd, -self.descent, self.climb)
+        vzd = np.where(ground, 0.0, vzd)
+        dvz = np.clip((vzd - vz) * min(1.0, dt / af.tau), -af.vertical_accel_max * dt,
+                      af.vertical_accel_max * dt)
+        vz_new = vz + dvz
+        alt_new = alt + 0.5 * (vz + vz_new) * dt
+        below = alt_new <= 0.0
+        alt_new = np.where(below, 0.0, alt_new)
+        vz_new = np.where(below & (vz_new < 0), 0.0, vz_new)
+        vz_new = np.where(ground, 0.0, vz_new)
+
+        ok = (np.isfinite(new_pos).all(axis=1) & np.isfinite(new_speed) & np.isfinite(new_yaw)
+              & np.isfinite(alt_new) & np.isfinite(vz_new))
+        if not ok.all():  # never let a non-finite value into the state
+            self.nonfinite_steps += 1
+            new_pos[~ok] = pos[~ok]
+            new_speed[~ok] = 0.0
+            new_yaw[~ok] = yaw[~ok]
+            alt_new[~ok] = alt[~ok]
+            vz_new[~ok] = 0.0
+        self.yaw_rate = wrap_angle(new_yaw - yaw) / dt
+        self.accel = (new_speed - speed) / dt
+        self.pos, self.speed, self.yaw = new_pos, new_speed, new_yaw
+        self.alt, self.vz = alt_new, vz_new
+
+
+def contacts(pos: np.ndarray, alt: np.ndarray, airborne: np.ndarray, radius: float,
+             obstacles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Collision matrix of the fleet.
+
+    ``pos`` (N, 2) m, ``alt`` (N,) m, ``airborne`` (N,) bool, ``obstacles`` (M, 3) (north,
+    east, radius m; infinitely tall cylinders). Returns (pairs (N, N) bool, symmetric, true
+    where two airborne vehicles are closer than 2 ``radius`` in 3-D; obstacle (N, M) bool,
+    true where an airborne vehicle's body overlaps an obstacle).
+    """
+    d = pos[:, None, :] - pos[None, :, :]
+    dz = alt[:, None] - alt[None, :]
+    dist2 = d[..., 0] ** 2 + d[..., 1] ** 2 + dz ** 2
+    both = airborne[:, None] & airborne[None, :]
+    pairs = both & (dist2 < (2.0 * radius) ** 2)
+    np.fill_diagonal(pairs, False)
+    if len(obstacles):
+        o = np.asarray(obstacles, dtype=float)
+        od = np.hypot(pos[:, None, 0] - o[None, :, 0], pos[:, None, 1] - o[None, :, 1])
+        obst = airborne[:, None] & (od < o[None, :, 2] + radius)
+    else:
+        obst = np.zeros((len(pos), 0), dtype=bool)
+    return pairs, obst

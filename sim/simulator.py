@@ -1,0 +1,430 @@
+"""The simulator: N vehicles, their links and one simulated clock on one asyncio loop.
+
+:class:`SimConfig` (frozen, validated) says what to simulate; :class:`Simulator` builds
+the :class:`~sim.physics.Fleet`, one :class:`~sim.vehicle.Vehicle` per sysid, the
+:class:`~sim.telemetry.Telemetry` encoder and the links, then :meth:`Simulator.run` steps
+physics at ``airframe.rate`` Hz of simulated time, the autopilots at ``autopilot_rate`` Hz
+and sends whatever telemetry is due. Simulated time runs ``speedup`` times faster than
+the wall clock; when the machine cannot keep up the simulated clock slows (measured as
+``achieved_speedup``) rather than bursting.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from .errors import LinkError, SimConfigError
+from .faults import FaultConfig, Faults
+from .geo import FlatEarth
+from .link import Channel, SharedUdpLink, VehicleTcpServer, VehicleUdpLink, new_parser
+from .modes import profile_named
+from .physics import GROUND, AirframeConfig, Fleet, contacts
+from .telemetry import StreamTable, Telemetry
+from .vehicle import Vehicle
+
+__all__ = ["SimConfig", "Simulator", "parse_udp_address", "grid_positions"]
+
+M = mavlink2
+_GOLDEN = 0.6180339887498949
+AIRBORNE_MASK = 3555
+"""type_mask of an airborne start's setpoint: velocity North/East and altitude used."""
+
+
+def parse_udp_address(spec: str) -> tuple[str, int] | None:
+    """``"udp:HOST:PORT"`` (or ``HOST:PORT``) -> (host, port); ``"none"`` -> None."""
+    if spec.strip().lower() == "none":
+        return None
+    text = spec[4:] if spec.startswith("udp:") else spec
+    host, _, port = text.rpartition(":")
+    try:
+        p = int(port)
+    except ValueError:
+        raise LinkError(spec, "udp:HOST:PORT, e.g. udp:127.0.0.1:14550, or none") from None
+    if not host or not 1 <= p <= 65535:
+        raise LinkError(spec, "udp:HOST:PORT with a port 1..65535")
+    return host, p
+
+
+def grid_positions(n: int, spacing: float) -> np.ndarray:
+    """(n, 2) positions on a square grid, ``spacing`` m apart, rows along East."""
+    cols = max(1, math.ceil(math.sqrt(n)))
+    k = np.arange(n)
+    return np.stack([-(k // cols) * spacing, (k % cols) * spacing], axis=1).astype(float)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """What to simulate. Validated on construction (:class:`SimConfigError`)."""
+
+    count: int = 1
+    """Number of vehicles (ignored with a scenario, which gives its own)."""
+    sysid_offset: int = 0
+    """Vehicle i (0-based) has sysid ``sysid_offset + i + 1``."""
+    autopilot: str = "ardupilot"
+    """"ardupilot" or "px4" (modes, parameters, OFFBOARD rules)."""
+    home: tuple[float, float, float] = (-35.363261, 149.165230, 584.0)
+    """Fleet origin: latitude deg, longitude deg, altitude m AMSL (every home's altitude)."""
+    spacing: float = 10.0
+    """Grid spacing of the homes without a scenario, m."""
+    positions: tuple[tuple[float, float], ...] | None = None
+    """Homes (North, East m from the origin), e.g. a scenario's initial positions."""
+    velocities: tuple[tuple[float, float], ...] | None = None
+    """Initial velocities with ``airborne``, m/s North/East."""
+    obstacles: tuple[tuple[float, float, float], ...] = ()
+    """Obstacles (north m, east m, radius m) for collision detection."""
+    airborne: bool = False
+    """Start armed, in the guided mode, flying ``velocities`` at ``airborne_alt``."""
+    airborne_alt: float = 20.0
+    """Altitude of an airborne start, m above home."""
+    gcs: tuple[str, int] | None = ("127.0.0.1", 14550)
+    """Shared link's ground-station address (None: no shared link)."""
+    shared_bind: tuple[str, int] = ("127.0.0.1", 0)
+    """Local address of the shared link's socket."""
+    tcp_base: int | None = None
+    """Vehicle i listens on TCP tcp_base + 10 i."""
+    udp_base: int | None = None
+    """Vehicle i listens on UDP udp_base + i."""
+    udp_out_base: int | None = None
+    """Vehicle i sends to UDP udp_out_base + i on ``bind_host`` (PX4 SITL style)."""
+    bind_host: str = "127.0.0.1"
+    speedup: float = 1.0
+    airframe: AirframeConfig = field(default_factory=AirframeConfig)
+    autopilot_rate: float = 10.0
+    """Autopilot timer updates per simulated second."""
+    ekf_delay: float = 3.0
+    """Simulated seconds after boot before the position estimate is ready."""
+    duration: float | None = None
+    """Stop after this many simulated seconds (None: run until stopped)."""
+    faults: FaultConfig = field(default_factory=FaultConfig)
+    params: tuple[tuple[str, float], ...] = ()
+    """Parameter overrides applied to every vehicle."""
+
+    def __post_init__(self) -> None:
+        n = self.n
+        if not isinstance(self.count, int) or self.count < 1:
+            raise SimConfigError("--count", self.count, "an integer >= 1")
+        if not isinstance(self.sysid_offset, int) or self.sysid_offset < 0 \
+                or self.sysid_offset + n > 250:
+            raise SimConfigError("--sysid-offset", self.sysid_offset,
+                                 f"an integer >= 0 with offset + {n} vehicles <= 250")
+        if self.autopilot not in ("ardupilot", "px4"):
+            raise SimConfigError("--autopilot", self.autopilot, "ardupilot or px4")
+        lat, lon, alt = self.home
+        if not (math.isfinite(lat) and -85 < lat < 85 and math.isfinite(lon)
+                and -180 <= lon <= 180 and math.isfinite(alt) and -500 < alt < 10000):
+            raise SimConfigError("--home", self.home, "LAT,LON,ALT with |lat| < 85")
+        if not (math.isfinite(self.spacing) and self.spacing > 0):
+            raise SimConfigError("--spacing", self.spacing, "a number > 0 m")
+        if not (math.isfinite(self.speedup) and 0.01 <= self.speedup <= 1000):
+            raise SimConfigError("--speedup", self.speedup, "0.01 to 1000")
+        if not (math.isfinite(self.autopilot_rate) and 1 <= self.autopilot_rate <= 1000):
+            raise SimConfigError("autopilot_rate", self.autopilot_rate, "1 to 1000 Hz")
+        if not (math.isfinite(self.ekf_delay) and 0 <= self.ekf_delay <= 3600):
+            raise SimConfigError("--ekf-delay", self.ekf_delay, "0 to 3600 s")
+        if not (math.isfinite(self.airborne_alt) and 1 <= self.airborne_alt <= 10000):
+            raise SimConfigError("--airborne-alt", self.airborne_alt, "1 to 10000 m")
+        if self.duration is not None and not (math.isfinite(self.duration)
+                                              and self.duration > 0):
+            raise SimConfigError("--duration", self.duration, "a number > 0 s")
+        for name, base, step in (("--tcp-base", self.tcp_base, 10),
+                                 ("--udp-base", self.udp_base, 1),
+                                 ("--udp-out-base", self.udp_out_base, 1)):
+            if base is not None and not (1 <= base and base + step * (n - 1) <= 65535):
+                raise SimConfigError(name, base, f"a port with {base} + {step} * "
+                                     f"{n - 1} <= 65535")
+        for arr, name in ((self.positions, "positions"), (self.velocities, "velocities")):
+            if arr is not None:
+                a = np.asarray(arr, dtype=float)
+                if a.shape != (n, 2) or not np.isfinite(a).all():
+                    raise SimConfigError(name, a.shape, f"({n}, 2) finite numbers")
+
+    @property
+    def n(self) -> int:
+        """Number of vehicles."""
+        return len(self.positions) if self.positions is not None else self.count
+
+
+class Simulator:
+    """N vehicles, their links and the simulated clock (see the module docstring)."""
+
+    def __init__(self, cfg: SimConfig) -> None:
+        self.cfg = cfg
+        self.profile = profile_named(cfg.autopilot)
+        self.geo = FlatEarth(cfg.home[0], cfg.home[1])
+        n = cfg.n
+        homes = np.asarray(cfg.positions, dtype=float) if cfg.positions is not None \
+            else grid_positions(n, cfg.spacing)
+        self.fleet = Fleet(homes, cfg.airframe)
+        self.obstacles = np.asarray(cfg.obstacles, dtype=float).reshape(-1, 3)
+        self.steps = 0
+        self.t = 0.0
+        """Simulated time since boot, s."""
+        self.faults = Faults(cfg.faults, cfg.speedup)
+        self.telemetry = Telemetry(self.fleet, self.geo, np.full(n, cfg.home[2]),
+                                   lambda: self.steps, cfg.faults.gps_noise,
+                                   np.random.default_rng(cfg.faults.seed + 1))
+        self.channels: list[list[Channel]] = [[] for _ in range(n)]
+        self.vehicles: list[Vehicle] = []
+        for i in range(n):
+            self.vehicles.append(Vehicle(
+                i, cfg.sysid_offset + i + 1, self.fleet, self.profile, self.geo, cfg.home[2],
+                self._clock, self._emitter(i), ekf_delay=0.0 if cfg.airborne else cfg.ekf_delay,
+                params=dict(cfg.params), encode=self.telemetry.encode))
+        self.by_sysid = {v.sysid: v for v in self.vehicles}
+        self._kills = sorted(((t, s) for s, t in cfg.faults.kills), reverse=True)
+        self._touching = np.zeros((n, n), dtype=bool)
+        self._touching_obst = np.zeros((n, len(self.obstacles)), dtype=bool)
+        self.links: list[Any] = []
+        self.parsers: dict[tuple[int, Any], Any] = {}
+        self.stats = {"received": 0, "bad_data": 0, "parse_errors": 0, "collisions": 0,
+                      "lag_events": 0}
+        self._update_every = max(1, round(cfg.airframe.rate / cfg.autopilot_rate))
+        self.wall_start = 0.0
+        self.wall_elapsed = 0.0
+        self.cpu_elapsed = 0.0
+        if cfg.airborne:
+            self._start_airborne()
+
+    # ------------------------------------------------------------------ setup
+    def _clock(self) -> float:
+        return self.t
+
+    def _emitter(self, i: int) -> Any:
+        channels = self.channels[i]
+
+        def emit(msg: Any) -> None:
+            for ch in channels:
+                ch.send(msg)
+        return emit
+
+    def _start_airborne(self) -> None:
+        cfg = self.cfg
+        vel = np.asarray(cfg.velocities, dtype=float) if cfg.velocities is not None \
+            else np.zeros((cfg.n, 2))
+        for i, v in enumerate(self.vehicles):
+            self.fleet.place(i, self.fleet.home[i], cfg.airborne_alt, vel[i])
+            v.armed = True
+            v.flying = True
+            v.mode = self.profile.mode(self.profile.guided_mode)
+            v._set_speeds()
+            # Fly the initial velocity at constant altitude as if that setpoint had just
+            # arrived (it expires like any other: GUID_TIMEOUT / COM_OF_LOSS_T).
+            target = np.array([0.0, 0.0, -cfg.airborne_alt, vel[i, 0], vel[i, 1], 0.0])
+            v._record_setpoint(target, AIRBORNE_MASK)
+            v._apply_target()
+
+    def _new_channel(self, vehicle: Vehicle, name: str, write: Any) -> Channel:
+        phase = (vehicle.index * _GOLDEN) % 1.0
+        streams = StreamTable(phase, self.telemetry.supported, self._clock)
+        ch = Channel(vehicle, name, write, self.faults, streams)
+        self.channels[vehicle.index].append(ch)
+        return ch
+
+    def _drop_channel(self, ch: Channel) -> None:
+        ch.closed = True
+        lst = self.channels[ch.vehicle.index]
+        if ch in lst:
+            lst.remove(ch)
+
+    async def open(self) -> None:
+        """Bind every link (raises :class:`PortInUseError` naming the port)."""
+        cfg = self.cfg
+        host = cfg.bind_host
+        try:
+            if cfg.gcs is not None:
+                link = SharedUdpLink(cfg.gcs, cfg.shared_bind, self.receive)
+                await link.open()
+                self.links.append(link)
+                for v in self.vehicles:
+                    link.channels[v.sysid] = self._new_channel(v, "shared", link.write)
+            for v in self.vehicles:
+                if cfg.udp_base is not None:
+                    ul = VehicleUdpLink(v.sysid, (host, cfg.udp_base + v.index), self.receive)
+                    await ul.open()
+                    self.links.append(ul)
+                    ul.channel = self._new_channel(v, f"udp:{cfg.udp_base + v.index}", ul.write)
+                if cfg.udp_out_base is not None:
+                    uo = VehicleUdpLink(v.sysid, (host, 0), self.receive,
+                                        dest=(host, cfg.udp_out_base + v.index))
+                    await uo.open()
+                    self.links.append(uo)
+                    uo.channel = self._new_channel(v, f"udpout:{cfg.udp_out_base + v.index}",
+                                                   uo.write)
+                if cfg.tcp_base is not None:
+                    port = cfg.tcp_base + 10 * v.index
+
+                    def connect(conn: Any, v: Vehicle = v, port: int = port) -> Channel:
+                        return self._new_channel(v, f"tcp:{port}", conn.write)
+                    srv = VehicleTcpServer(v.sysid, (host, port), self.receive, connect,
+                                           self._drop_channel)
+                    await srv.open()
+                    self.links.append(srv)
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        for link in self.links:
+            link.close()
+        self.links.clear()
+
+    # ------------------------------------------------------------------ input
+    def receive(self, link: Any, addr: Any, data: bytes, channels: dict[int, Channel]) -> None:
+        """Bytes from ``addr`` on ``link``: parse, then hand each message to its vehicle."""
+        faults = self.faults
+        if faults.cfg.loss and faults.drop():
+            return
+        if faults.delay > 0:
+            asyncio.get_running_loop().call_later(faults.delay, self._parse, link, addr, data,
+                                                  channels)
+        else:
+            self._parse(link, addr, data, channels)
+
+    def _parse(self, link: Any, addr: Any, data: bytes, channels: dict[int, Channel]) -> None:
+        key = (id(link), addr)
+        parser = self.parsers.get(key)
+        if parser is None:
+            if len(self.parsers) > 4096:
+                self.parsers.clear()
+            parser = self.parsers[key] = new_parser()
+        try:
+            msgs = parser.parse_buffer(data) or ()
+        except Exception:  # robust parsing should not raise; never let a peer crash us
+            self.stats["parse_errors"] += 1
+            self.parsers.pop(key, None)
+            return
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                self.stats["bad_data"] += 1
+                continue
+            self.stats["received"] += 1
+            self.dispatch(msg, channels)
+
+    def dispatch(self, msg: Any, channels: dict[int, Channel]) -> None:
+        """Deliver ``msg`` to the vehicle(s) it targets among ``channels`` (by sysid)."""
+        target = getattr(msg, "target_system", 0)
+        comp = getattr(msg, "target_component", 0)
+        if comp not in (0, 1):
+            return
+        if target == 0:
+            chans = list(channels.values())
+        else:
+            ch = channels.get(target)
+            if ch is None:
+                return
+            chans = [ch]
+        for ch in chans:
+            try:
+                ch.vehicle.handle(msg, ch)
+            except Exception as exc:  # a bug must not take the fleet down; report it
+                self.stats["parse_errors"] += 1
+                ch.vehicle.statustext(f"Internal error: {type(exc).__name__}"[:50],
+                                      M.MAV_SEVERITY_ERROR)
+
+    # ------------------------------------------------------------------ clock
+    def step(self) -> None:
+        """One physics step, the autopilot timers when due, collisions, telemetry."""
+        self.fleet.step()
+        self.steps += 1
+        self.t = self.steps * self.cfg.airframe.dt
+        while self._kills and self._kills[-1][0] <= self.t:
+            _, sysid = self._kills.pop()
+            v = self.by_sysid.get(sysid)
+            if v is not None:
+                v.silent = True
+        if self.steps % self._update_every == 0:
+            for v in self.vehicles:
+                v.update()
+        self._check_collisions()
+        now = self.t
+        tel = self.telemetry
+        for chans in self.channels:
+            for ch in chans:
+                if now >= ch.streams.earliest:
+                    ch.pump(now, tel)
+
+    def _check_collisions(self) -> None:
+        f = self.fleet
+        airborne = (f.motion != GROUND) & (f.alt > 0.3)
+        if not airborne.any():
+            self._touching[:] = False
+            self._touching_obst[:] = False
+            return
+        pairs, obst = contacts(f.pos, f.alt, airborne, self.cfg.airframe.body_radius,
+                               self.obstacles)
+        new = pairs & ~self._touching
+        if new.any():
+            for i, j in zip(*np.nonzero(np.triu(new)), strict=True):
+                self.stats["collisions"] += 1
+                vi, vj = self.vehicles[i], self.vehicles[j]
+                vi.report_collision(f"vehicle {vj.sysid}")
+                vj.report_collision(f"vehicle {vi.sysid}")
+        self._touching = pairs
+        if obst.size:
+            new_o = obst & ~self._touching_obst
+            for i, k in zip(*np.nonzero(new_o), strict=True):
+                self.stats["collisions"] += 1
+                self.vehicles[i].report_collision(f"obstacle {k}")
+            self._touching_obst = obst
+
+    async def run(self, duration: float | None = None) -> None:
+        """Run the simulated clock until ``duration`` (default ``cfg.duration``) simulated
+        seconds have passed, or forever; cancel the task to stop."""
+        duration = self.cfg.duration if duration is None else duration
+        dt = self.cfg.airframe.dt
+        k = self.cfg.speedup
+        loop = asyncio.get_running_loop()
+        max_catchup = max(5, int(0.2 / dt))  # at most 0.2 simulated s per wake-up
+        wall0 = loop.time()
+        step0 = self.steps
+        cpu0 = time.process_time()
+        self.wall_start = wall0
+        end_step = None if duration is None else self.steps + int(round(duration / dt))
+        try:
+            while end_step is None or self.steps < end_step:
+                target = step0 + int((loop.time() - wall0) * k / dt)
+                if end_step is not None:
+                    target = min(target, end_step)
+                todo = target - self.steps
+                if todo > max_catchup:  # cannot keep up: let the simulated clock slip
+                    self.stats["lag_events"] += 1
+                    step0 -= todo - max_catchup
+                    todo = max_catchup
+                for _ in range(todo):
+                    self.step()
+                next_wall = wall0 + (self.steps + 1 - step0) * dt / k
+                delay = next_wall - loop.time()
+                await asyncio.sleep(delay if delay > 0 else 0)
+        finally:
+            self.wall_elapsed = loop.time() - wall0
+            self.cpu_elapsed = time.process_time() - cpu0
+
+    @property
+    def achieved_speedup(self) -> float:
+        """Simulated seconds per wall second over the last :meth:`run`."""
+        return self.t / self.wall_elapsed if self.wall_elapsed > 0 else 0.0
+
+    def summary(self) -> dict[str, Any]:
+        """Counters of the run (for ``--stats`` and the benchmark)."""
+        counters: dict[str, int] = {}
+        for v in self.vehicles:
+            for key, value in v.counters.items():
+                counters[key] = counters.get(key, 0) + value
+        return {
+            "vehicles": len(self.vehicles), "sim_time_s": round(self.t, 3),
+            "wall_s": round(self.wall_elapsed, 3),
+            "achieved_speedup": round(self.achieved_speedup, 3),
+            "cpu_percent": round(100.0 * self.cpu_elapsed / self.wall_elapsed, 1)
+            if self.wall_elapsed > 0 else 0.0,
+            "sent": sum(ch.sent for chans in self.channels for ch in chans),
+            "dropped_by_faults": self.faults.dropped,
+            "nonfinite_physics_steps": self.fleet.nonfinite_steps,
+            **self.stats, **counters,
+        }
