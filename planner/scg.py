@@ -110,7 +110,7 @@ class SCG(Optimizer):
     def _evaluate(self, closure: Callable[[], torch.Tensor]) -> tuple[float, torch.Tensor]:
         with torch.enable_grad():
             loss = closure()
-        return float(loss), self._grad()
+        return float(loss.detach()), self._grad()
 
     @property
     def info(self) -> dict[str, float | int | bool]:
