@@ -201,8 +201,8 @@ def build_module(layers: Sequence[tuple[np.ndarray, np.ndarray]]) -> torch.nn.Se
     for i, (w, b) in enumerate(layers):
         lin = torch.nn.Linear(w.shape[1], w.shape[0], dtype=torch.float64)
         with torch.no_grad():
-            lin.weight.copy_(torch.as_tensor(np.asarray(w, dtype=np.float64)))
-            lin.bias.copy_(torch.as_tensor(np.asarray(b, dtype=np.float64)))
+            lin.weight.copy_(torch.from_numpy(np.array(w, dtype=np.float64)))
+            lin.bias.copy_(torch.from_numpy(np.array(b, dtype=np.float64)))
         mods.append(lin)
         if i < len(layers) - 1:
             mods.append(torch.nn.Tanh())
@@ -343,7 +343,8 @@ def _k_from_sizes(sizes: Sequence[int], source: str) -> int:
     if k < 1 or k * k != n_out:
         raise ModelError(source, f"output width {n_out} is not k*k for an integer k")
     if sizes[0] != 6 * k:
-        raise ModelError(source, f"input width {sizes[0]} does not match k = {k} (expected {6 * k})")
+        raise ModelError(source, f"input width {sizes[0]} does not match k = {k} "
+                                 f"(expected {6 * k})")
     return k
 
 
@@ -382,8 +383,8 @@ def versions() -> dict[str, str]:
 
     from . import __version__
 
-    return {"python": platform.python_version(), "torch": torch.__version__,
-            "numpy": np.__version__, "flockbridge": __version__}
+    return {"python": platform.python_version(), "torch": str(torch.__version__),
+            "numpy": str(np.__version__), "flockbridge": str(__version__)}
 
 
 def save_model(path: str | os.PathLike[str], model: WeightModel) -> Path:
@@ -402,9 +403,9 @@ def save_model(path: str | os.PathLike[str], model: WeightModel) -> Path:
     keys); anything else raises :class:`ModelError` before the file is touched.
     """
     path = Path(path)
-    _check_plain(model.metadata, "metadata", str(path))
     meta = dict(model.metadata)
     meta.setdefault("versions", versions())
+    meta = _to_plain(meta, "metadata", str(path))
     blob = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -432,21 +433,28 @@ def save_model(path: str | os.PathLike[str], model: WeightModel) -> Path:
     return path
 
 
-def _check_plain(value: Any, where: str, source: str) -> None:
-    if value is None or isinstance(value, (bool, int, str)):
-        return
-    if isinstance(value, float):
-        return
+def _to_plain(value: Any, where: str, source: str) -> Any:
+    """``value`` as plain python (str/int/float subclasses converted, tuples to lists);
+    anything that ``torch.load(weights_only=True)`` would refuse raises ModelError."""
+    if value is None or type(value) in (bool, int, float, str):
+        return value
+    if isinstance(value, bool):
+        return bool(value)
+    if isinstance(value, str):
+        return str(value)
+    if isinstance(value, int) and not isinstance(value, np.generic):
+        return int(value)
+    if isinstance(value, float) and not isinstance(value, np.generic):
+        return float(value)
     if isinstance(value, (list, tuple)):
-        for i, v in enumerate(value):
-            _check_plain(v, f"{where}[{i}]", source)
-        return
+        return [_to_plain(v, f"{where}[{i}]", source) for i, v in enumerate(value)]
     if isinstance(value, dict):
+        out = {}
         for key, v in value.items():
             if not isinstance(key, str):
                 raise ModelError(source, f"{where}: key {key!r} is not a string")
-            _check_plain(v, f"{where}.{key}", source)
-        return
+            out[str(key)] = _to_plain(v, f"{where}.{key}", source)
+        return out
     raise ModelError(source, f"{where}: {type(value).__name__} is not plain data "
                              "(str, int, float, bool, None, list, dict)")
 

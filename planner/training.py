@@ -249,7 +249,7 @@ def train(
     loss_space: Literal["normalised", "weight"] = "normalised",
     adam_lr: float = 1e-3,
     adam_batch: int = 256,
-    threads: int | None = 2,
+    threads: int | Literal["auto"] | None = "auto",
     provenance: Mapping[str, Any] | None = None,
     progress: Callable[[EpochStats], None] | None = None,
 ) -> tuple[WeightModel, TrainReport]:
@@ -259,8 +259,10 @@ def train(
     ``optimizer="scg"`` is full-batch :class:`planner.scg.SCG` (one epoch = one SCG
     iteration), ``"adam"`` mini-batch Adam (``adam_lr``, ``adam_batch``; one epoch = one
     pass) for comparison, with the same stopping rules. ``threads``: torch intra-op
-    threads during training (restored afterwards); 2 suits this 2-core machine, ``None``
-    leaves the setting alone. ``provenance`` is stored in the model's metadata.
+    threads during training (restored afterwards). ``"auto"``: up to 2 (this machine's
+    cores) when the training set has >= 2,000 samples, else 1 (a tiny batch gains
+    nothing from a second thread and suffers badly when the other core is busy);
+    ``None`` leaves the setting alone. ``provenance`` is stored in the model's metadata.
     ``progress`` is called with an :class:`EpochStats` after every epoch.
 
     Returns the model with the best-validation weights (metadata: ``k``, ``layer_sizes``,
@@ -300,6 +302,8 @@ def train(
         return torch.mean(((module(xs) - ys) ** 2) * scale)
 
     old_threads = torch.get_num_threads()
+    if threads == "auto":
+        threads = min(2, os.cpu_count() or 1) if len(i_tr) >= 2000 else 1
     if threads is not None:
         torch.set_num_threads(max(1, int(threads)))
     start = time.perf_counter()
