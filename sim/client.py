@@ -1,0 +1,182 @@
+"""A small blocking MAVLink ground-station client on raw sockets (tests, benchmark, demos).
+
+``MavClient.udp_listen(port)`` is the ground station of the shared link (it learns the
+simulator's address from the first datagram); ``MavClient.udp_connect(port)`` talks to a
+vehicle's own UDP port; ``MavClient.tcp(port)`` to its TCP port. Only 127.0.0.1 by default.
+Messages are parsed with pymavlink (MAVLink 2, ardupilotmega dialect), one parser per
+socket, whole datagrams at a time.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import time
+from collections.abc import Callable, Iterable
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+__all__ = ["MavClient", "VELOCITY_MASK"]
+
+M = mavlink2
+VELOCITY_MASK = 3527
+"""type_mask of a velocity-only SET_POSITION_TARGET_LOCAL_NED (ArduPilot's, the bridge's)."""
+
+
+class MavClient:
+    """Blocking client: ``send``, ``recv``, ``wait`` and command helpers."""
+
+    def __init__(self, sock: socket.socket, dest: Any = None, sysid: int = 255,
+                 compid: int = 190, stream: bool = False) -> None:
+        self.sock = sock
+        self.dest = dest
+        self.stream = stream
+        self.mav = M.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.parser = M.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.received: list[Any] = []
+        self.count = 0
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def udp_listen(cls, port: int, host: str = "127.0.0.1", **kw: Any) -> MavClient:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 * 1024 * 1024)
+        s.bind((host, port))
+        return cls(s, None, **kw)
+
+    @classmethod
+    def udp_connect(cls, port: int, host: str = "127.0.0.1", **kw: Any) -> MavClient:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind((host, 0))
+        return cls(s, (host, port), **kw)
+
+    @classmethod
+    def tcp(cls, port: int, host: str = "127.0.0.1", timeout: float = 5.0,
+            **kw: Any) -> MavClient:
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                s = socket.create_connection((host, port), timeout=1.0)
+                return cls(s, None, stream=True, **kw)
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.05)
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def __enter__(self) -> MavClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ I/O
+    def send_bytes(self, data: bytes) -> None:
+        if self.stream:
+            self.sock.sendall(data)
+        elif self.dest is not None:
+            self.sock.sendto(data, self.dest)
+
+    def send(self, msg: Any) -> None:
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) & 0xFF
+        self.send_bytes(buf)
+
+    def recv(self, timeout: float = 0.1) -> list[Any]:
+        """Messages from one read (or none after ``timeout`` s); BAD_DATA dropped."""
+        self.sock.settimeout(max(timeout, 1e-4))
+        try:
+            if self.stream:
+                data = self.sock.recv(65536)
+                if not data:
+                    raise ConnectionError("connection closed")
+            else:
+                data, addr = self.sock.recvfrom(65536)
+                if self.dest is None:
+                    self.dest = addr
+        except (TimeoutError, BlockingIOError):
+            return []
+        msgs = [m for m in (self.parser.parse_buffer(data) or ()) if m.get_type() != "BAD_DATA"]
+        self.count += len(msgs)
+        return msgs
+
+    def wait(self, predicate: Callable[[Any], bool] | str, timeout: float = 5.0,
+             sysid: int | None = None) -> Any:
+        """The first message satisfying ``predicate`` (or of that type name), or raise
+        TimeoutError."""
+        if isinstance(predicate, str):
+            name = predicate
+
+            def predicate(m: Any) -> bool:
+                return m.get_type() == name
+        deadline = time.monotonic() + timeout
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise TimeoutError(f"no matching message within {timeout} s")
+            for m in self.recv(min(left, 0.2)):
+                if (sysid is None or m.get_srcSystem() == sysid) and predicate(m):
+                    return m
+
+    def drain(self) -> list[Any]:
+        """Every message already waiting in the socket buffer (does not block)."""
+        out: list[Any] = []
+        while True:
+            msgs = self.recv(1e-4)
+            if not msgs:
+                return out
+            out.extend(msgs)
+
+    def latest(self, name: str, sysid: int | None = None, timeout: float = 5.0) -> Any:
+        """The newest message of type ``name`` (from ``sysid``): drains the buffer first,
+        so the answer is fresh, not a stale queued one."""
+        fresh = [m for m in self.drain() if m.get_type() == name
+                 and (sysid is None or m.get_srcSystem() == sysid)]
+        if fresh:
+            return fresh[-1]
+        return self.wait(name, timeout, sysid=sysid)
+
+    def collect(self, seconds: float, types: Iterable[str] | None = None) -> list[Any]:
+        """Every message received during ``seconds`` (optionally only these types)."""
+        wanted = set(types) if types is not None else None
+        out = []
+        deadline = time.monotonic() + seconds
+        while (left := deadline - time.monotonic()) > 0:
+            for m in self.recv(min(left, 0.2)):
+                if wanted is None or m.get_type() in wanted:
+                    out.append(m)
+        return out
+
+    # ------------------------------------------------------------------ helpers
+    def heartbeat(self) -> None:
+        self.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0,
+                                              M.MAV_STATE_ACTIVE, 3))
+
+    def command(self, target: int, command: int, *params: float, timeout: float = 5.0
+                ) -> Any:
+        """COMMAND_LONG to ``target``; returns its COMMAND_ACK."""
+        p = list(params) + [0.0] * (7 - len(params))
+        self.send(M.MAVLink_command_long_message(target, 1, command, 0, *p))
+        return self.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == command,
+                         timeout, sysid=target)
+
+    def set_mode(self, target: int, custom_mode: int, sub_mode: int = 0) -> Any:
+        return self.command(target, M.MAV_CMD_DO_SET_MODE,
+                            M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode, sub_mode)
+
+    def arm(self, target: int, arm: bool = True, force: bool = False) -> Any:
+        return self.command(target, M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0,
+                            21196.0 if force else 0.0)
+
+    def velocity(self, target: int, vn: float, ve: float, vd: float = 0.0,
+                 mask: int = VELOCITY_MASK) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED velocity setpoint (LOCAL_NED, m/s)."""
+        nan = math.nan
+        self.send(M.MAVLink_set_position_target_local_ned_message(
+            0, target, 1, M.MAV_FRAME_LOCAL_NED, mask, nan if mask & 1 else 0.0,
+            nan if mask & 2 else 0.0, nan if mask & 4 else 0.0, vn, ve, vd,
+            0.0, 0.0, 0.0, 0.0, 0.0))
