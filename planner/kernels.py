@@ -1,10 +1,11 @@
-"""Compiled kernel of the hot path: :func:`planner.dynamics.integrate`, element by element.
+"""Compiled kernels of the hot path: RK4 integration and the fused MOPSO objectives.
 
 MOPSO integrates every candidate weight vector of every UAV over one sampling interval,
 some 10^4 to 10^5 small RK4 integrations per planner tick, where numpy's per-call overhead
 dominates. :func:`integrate_fast` is the same arithmetic as
 :func:`planner.dynamics.integrate` (the straightforward version, kept as its test oracle),
-compiled with numba; without numba it falls back to the numpy version.
+and :func:`objectives_fast` the same as :func:`planner.objectives.objectives_numpy`,
+compiled with numba; without numba the numpy versions are used.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import numpy as np
 from .config import FlockConfig
 from .dynamics import integrate, wrap_angle
 
-__all__ = ["integrate_fast", "integrate_candidates", "HAVE_NUMBA"]
+__all__ = ["integrate_fast", "integrate_candidates", "objectives_fast", "HAVE_NUMBA"]
 
 try:  # pragma: no cover - exercised by whichever branch the machine has
     import numba
@@ -25,6 +26,40 @@ try:  # pragma: no cover - exercised by whichever branch the machine has
 except ImportError:  # pragma: no cover
     numba = None
     HAVE_NUMBA = False
+
+
+def _rk4_one(px, py, sp, ya, tx, ty, h, substeps, vmin, vmax, g):  # pragma: no cover
+    """One state over ``substeps`` RK4 steps of ``h`` s with target (tx, ty) held."""
+    for _ in range(substeps):
+        sx = sy = sv = sa = 0.0
+        cv, ca = sp, ya
+        for stage in range(4):
+            ve = min(max(cv, vmin), vmax)
+            c, s = math.cos(ca), math.sin(ca)
+            ux = tx - ve * c
+            uy = ty - ve * s
+            dv = ux * c + uy * s
+            if (cv >= vmax and dv > 0.0) or (cv <= vmin and dv < 0.0):
+                dv = 0.0
+            lim = g / ve
+            dphi = min(max((uy * c - ux * s) / ve, -lim), lim)
+            w = 1.0 if (stage == 0 or stage == 3) else 2.0
+            sx += w * (ve * c)
+            sy += w * (ve * s)
+            sv += w * dv
+            sa += w * dphi
+            f = 0.5 * h if stage < 2 else h
+            cv = sp + f * dv
+            ca = ya + f * dphi
+        px = px + (h / 6.0) * sx
+        py = py + (h / 6.0) * sy
+        sp = min(max(sp + (h / 6.0) * sv, vmin), vmax)
+        ya = ya + (h / 6.0) * sa
+    return px, py, sp, ya
+
+
+def _wrap(x):  # pragma: no cover - compiled
+    return (x + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def _rk4_flat(p, v, a, vt, h, substeps, vmin, vmax, g):  # pragma: no cover - compiled
@@ -37,33 +72,8 @@ def _rk4_flat(p, v, a, vt, h, substeps, vmin, vmax, g):  # pragma: no cover - co
     a_out = np.empty(m)
     for k in range(m):
         b = k // per
-        px, py, sp, ya = p[b, 0], p[b, 1], v[b], a[b]
-        tx, ty = vt[k, 0], vt[k, 1]
-        for _ in range(substeps):
-            sx = sy = sv = sa = 0.0
-            cv, ca = sp, ya
-            for stage in range(4):
-                ve = min(max(cv, vmin), vmax)
-                c, s = math.cos(ca), math.sin(ca)
-                ux = tx - ve * c
-                uy = ty - ve * s
-                dv = ux * c + uy * s
-                if (cv >= vmax and dv > 0.0) or (cv <= vmin and dv < 0.0):
-                    dv = 0.0
-                lim = g / ve
-                dphi = min(max((uy * c - ux * s) / ve, -lim), lim)
-                w = 1.0 if (stage == 0 or stage == 3) else 2.0
-                sx += w * (ve * c)
-                sy += w * (ve * s)
-                sv += w * dv
-                sa += w * dphi
-                f = 0.5 * h if stage < 2 else h
-                cv = sp + f * dv
-                ca = ya + f * dphi
-            px = px + (h / 6.0) * sx
-            py = py + (h / 6.0) * sy
-            sp = min(max(sp + (h / 6.0) * sv, vmin), vmax)
-            ya = ya + (h / 6.0) * sa
+        px, py, sp, ya = _rk4_one(p[b, 0], p[b, 1], v[b], a[b], vt[k, 0], vt[k, 1], h,
+                                  substeps, vmin, vmax, g)
         p_out[k, 0] = px
         p_out[k, 1] = py
         v_out[k] = sp
@@ -71,8 +81,44 @@ def _rk4_flat(p, v, a, vt, h, substeps, vmin, vmax, g):  # pragma: no cover - co
     return p_out, v_out, a_out
 
 
+def _objectives_flat(pos, vel, speed, yaw, delta, efv, tracking, others, vt, h, substeps,
+                     vmin, vmax, g, ve_xy, v_tol, yaw_tol, d_c, d_d):  # pragma: no cover
+    # pos, vel, efv, others (N, 2); speed, yaw, delta (N,); tracking (N,) bool;
+    # vt (N, C, 2) -> objectives (N, C, 2): eqs 1-2 over ts, snapping, eqs 12-13.
+    n, cand = vt.shape[0], vt.shape[1]
+    out = np.empty((n, cand, 2))
+    for i in range(n):
+        enorm = math.hypot(efv[i, 0], efv[i, 1])
+        for c in range(cand):
+            px, py, sp, ya = _rk4_one(pos[i, 0], pos[i, 1], speed[i], yaw[i], vt[i, c, 0],
+                                      vt[i, c, 1], h, substeps, vmin, vmax, g)
+            ya = _wrap(ya)
+            if abs(sp - ve_xy) < v_tol:
+                sp = ve_xy
+            if abs(_wrap(ya - delta[i])) < yaw_tol:
+                ya = _wrap(delta[i])
+            vx, vy = sp * math.cos(ya), sp * math.sin(ya)
+            if tracking[i]:
+                o1 = -(vx * efv[i, 0] + vy * efv[i, 1]) / (2.0 * enorm)
+            else:
+                o1 = abs(efv[i, 0] - vx) + abs(efv[i, 1] - vy)
+            o2 = 0.0
+            for j in range(n):
+                if j == i:
+                    continue
+                d = math.hypot(px - others[j, 0], py - others[j, 1])
+                if d <= d_c:
+                    o2 += abs(d_d - d) + (abs(vx - vel[j, 0]) + abs(vy - vel[j, 1]))
+            out[i, c, 0] = o1
+            out[i, c, 1] = o2
+    return out
+
+
 if HAVE_NUMBA:
-    _rk4_compiled = numba.njit(cache=True, fastmath=False)(_rk4_flat)
+    _rk4_one = numba.njit(cache=True, inline="always")(_rk4_one)
+    _wrap = numba.njit(cache=True, inline="always")(_wrap)
+    _rk4_compiled = numba.njit(cache=True)(_rk4_flat)
+    _objectives_compiled = numba.njit(cache=True)(_objectives_flat)
 
 
 def integrate_fast(positions: np.ndarray, speed: np.ndarray, yaw: np.ndarray,
@@ -113,3 +159,19 @@ def integrate_candidates(positions: np.ndarray, speed: np.ndarray, yaw: np.ndarr
                             cfg.ts / cfg.substeps, cfg.substeps, cfg.v_min, cfg.v_max,
                             cfg.lateral_accel_max)
     return p.reshape(n, c, 2), v.reshape(n, c), wrap_angle(a.reshape(n, c))
+
+
+def objectives_fast(snap, v_target: np.ndarray, cfg: FlockConfig) -> np.ndarray | None:
+    """(N, C, 2) objectives of candidate targets ``v_target`` (N, C, 2) for the snapshot
+    ``snap`` (a :class:`planner.objectives.Snapshot`), fused in one compiled loop; None
+    without numba (callers then use the numpy path, which is this one's test oracle)."""
+    if not HAVE_NUMBA:
+        return None
+    others = snap.positions + cfg.ts * snap.velocities
+    f = np.ascontiguousarray
+    return _objectives_compiled(
+        f(snap.positions, dtype=float), f(snap.velocities, dtype=float),
+        f(snap.speed, dtype=float), f(snap.yaw, dtype=float), f(snap.delta, dtype=float),
+        f(snap.efv, dtype=float), f(snap.tracking, dtype=np.bool_), f(others, dtype=float),
+        f(v_target, dtype=float), cfg.ts / cfg.substeps, cfg.substeps, cfg.v_min, cfg.v_max,
+        cfg.lateral_accel_max, cfg.v_e_xy, cfg.v_tol, cfg.yaw_tol, cfg.d_c, cfg.d_d)

@@ -18,9 +18,9 @@ import numpy as np
 
 from .config import FlockConfig
 from .dynamics import snap, velocity_of
-from .kernels import integrate_candidates
+from .kernels import integrate_candidates, objectives_fast
 
-__all__ = ["Snapshot", "predict", "objectives", "tracking_flags"]
+__all__ = ["Snapshot", "predict", "objectives", "objectives_numpy", "tracking_flags"]
 
 
 @dataclass(frozen=True)
@@ -64,7 +64,18 @@ def predict(snap_: Snapshot, v_target: np.ndarray, cfg: FlockConfig
 
 def objectives(snap_: Snapshot, v_target: np.ndarray, cfg: FlockConfig
                ) -> tuple[np.ndarray, np.ndarray]:
-    """(obj1, obj2), each (N, C), for candidate targets ``v_target`` (N, C, 2)."""
+    """(obj1, obj2), each (N, C), for candidate targets ``v_target`` (N, C, 2).
+
+    Uses the compiled kernel when numba is present, else :func:`objectives_numpy`."""
+    fused = objectives_fast(snap_, v_target, cfg)
+    if fused is None:
+        return objectives_numpy(snap_, v_target, cfg)
+    return fused[..., 0], fused[..., 1]
+
+
+def objectives_numpy(snap_: Snapshot, v_target: np.ndarray, cfg: FlockConfig
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`objectives` in plain numpy broadcasting (the compiled kernel's oracle)."""
     n = snap_.n
     p_next, v_next = predict(snap_, v_target, cfg)
     efv = snap_.efv[:, None, :]

@@ -17,7 +17,7 @@ import numpy as np
 from .config import FlockConfig, MopsoConfig
 from .control import collision_term, interaction_terms, velocity_target_candidates
 from .errors import ConfigError
-from .mopso import optimise
+from .mopso import optimise_flock
 from .objectives import Snapshot, objectives
 
 __all__ = ["WeightPlanner", "FixedWeights", "MopsoWeights", "candidate_objectives"]
@@ -79,4 +79,4 @@ class MopsoWeights:
 
     def weights(self, snapshot: Snapshot, cfg: FlockConfig,
                 rng: np.random.Generator) -> np.ndarray:
-        return optimise(snapshot.n, candidate_objectives(snapshot, cfg), self.config, rng).weights
+        return optimise_flock(snapshot, cfg, self.config, rng).weights
