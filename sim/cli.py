@@ -138,6 +138,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
 
 async def _serve(sim: Simulator) -> None:
     await sim.open()
+    print(_describe(sim), file=sys.stderr, flush=True)
     loop = asyncio.get_running_loop()
     task = asyncio.ensure_future(sim.run())
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -175,7 +176,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
         sim = Simulator(config_from_args(args))
-        print(_describe(sim), file=sys.stderr, flush=True)
         asyncio.run(_serve(sim))
     except _UsageError as exc:
         print(f"flock-sim: error: {exc}", file=sys.stderr)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import socket
 import time
+from collections import deque
 from collections.abc import Callable, Iterable
 from typing import Any
 
@@ -35,8 +36,10 @@ class MavClient:
         self.mav = M.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.parser = M.MAVLink(None)
         self.parser.robust_parsing = True
-        self.received: list[Any] = []
+        self.history: deque[Any] = deque(maxlen=5000)
+        """The last messages received (whatever consumed them)."""
         self.count = 0
+        self._pending: list[Any] = []
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -88,6 +91,9 @@ class MavClient:
 
     def recv(self, timeout: float = 0.1) -> list[Any]:
         """Messages from one read (or none after ``timeout`` s); BAD_DATA dropped."""
+        if self._pending:
+            out, self._pending = self._pending, []
+            return out
         self.sock.settimeout(max(timeout, 1e-4))
         try:
             if self.stream:
@@ -102,6 +108,7 @@ class MavClient:
             return []
         msgs = [m for m in (self.parser.parse_buffer(data) or ()) if m.get_type() != "BAD_DATA"]
         self.count += len(msgs)
+        self.history.extend(msgs)
         return msgs
 
     def wait(self, predicate: Callable[[Any], bool] | str, timeout: float = 5.0,
@@ -118,8 +125,10 @@ class MavClient:
             left = deadline - time.monotonic()
             if left <= 0:
                 raise TimeoutError(f"no matching message within {timeout} s")
-            for m in self.recv(min(left, 0.2)):
+            batch = self.recv(min(left, 0.2))
+            for k, m in enumerate(batch):
                 if (sysid is None or m.get_srcSystem() == sysid) and predicate(m):
+                    self._pending = batch[k + 1:] + self._pending
                     return m
 
     def drain(self) -> list[Any]:
@@ -152,6 +161,11 @@ class MavClient:
         return out
 
     # ------------------------------------------------------------------ helpers
+    def texts(self, sysid: int | None = None) -> list[str]:
+        """STATUSTEXT texts in :attr:`history` (from ``sysid``)."""
+        return [m.text for m in self.history if m.get_type() == "STATUSTEXT"
+                and (sysid is None or m.get_srcSystem() == sysid)]
+
     def heartbeat(self) -> None:
         self.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0,
                                               M.MAV_STATE_ACTIVE, 3))

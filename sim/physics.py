@@ -19,8 +19,9 @@ Each vehicle is in one *motion* (set by its autopilot, :mod:`sim.vehicle`):
 
 The simple model (HOLD, POS, transitions) is a first-order velocity response, time
 constant ``tau`` s, with the acceleration limited to ``accel_max`` m/s^2. Vertically
-every airborne motion tracks either a climb rate ``vz_cmd`` (``vz_mode`` True) or an
-altitude ``alt_cmd`` (P gain ``alt_gain`` 1/s), limited to [-descent, climb] m/s.
+every airborne motion tracks an altitude target ``alt_cmd`` (P gain ``alt_gain`` 1/s);
+with ``vz_mode`` True a climb rate ``vz_cmd`` moves that target (feed-forward), so a zero
+climb rate holds the altitude; vertical speed limited to [-descent, climb] m/s.
 """
 
 from __future__ import annotations
@@ -59,13 +60,16 @@ class AirframeConfig:
     """Vertical acceleration limit, m/s^2."""
     tau: float = 0.5
     """Time constant of the simple model's velocity response, s."""
-    alt_gain: float = 2.0
+    alt_gain: float = 1.0
     """Altitude-hold gain, 1/s."""
+    vertical_tau: float = 0.25
+    """Time constant of the vertical velocity response, s (with ``alt_gain`` = 1/s the
+    altitude loop is critically damped)."""
     body_radius: float = 1.0
     """Collision radius of a vehicle, m (two vehicles collide closer than twice this)."""
 
     def __post_init__(self) -> None:
-        for name in ("rate", "accel_max", "vertical_accel_max", "tau", "alt_gain",
+        for name in ("rate", "accel_max", "vertical_accel_max", "tau", "alt_gain", "vertical_tau",
                      "body_radius"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
@@ -177,10 +181,14 @@ class Fleet:
 
         # Vertical.
         alt, vz = self.alt, self.vz
-        vzd = np.where(self.vz_mode, self.vz_cmd, af.alt_gain * (self.alt_cmd - alt))
+        # A climb-rate command moves the altitude target (so vz = 0 holds the altitude,
+        # as an autopilot's position controller does); the target is tracked with a P gain.
+        vz_ff = np.where(self.vz_mode, np.clip(self.vz_cmd, -self.descent, self.climb), 0.0)
+        self.alt_cmd = np.maximum(self.alt_cmd + vz_ff * dt, -1.0)
+        vzd = vz_ff + af.alt_gain * (self.alt_cmd - alt)
         vzd = np.clip(vzd, -self.descent, self.climb)
         vzd = np.where(ground, 0.0, vzd)
-        dvz = np.clip((vzd - vz) * min(1.0, dt / af.tau), -af.vertical_accel_max * dt,
+        dvz = np.clip((vzd - vz) * min(1.0, dt / af.vertical_tau), -af.vertical_accel_max * dt,
                       af.vertical_accel_max * dt)
         vz_new = vz + dvz
         alt_new = alt + 0.5 * (vz + vz_new) * dt

@@ -103,6 +103,7 @@ class Vehicle:
             "commands": 0, "commands_refused": 0, "collisions": 0, "setpoint_timeouts": 0,
         }
         self._warned: dict[str, float] = {}
+        self._after_ack: list[Any] = []
         if self.ekf_ready:
             self._on_ekf_ready(announce=False)
 
@@ -324,6 +325,7 @@ class Vehicle:
                 self.set_mode(self.profile.mode(self.profile.hold_mode))
             else:
                 self._hold()
+            f.alt_cmd[i] = self.takeoff_alt
         elif motion == LAND:
             if f.alt[i] > 10.0:
                 f.vz_cmd[i] = -self.params.si("descent_speed")
@@ -438,8 +440,12 @@ class Vehicle:
         if handler is None:
             self._ack(channel, msg, command, M.MAV_RESULT_UNSUPPORTED)
             return
+        self._after_ack: list[Any] = []
         result = handler(self, channel, p, frame, msg)
         self._ack(channel, msg, command, result)
+        for out in self._after_ack:  # messages a command asked for follow its ACK
+            channel.send(out)
+        self._after_ack = []
 
     def _refuse(self, text: str) -> int:
         self.statustext(text, M.MAV_SEVERITY_WARNING)
@@ -521,7 +527,8 @@ class Vehicle:
         if not math.isfinite(p[0]):
             return M.MAV_RESULT_DENIED
         msgid = int(p[0])
-        channel.send(M.MAVLink_message_interval_message(msgid, channel.streams.interval_us(msgid)))
+        self._after_ack.append(M.MAVLink_message_interval_message(
+            msgid, channel.streams.interval_us(msgid)))
         return M.MAV_RESULT_ACCEPTED
 
     def _cmd_request_message(self, channel: Any, p: tuple, frame: Any, msg: Any) -> int:
@@ -529,16 +536,16 @@ class Vehicle:
             return M.MAV_RESULT_DENIED
         msgid = int(p[0])
         if msgid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            channel.send(self.autopilot_version())
+            self._after_ack.append(self.autopilot_version())
             return M.MAV_RESULT_ACCEPTED
         out = self.encode(msgid, self) if self.encode else None
         if out is None:
             return M.MAV_RESULT_FAILED
-        channel.send(out)
+        self._after_ack.append(out)
         return M.MAV_RESULT_ACCEPTED
 
     def _cmd_capabilities(self, channel: Any, p: tuple, frame: Any, msg: Any) -> int:
-        channel.send(self.autopilot_version())
+        self._after_ack.append(self.autopilot_version())
         return M.MAV_RESULT_ACCEPTED
 
     def autopilot_version(self) -> Any:
@@ -675,11 +682,12 @@ class Vehicle:
             f.vz_mode[i] = False
             f.alt_cmd[i] = -t[2]
         elif (mask & 0b100000) == 0:
+            if not f.vz_mode[i] and f.alt[i] < 0.3:
+                f.alt_cmd[i] = f.alt[i]
             f.vz_mode[i] = True
             f.vz_cmd[i] = -t[5]
-        elif f.vz_mode[i] or f.motion[i] in (TAKEOFF, LAND, GROUND):
+        else:
             f.vz_mode[i] = False
-            f.alt_cmd[i] = max(f.alt[i], 0.5)
 
     def parse_setpoint(self, msg: Any, glob: bool) -> tuple[np.ndarray, int]:
         """(x, y, z, vx, vy, vz) in this vehicle's local NED frame (m, m/s) and the

@@ -1,0 +1,309 @@
+"""Integration tests: ``flock-sim`` as a real subprocess on 127.0.0.1, pymavlink clients."""
+
+from __future__ import annotations
+
+import math
+import os
+import random
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+from sim.client import MavClient
+
+HOST = "127.0.0.1"
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind((HOST, 0))
+        return s.getsockname()[1]
+
+
+def _free_base(n: int, step: int, kind: int) -> int:
+    """A base port with base + step * i free for i < n (TCP or UDP ``kind``)."""
+    for _ in range(200):
+        base = random.randint(20000, 60000 - step * n)
+        socks = []
+        try:
+            for i in range(n):
+                s = socket.socket(socket.AF_INET, kind)
+                socks.append(s)
+                s.bind((HOST, base + step * i))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free port range")
+
+
+class SimProcess:
+    def __init__(self, *args: str) -> None:
+        self.gcs_port = _free_udp_port()
+        cmd = [sys.executable, "-m", "sim", "--gcs", f"udp:{HOST}:{self.gcs_port}", *args]
+        self.client = MavClient.udp_listen(self.gcs_port)
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+    def stop(self) -> tuple[str, str]:
+        self.client.close()
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                return self.proc.communicate(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+        return self.proc.communicate(timeout=5)
+
+
+@pytest.fixture
+def start():
+    procs: list[SimProcess] = []
+
+    def _start(*args: str) -> SimProcess:
+        p = SimProcess(*args)
+        procs.append(p)
+        return p
+
+    yield _start
+    for p in procs:
+        p.stop()
+
+
+def _sysids_heard(client: MavClient, n: int, timeout: float = 8.0) -> set[int]:
+    seen: set[int] = set()
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and len(seen) < n:
+        for m in client.recv(0.2):
+            if m.get_type() == "HEARTBEAT":
+                seen.add(m.get_srcSystem())
+    return seen
+
+
+def _fly_guided(c: MavClient, sysid: int, alt: float = 10.0) -> None:
+    assert c.set_mode(sysid, 4).result == M.MAV_RESULT_ACCEPTED
+    assert c.arm(sysid).result == M.MAV_RESULT_ACCEPTED
+    ack = c.command(sysid, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    deadline = time.monotonic() + 10
+    while True:  # takeoff complete: EXTENDED_SYS_STATE says in the air (not taking off)
+        m = c.latest("EXTENDED_SYS_STATE", sysid)
+        if m.landed_state == M.MAV_LANDED_STATE_IN_AIR:
+            return
+        assert time.monotonic() < deadline, "takeoff did not complete"
+        time.sleep(0.05)
+
+
+# ---------------------------------------------------------------------- discovery
+def test_shared_link_discovers_every_vehicle_with_sysid_offset(start):
+    sim = start("--count", "6", "--sysid-offset", "10", "--speedup", "2")
+    assert _sysids_heard(sim.client, 6) == set(range(11, 17))
+
+
+def test_per_vehicle_tcp_and_udp_ports(start):
+    tcp = _free_base(3, 10, socket.SOCK_STREAM)
+    udp = _free_base(3, 1, socket.SOCK_DGRAM)
+    start("--count", "3", "--tcp-base", str(tcp), "--udp-base", str(udp), "--gcs", "none",
+          "--ekf-delay", "0")
+    for i in range(3):
+        with MavClient.tcp(tcp + 10 * i) as c:
+            hb = c.wait("HEARTBEAT", 5)
+            assert hb.get_srcSystem() == i + 1
+            ack = c.command(i + 1, M.MAV_CMD_REQUEST_MESSAGE,
+                            M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+            assert ack.result == M.MAV_RESULT_ACCEPTED
+            assert c.wait("AUTOPILOT_VERSION", 3).uid == i + 1
+    for i in range(3):
+        with MavClient.udp_connect(udp + i) as c:
+            c.heartbeat()  # a listening UDP port answers whoever spoke last
+            hb = c.wait("HEARTBEAT", 5)
+            assert hb.get_srcSystem() == i + 1
+            assert {m.get_srcSystem() for m in c.collect(0.5)} == {i + 1}
+
+
+# ---------------------------------------------------------------------- flight
+def test_arm_takeoff_velocity_setpoints_and_timeout(start):
+    sim = start("--count", "2", "--speedup", "5", "--ekf-delay", "1")
+    c = sim.client
+    c.wait("HEARTBEAT", 5)
+    # arming before the position estimate is ready is refused with a PreArm text
+    ack = c.arm(1)
+    assert ack.result == M.MAV_RESULT_FAILED
+    deadline = time.monotonic() + 5
+    while True:  # wait for the EKF
+        hb = c.latest("HEARTBEAT", 1)
+        if hb.system_status == M.MAV_STATE_STANDBY:
+            break
+        assert time.monotonic() < deadline
+    _fly_guided(c, 1)
+    # fly 10 m/s North, 5 m/s East for 2 simulated... seconds of setpoints at 10 Hz sim
+    t_end = time.monotonic() + 2.0
+    while time.monotonic() < t_end:
+        c.velocity(1, 10.0, 5.0)
+        c.heartbeat()
+        time.sleep(0.02)
+    m = c.latest("LOCAL_POSITION_NED", 1)
+    assert (m.vx, m.vy) == pytest.approx((10.0, 5.0), abs=0.2)
+    assert m.z == pytest.approx(-10.0, abs=0.3)  # vz = 0: altitude held
+    tgt = c.latest("POSITION_TARGET_LOCAL_NED", 1)
+    assert (tgt.vx, tgt.vy) == pytest.approx((10.0, 5.0)) and tgt.type_mask & 0b111 == 0b111
+    other = c.latest("LOCAL_POSITION_NED", 2)
+    assert (other.vx, other.vy) == (0.0, 0.0)  # the command reached only sysid 1
+    # stop sending: GUID_TIMEOUT (3 s simulated) then the vehicle brakes and holds
+    time.sleep(2.0)
+    m = c.latest("LOCAL_POSITION_NED", 1)
+    assert math.hypot(m.vx, m.vy) < 0.2
+
+
+def test_message_interval_changes_the_rate(start):
+    sim = start("--count", "2", "--speedup", "4", "--ekf-delay", "0")
+    c = sim.client
+    c.wait("HEARTBEAT", 5)
+
+    def rate(sysid: int) -> float:
+        c.drain()
+        msgs = [m for m in c.collect(1.0, ["GLOBAL_POSITION_INT"]) if m.get_srcSystem() == sysid]
+        span = (msgs[-1].time_boot_ms - msgs[0].time_boot_ms) / 1000.0
+        return (len(msgs) - 1) / span  # per simulated second
+
+    assert rate(1) == pytest.approx(10.0, rel=0.15)
+    ack = c.command(1, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                    500_000)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    assert rate(1) == pytest.approx(2.0, rel=0.15)
+    assert rate(2) == pytest.approx(10.0, rel=0.15)  # per vehicle (and per link)
+    ack = c.command(1, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                    40_000)
+    assert rate(1) == pytest.approx(25.0, rel=0.15)
+    ack = c.command(1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 12345, 100_000)
+    assert ack.result == M.MAV_RESULT_FAILED
+
+
+def test_refusals_are_acked_with_the_right_result(start):
+    sim = start("--count", "1", "--speedup", "4", "--ekf-delay", "0")
+    c = sim.client
+    c.wait("HEARTBEAT", 5)
+    assert c.command(1, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10).result == \
+        M.MAV_RESULT_FAILED  # disarmed
+    assert c.set_mode(1, 3).result == M.MAV_RESULT_FAILED  # AUTO without a mission
+    assert c.set_mode(1, 6).result == M.MAV_RESULT_ACCEPTED  # RTL
+    assert c.arm(1).result == M.MAV_RESULT_FAILED  # RTL is not armable
+    texts = [m for m in c.history if m.get_type() == "STATUSTEXT" and "armable" in m.text]
+    assert texts and texts[0].severity == M.MAV_SEVERITY_WARNING
+    assert c.command(1, 31000).result == M.MAV_RESULT_UNSUPPORTED
+
+
+def test_px4_offboard_sequence(start):
+    sim = start("--count", "1", "--speedup", "4", "--ekf-delay", "0", "--autopilot", "px4")
+    c = sim.client
+    hb = c.wait("HEARTBEAT", 5)
+    assert hb.autopilot == M.MAV_AUTOPILOT_PX4
+    assert c.set_mode(1, 6).result == M.MAV_RESULT_TEMPORARILY_REJECTED  # no stream yet
+    for _ in range(10):
+        c.velocity(1, 0.0, 0.0, -2.0)
+        time.sleep(0.02)
+    assert c.set_mode(1, 6).result == M.MAV_RESULT_ACCEPTED
+    assert c.arm(1).result == M.MAV_RESULT_ACCEPTED
+    t_end = time.monotonic() + 2.0
+    while time.monotonic() < t_end:
+        c.velocity(1, 0.0, 0.0, -2.0)  # climb
+        time.sleep(0.02)
+    m = c.latest("LOCAL_POSITION_NED", 1)
+    assert m.z < -3.0
+    hb = c.latest("HEARTBEAT", 1)
+    assert hb.custom_mode == 6 << 16 and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+def test_collision_between_two_vehicles_is_reported(start):
+    sim = start("--count", "2", "--spacing", "30", "--speedup", "5", "--ekf-delay", "0")
+    c = sim.client
+    c.wait("HEARTBEAT", 5)
+    for s in (1, 2):
+        _fly_guided(c, s, alt=10.0)
+    # vehicle 1 is at East 0, vehicle 2 at East 30: steer them into each other
+    seen = None
+    deadline = time.monotonic() + 6
+    while seen is None and time.monotonic() < deadline:
+        c.velocity(1, 0.0, 6.0)
+        c.velocity(2, 0.0, -6.0)
+        for m in c.recv(0.02):
+            if m.get_type() == "STATUSTEXT" and "Collision" in m.text:
+                seen = m
+    assert seen is not None and seen.severity == M.MAV_SEVERITY_CRITICAL
+
+
+def test_garbage_does_not_crash_it(start):
+    sim = start("--count", "2", "--speedup", "4", "--ekf-delay", "0")
+    c = sim.client
+    c.wait("HEARTBEAT", 5)
+    rng = random.Random(1)
+    good = M.MAVLink_command_long_message(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
+                                          M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                                          0, 0, 0, 0, 0, 0).pack(M.MAVLink(None, 255, 190))
+    for _ in range(200):
+        kind = rng.randrange(4)
+        if kind == 0:
+            data = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300)))
+        elif kind == 1:
+            data = good[: rng.randrange(1, len(good))]  # truncated
+        elif kind == 2:
+            data = bytearray(good)
+            data[-1] ^= 0xFF  # bad CRC
+            data = bytes(data)
+        else:
+            data = b"\xfd" + bytes([rng.randrange(256) for _ in range(rng.randrange(9, 40))])
+        c.send_bytes(data)
+    nan = math.nan
+    for mask in (3527, 0, 0xFFFF):  # NaN setpoints, a NaN-everywhere target
+        c.send(M.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, 1, mask, nan, nan, nan, nan, math.inf, nan, nan, nan, nan, nan, nan))
+    c.send(M.MAVLink_command_long_message(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                          nan, nan, nan, nan, nan, nan, nan))
+    ack = c.command(1, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    m = c.latest("GLOBAL_POSITION_INT", 1)
+    assert m.lat != 0
+    assert sim.proc.poll() is None
+
+
+def test_port_in_use_is_a_one_line_error():
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((HOST, 0))
+        s.listen()
+        port = s.getsockname()[1]
+        r = subprocess.run([sys.executable, "-m", "sim", "--gcs", "none", "--tcp-base",
+                            str(port), "--duration", "1"], capture_output=True, text=True,
+                           timeout=20)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(port) in lines[0] and "in use" in lines[0]
+    assert "Traceback" not in r.stderr
+
+
+def test_bad_flag_is_a_one_line_error():
+    r = subprocess.run([sys.executable, "-m", "sim", "--speedup", "nan", "--duration", "1"],
+                       capture_output=True, text=True, timeout=20)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_airborne_scenario_start(start):
+    sim = start("--scenario", "paper-5", "--airborne", "--speedup", "2")
+    c = sim.client
+    seen: dict[int, object] = {}
+    deadline = time.monotonic() + 5
+    while len(seen) < 5 and time.monotonic() < deadline:
+        for m in c.recv(0.2):
+            if m.get_type() == "LOCAL_POSITION_NED":
+                seen[m.get_srcSystem()] = m
+    assert set(seen) == {1, 2, 3, 4, 5}
+    for m in seen.values():
+        assert (m.vx, m.vy) == pytest.approx((10.0, 0.0), abs=0.01)
+        assert m.z == pytest.approx(-20.0, abs=0.1)
+    hb = c.latest("HEARTBEAT", 3)
+    assert hb.custom_mode == 4 and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
