@@ -74,9 +74,9 @@ def make_planner(name: str, args: argparse.Namespace | None = None) -> WeightPla
         return MopsoWeights(MopsoConfig(particles=getattr(args, "particles", 20),
                                         generations=getattr(args, "generations", 58)))
     if name == "nn":
-        from .nn_planner import NNWeights
+        from .pipeline_cli import load_weights_planner
 
-        return NNWeights.load(getattr(args, "model", None))
+        return load_weights_planner(getattr(args, "model", None))
     raise PlannerError(f"unknown planner {name!r}: expected fixed, mopso or nn")
 
 
