@@ -24,6 +24,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from .errors import PortInUseError
 from .faults import Faults
 from .telemetry import StreamTable, Telemetry
+from .wire import pack_fields
 
 __all__ = ["Channel", "SharedUdpLink", "VehicleUdpLink", "VehicleTcpServer", "new_parser",
            "TCP_BUFFER_LIMIT"]
@@ -63,6 +64,18 @@ class Channel:
         mav = self.mav
         buf = msg.pack(mav)
         mav.seq = (mav.seq + 1) & 0xFF
+        self._out(buf)
+
+    def send_fields(self, cls: type, args: tuple) -> None:
+        """Send ``cls(*args)`` through the fast framing path (:mod:`sim.wire`)."""
+        if self.closed or self.vehicle.silent:
+            return
+        mav = self.mav
+        buf = pack_fields(cls, args, mav)
+        mav.seq = (mav.seq + 1) & 0xFF
+        self._out(buf)
+
+    def _out(self, buf: bytes) -> None:
         self.sent += 1
         faults = self.faults
         if faults.cfg.loss and faults.drop():
@@ -82,10 +95,13 @@ class Channel:
         if now < streams.earliest or self.closed:
             return
         vehicle = self.vehicle
+        if vehicle.silent:
+            return
+        snap = telemetry.snapshot()
         for msgid in streams.due(now):
-            msg = telemetry.encode(msgid, vehicle)
-            if msg is not None:
-                self.send(msg)
+            out = telemetry.fields(msgid, vehicle, snap)
+            if out is not None:
+                self.send_fields(*out)
 
 
 Receive = Callable[[Any, Any, bytes, dict[int, Channel]], None]

@@ -254,84 +254,97 @@ class Telemetry:
         return self._snap
 
     def encode(self, msgid: int, vehicle: Any) -> Any:
-        """Message ``msgid`` of ``vehicle`` now, or None (unknown, or not available yet)."""
+        """Message ``msgid`` of ``vehicle`` now (a pymavlink message object), or None
+        (unknown, or not available yet)."""
         enc = self._encoders.get(msgid)
         if enc is None:
             return None
-        return enc(vehicle, self.snapshot())
+        out = enc(vehicle, self.snapshot())
+        return None if out is None else out[0](*out[1])
+
+    def fields(self, msgid: int, vehicle: Any, snap: Snapshot) -> tuple[type, tuple] | None:
+        """(message class, constructor arguments) of ``msgid`` for ``vehicle`` from ``snap``,
+        or None: the fast path for :func:`sim.wire.pack_fields`."""
+        enc = self._encoders.get(msgid)
+        return None if enc is None else enc(vehicle, snap)
 
     # -------------------------------------------------------------- encoders
     def heartbeat(self, v: Any, s: Snapshot) -> Any:
-        return M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, v.profile.mav_autopilot,
+        return _m(M.MAVLink_heartbeat_message, M.MAV_TYPE_QUADROTOR, v.profile.mav_autopilot,
                                            v.base_mode, v.mode.number, v.system_status, 3)
 
     def sys_status(self, v: Any, s: Snapshot) -> Any:
         health = SENSORS if v.ekf_ready else SENSORS & ~(M.MAV_SYS_STATUS_SENSOR_GPS
                                                          | M.MAV_SYS_STATUS_PREARM_CHECK)
-        return M.MAVLink_sys_status_message(SENSORS, SENSORS, health, 150, 12600,
+        return _m(M.MAVLink_sys_status_message, SENSORS, SENSORS, health, 150, 12600,
                                             1000 if v.armed else 100, 100, 0, 0, 0, 0, 0, 0)
 
     def gps_raw_int(self, v: Any, s: Snapshot) -> Any:
         i = v.index
         t_us = int(v.now * 1e6)
         if not v.ekf_ready:
-            return M.MAVLink_gps_raw_int_message(t_us, M.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 65535,
+            return _m(M.MAVLink_gps_raw_int_message, t_us, M.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 65535,
                                                  65535, 65535, 65535, 0)
         vel_cms = int(round(s.speed[i] * 100.0))
         cog = s.hdg_cdeg[i] if vel_cms > 0 else 65535
-        return M.MAVLink_gps_raw_int_message(
-            t_us, M.GPS_FIX_TYPE_3D_FIX, s.lat_e7[i], s.lon_e7[i], s.alt_mm[i], 80, 120,
-            vel_cms, cog, 12, s.alt_mm[i], 500, 800, 200, 0, 0)
+        return _m(M.MAVLink_gps_raw_int_message, t_us, M.GPS_FIX_TYPE_3D_FIX, s.lat_e7[i],
+                  s.lon_e7[i], s.alt_mm[i], 80, 120, vel_cms, cog, 12, s.alt_mm[i], 500, 800,
+                  200, 0, 0)
 
     def global_position_int(self, v: Any, s: Snapshot) -> Any:
         if not v.ekf_ready:
             return None
         i = v.index
-        return M.MAVLink_global_position_int_message(
-            v.time_boot_ms, s.lat_e7[i], s.lon_e7[i], s.alt_mm[i], s.rel_mm[i],
-            _i16(s.vn[i] * 100.0), _i16(s.ve[i] * 100.0), _i16(-s.vup[i] * 100.0),
-            s.hdg_cdeg[i])
+        return _m(M.MAVLink_global_position_int_message, v.time_boot_ms, s.lat_e7[i],
+                  s.lon_e7[i], s.alt_mm[i], s.rel_mm[i], _i16(s.vn[i] * 100.0),
+                  _i16(s.ve[i] * 100.0), _i16(-s.vup[i] * 100.0), s.hdg_cdeg[i])
 
     def local_position_ned(self, v: Any, s: Snapshot) -> Any:
         if not v.ekf_ready:
             return None
         i = v.index
-        return M.MAVLink_local_position_ned_message(v.time_boot_ms, s.x[i], s.y[i], s.z[i],
+        return _m(M.MAVLink_local_position_ned_message, v.time_boot_ms, s.x[i], s.y[i], s.z[i],
                                                     s.vn[i], s.ve[i], -s.vup[i])
 
     def attitude(self, v: Any, s: Snapshot) -> Any:
         i = v.index
-        return M.MAVLink_attitude_message(v.time_boot_ms, s.roll[i], s.pitch[i], s.yaw[i],
+        return _m(M.MAVLink_attitude_message, v.time_boot_ms, s.roll[i], s.pitch[i], s.yaw[i],
                                           0.0, 0.0, s.yaw_rate[i])
 
     def vfr_hud(self, v: Any, s: Snapshot) -> Any:
         i = v.index
         throttle = 0 if not v.armed else (15 if not v.flying else 50)
-        return M.MAVLink_vfr_hud_message(s.speed[i], s.speed[i], s.hdg_cdeg[i] // 100, throttle,
+        return _m(M.MAVLink_vfr_hud_message, s.speed[i], s.speed[i], s.hdg_cdeg[i] // 100, throttle,
                                          s.alt_amsl[i], s.vup[i])
 
     def home_position(self, v: Any, s: Snapshot) -> Any:
         if not v.ekf_ready:
             return None
         i = v.index
-        return M.MAVLink_home_position_message(
-            int(round(float(self.home_lat[i]) * 1e7)), int(round(float(self.home_lon[i]) * 1e7)),
-            int(round(float(self.home_amsl[i]) * 1000.0)), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
-            0.0, 0.0, 0.0, int(v.now * 1e6))
+        return _m(M.MAVLink_home_position_message,
+                  int(round(float(self.home_lat[i]) * 1e7)),
+                  int(round(float(self.home_lon[i]) * 1e7)),
+                  int(round(float(self.home_amsl[i]) * 1000.0)), 0.0, 0.0, 0.0,
+                  [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(v.now * 1e6))
 
     def extended_sys_state(self, v: Any, s: Snapshot) -> Any:
-        return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, v.landed_state)
+        return _m(M.MAVLink_extended_sys_state_message, M.MAV_VTOL_STATE_UNDEFINED, v.landed_state)
 
     def position_target_local_ned(self, v: Any, s: Snapshot) -> Any:
         if not v.ekf_ready:
             return None
         t = v.target
-        return M.MAVLink_position_target_local_ned_message(
-            v.time_boot_ms, M.MAV_FRAME_LOCAL_NED, v.target_mask, float(t[0]), float(t[1]),
-            float(t[2]), float(t[3]), float(t[4]), float(t[5]), 0.0, 0.0, 0.0, 0.0, 0.0)
+        return _m(M.MAVLink_position_target_local_ned_message, v.time_boot_ms,
+                  M.MAV_FRAME_LOCAL_NED, v.target_mask, float(t[0]), float(t[1]),
+                  float(t[2]), float(t[3]), float(t[4]), float(t[5]), 0.0, 0.0, 0.0,
+                  0.0, 0.0)
 
     def system_time(self, v: Any, s: Snapshot) -> Any:
-        return M.MAVLink_system_time_message(int(time.time() * 1e6), v.time_boot_ms)
+        return _m(M.MAVLink_system_time_message, int(time.time() * 1e6), v.time_boot_ms)
+
+
+def _m(cls: type, *args: Any) -> tuple[type, tuple]:
+    return cls, args
 
 
 def _i16(x: float) -> int:

@@ -185,3 +185,24 @@ def test_contacts_pairs_and_obstacles():
     alt[1] = 20.0  # vertical separation
     pairs, _ = contacts(pos, alt, airborne, 1.0, obstacles)
     assert not pairs.any()
+
+
+def test_fast_framing_is_bit_identical_to_pymavlink():
+    from sim.wire import pack_fields
+
+    fleet, tel, (v,), steps, t = _rig(ne=(3.0, 4.0))
+    fleet.speed[0], fleet.yaw[0], fleet.alt[0], fleet.vz[0] = 7.0, 1.0, 12.0, -0.5
+    t[0] = 3.21
+    v.armed = True
+    steps[0] += 1
+    snap = tel.snapshot()
+    for seq in (0, 17, 255):
+        for msgid in tel.supported:
+            out = tel.fields(msgid, v, snap)
+            if out is None:
+                continue
+            cls, args = out
+            a = M.MAVLink(None, srcSystem=9, srcComponent=1)
+            b = M.MAVLink(None, srcSystem=9, srcComponent=1)
+            a.seq = b.seq = seq
+            assert pack_fields(cls, args, a) == cls(*args).pack(b), cls.__name__
