@@ -49,13 +49,15 @@ test oracle.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
 from .config import FlockConfig, MopsoConfig
-from .network import WeightModel
+from .network import WeightModel, load_model
 
 if TYPE_CHECKING:
     from .objectives import Snapshot
@@ -69,7 +71,11 @@ __all__ = [
     "pad_virtual",
     "prepare_inputs",
     "NNWeights",
+    "DEFAULT_MODEL",
 ]
+
+DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "weights-k5.pt"
+"""Where the shipped k = 5 model is looked for when no path is given."""
 
 INPUT_CLIP = 10.0
 """Normalised inputs are clipped to [-INPUT_CLIP, INPUT_CLIP] before the forward pass."""
@@ -285,6 +291,12 @@ class NNWeights:
     config: MopsoConfig = field(default_factory=MopsoConfig)
     """Only its weight bounds are used."""
     name: str = "nn"
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str] | None = None, **options: object) -> NNWeights:
+        """A planner around the model file ``path`` (default :data:`DEFAULT_MODEL`);
+        raises :class:`planner.network.ModelError` when it cannot be used."""
+        return cls(load_model(DEFAULT_MODEL if path is None else path), **options)  # type: ignore[arg-type]
 
     def weights(self, snapshot: Snapshot, cfg: FlockConfig,
                 rng: np.random.Generator) -> np.ndarray:

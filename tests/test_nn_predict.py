@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner.config import FlockConfig, MopsoConfig
-from planner.network import MinMax, WeightModel
+from planner.network import MinMax, ModelError, WeightModel, save_model
 from planner.nn import (
     INPUT_CLIP,
     NNWeights,
@@ -288,6 +288,14 @@ def test_planner_adapter() -> None:
     assert planner.name == "nn"
     w = planner.weights(snap, FlockConfig(), np.random.default_rng(0))  # type: ignore[arg-type]
     assert np.array_equal(w, predict_weights(MODEL5, p, v, e))
+
+
+def test_planner_adapter_load(tmp_path) -> None:
+    path = save_model(tmp_path / "m.pt", MODEL5)
+    planner = NNWeights.load(path, translate="always")
+    assert planner.translate == "always" and planner.model.k == 5
+    with pytest.raises(ModelError, match="no such file"):
+        NNWeights.load(tmp_path / "missing.pt")
 
 
 def test_inference_is_fast_at_49() -> None:

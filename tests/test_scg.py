@@ -11,6 +11,15 @@ import torch
 from planner.scg import SCG
 
 
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Tiny problems: a second torch thread only adds contention with a busy core."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 def _quadratic(n: int, cond: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
     q, _ = np.linalg.qr(rng.normal(size=(n, n)))
