@@ -17,8 +17,9 @@ import numpy as np
 
 from .config import FlockConfig
 from .control import velocity_target
-from .dynamics import speed_yaw_of, step, velocity_of
+from .dynamics import snap, speed_yaw_of, velocity_of
 from .heading import avoidance_heading, desired_velocity, desired_yaw
+from .kernels import integrate_fast
 from .objectives import Snapshot, tracking_flags
 from .scenario import Scenario
 from .weights import WeightPlanner, candidate_objectives
@@ -133,7 +134,8 @@ def run(scenario: Scenario, planner: WeightPlanner, cfg: FlockConfig, rng: np.ra
         obstacle_track[step_i] = obstacle
         out["v_target"][step_i], out["weights"][step_i] = tick.v_target, tick.weights
         out["obj1"][step_i], out["obj2"][step_i] = tick.obj1, tick.obj2
-        pos, speed, yaw = step(pos, speed, yaw, tick.v_target, tick.delta, cfg)
+        pos, speed, yaw = integrate_fast(pos, speed, yaw, tick.v_target, cfg)
+        speed, yaw = snap(speed, yaw, tick.delta, cfg)
         if progress is not None:
             progress(step_i + 1, k)
     wall = time.perf_counter() - started
