@@ -72,7 +72,12 @@ def measure(count: int, speedup: float = 1.0, seconds: float = 10.0, warmup: flo
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
         ps = psutil.Process(proc.pid)
-        client.wait("HEARTBEAT", 30)
+        try:
+            client.wait("HEARTBEAT", 30)
+        except TimeoutError:
+            proc.kill()
+            raise RuntimeError(f"flock-sim did not start: {proc.communicate()[1].strip()}"
+                               ) from None
         t_warm = time.monotonic() + warmup
         while time.monotonic() < t_warm:
             client.recv(0.05)
@@ -118,8 +123,13 @@ def measure(count: int, speedup: float = 1.0, seconds: float = 10.0, warmup: flo
                        round(received / wall, 1), len(first), stats)
 
 
+MAX_VEHICLES = 250
+"""Sysids 1..250 (the simulator keeps 251..255 for ground stations): one process's limit."""
+
+
 def find_max_realtime(start: int = 49, seconds: float = 6.0, threshold: float = 0.98,
-                      limit: int = 2000, verbose: bool = True) -> tuple[int, list[Measurement]]:
+                      limit: int = MAX_VEHICLES, verbose: bool = True
+                      ) -> tuple[int, list[Measurement]]:
     """Largest count (to about 5 %) whose achieved speedup stays >= ``threshold`` at 1x."""
     runs: list[Measurement] = []
 
@@ -132,10 +142,12 @@ def find_max_realtime(start: int = 49, seconds: float = 6.0, threshold: float = 
 
     lo, hi = 0, None
     n = start
-    while n <= limit:
+    while True:
         if holds(n):
             lo = n
-            n *= 2
+            if n >= limit:
+                break
+            n = min(n * 2, limit)
         else:
             hi = n
             break
@@ -172,8 +184,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not args.no_search:
             print("searching the largest count that holds real time:", flush=True)
             best, runs = find_max_realtime(seconds=min(args.seconds, 6.0))
-            print(f"largest count holding real time (>= 0.98x): {best}")
+            print(f"largest count holding real time (>= 0.98x): {best}"
+                  + (" (the sysid limit of one process)" if best >= MAX_VEHICLES else ""))
             results.update(max_realtime=best, search=[asdict(r) for r in runs])
+            if best >= MAX_VEHICLES:
+                # CPU headroom beyond the sysid limit: the speedup 250 vehicles sustain
+                # (vehicle-seconds simulated per wall second / 250).
+                print("headroom at the sysid limit:", flush=True)
+                for k in (2.0, 4.0, 8.0):
+                    m = measure(MAX_VEHICLES, k, min(args.seconds, 6.0))
+                    print("  " + m.line(), flush=True)
+                    results.setdefault("headroom", []).append(asdict(m))
+                    if m.achieved_speedup < 0.98 * k:
+                        break
     if args.json:
         print(json.dumps(results))
     return 0

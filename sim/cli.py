@@ -68,6 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="s before the position estimate is ready (arming refused before)")
     t.add_argument("--duration", type=float, help="stop after this many simulated s")
     t.add_argument("--body-radius", type=float, default=1.0, help="collision radius, m")
+    t.add_argument("--tau", type=float, default=1.0,
+                   help="velocity-loop time constant of the ideal airframe, s (1 = eq 3)")
     f = p.add_argument_group("faults")
     f.add_argument("--loss", type=float, default=0.0, help="packet loss probability")
     f.add_argument("--latency", type=float, default=0.0, help="one-way latency, sim ms")
@@ -120,7 +122,8 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         count = len(pos)
     if not (args.body_radius > 0):
         raise SimConfigError("--body-radius", args.body_radius, "a number > 0 m")
-    airframe = AirframeConfig(rate=args.rate, body_radius=args.body_radius)
+    airframe = AirframeConfig(rate=args.rate, body_radius=args.body_radius,
+                              velocity_tau=args.tau)
     faults = FaultConfig(loss=args.loss, latency_ms=args.latency, gps_noise=args.gps_noise,
                          kills=tuple(parse_kill(k) for k in args.kill), seed=args.seed)
     if not 0 <= args.gcs_bind <= 65535:

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planner.config import FlockConfig
-from planner.dynamics import integrate, speed_yaw_of, velocity_of, wrap_angle
+from planner.dynamics import derivative, integrate, speed_yaw_of, velocity_of, wrap_angle
 
 from .errors import SimConfigError
 
@@ -65,12 +65,15 @@ class AirframeConfig:
     vertical_tau: float = 0.25
     """Time constant of the vertical velocity response, s (with ``alt_gain`` = 1/s the
     altitude loop is critically damped)."""
+    velocity_tau: float = 1.0
+    """Time constant of the ideal airframe's velocity loop, s: u = (v* - V) / tau; 1 s is
+    the paper's eq 3 and uses :func:`planner.dynamics.integrate` itself."""
     body_radius: float = 1.0
     """Collision radius of a vehicle, m (two vehicles collide closer than twice this)."""
 
     def __post_init__(self) -> None:
         for name in ("rate", "accel_max", "vertical_accel_max", "tau", "alt_gain", "vertical_tau",
-                     "body_radius"):
+                     "body_radius", "velocity_tau"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise SimConfigError(name, value, "a finite number > 0")
@@ -141,7 +144,11 @@ class Fleet:
         ground = motion == GROUND
 
         # Ideal airframe: the paper's model, v* held over the step.
-        p_id, s_id, y_id = integrate(pos, speed, yaw, self.v_cmd, cfg, duration=dt)
+        if af.velocity_tau == 1.0:
+            p_id, s_id, y_id = integrate(pos, speed, yaw, self.v_cmd, cfg, duration=dt)
+        else:
+            p_id, s_id, y_id = _integrate_tau(pos, speed, yaw, self.v_cmd, cfg, dt,
+                                              af.velocity_tau)
 
         # Simple model: first-order, acceleration-limited velocity response.
         vel = velocity_of(speed, yaw)
@@ -210,6 +217,30 @@ class Fleet:
         self.accel = (new_speed - speed) / dt
         self.pos, self.speed, self.yaw = new_pos, new_speed, new_yaw
         self.alt, self.vz = alt_new, vz_new
+
+
+def _integrate_tau(pos: np.ndarray, speed: np.ndarray, yaw: np.ndarray, v_target: np.ndarray,
+                   cfg: FlockConfig, duration: float, tau: float
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`planner.dynamics.integrate` with the velocity loop u = (v* - V) / tau: each
+    RK4 stage hands the model the target V + (v* - V) / tau (the model's u is unit-gain)."""
+    h = duration / cfg.substeps
+    p, v, a = pos, speed, yaw
+    k = 1.0 / tau
+
+    def f(v_: np.ndarray, a_: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        vel = velocity_of(np.clip(v_, cfg.v_min, cfg.v_max), a_)
+        return derivative(v_, a_, vel + k * (v_target - vel), cfg)
+
+    for _ in range(cfg.substeps):
+        p1, v1, a1 = f(v, a)
+        p2, v2, a2 = f(v + 0.5 * h * v1, a + 0.5 * h * a1)
+        p3, v3, a3 = f(v + 0.5 * h * v2, a + 0.5 * h * a2)
+        p4, v4, a4 = f(v + h * v3, a + h * a3)
+        p = p + (h / 6.0) * (p1 + 2.0 * p2 + 2.0 * p3 + p4)
+        v = np.clip(v + (h / 6.0) * (v1 + 2.0 * v2 + 2.0 * v3 + v4), cfg.v_min, cfg.v_max)
+        a = a + (h / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+    return p, v, wrap_angle(a)
 
 
 def contacts(pos: np.ndarray, alt: np.ndarray, airborne: np.ndarray, radius: float,

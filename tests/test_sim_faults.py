@@ -1,0 +1,135 @@
+"""Simulator-level tests (in process, no sockets) and the fault hooks over real sockets."""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from sim.client import MavClient
+from sim.errors import SimConfigError
+from sim.faults import FaultConfig, parse_kill
+from sim.physics import AirframeConfig
+from sim.simulator import SimConfig, Simulator, grid_positions, parse_udp_address
+
+
+def _run(sim: Simulator, seconds: float) -> None:
+    for _ in range(int(round(seconds / sim.cfg.airframe.dt))):
+        sim.step()
+
+
+def test_obstacle_collision_is_detected_and_counted():
+    cfg = SimConfig(gcs=None, positions=((0.0, 0.0), (0.0, 30.0)), velocities=((10.0, 0.0),
+                    (10.0, 0.0)), obstacles=((25.0, 0.0, 5.0),), airborne=True)
+    sim = Simulator(cfg)
+    _run(sim, 5.0)
+    assert sim.vehicles[0].counters["collisions"] == 1  # counted once per contact
+    assert sim.vehicles[1].counters["collisions"] == 0
+    assert sim.summary()["collisions"] == 1
+
+
+def test_airborne_start_flies_the_scenario_velocity_then_times_out():
+    cfg = SimConfig(gcs=None, positions=((0.0, 0.0),), velocities=((10.0, 0.0),),
+                    airborne=True)
+    sim = Simulator(cfg)
+    _run(sim, 2.0)
+    assert sim.fleet.pos[0] == pytest.approx([20.0, 0.0], abs=1e-6)
+    _run(sim, 6.0)  # GUID_TIMEOUT: brake and hold
+    assert sim.fleet.speed[0] < 0.1
+
+
+def test_kill_silences_a_vehicle_at_its_time():
+    cfg = SimConfig(count=3, gcs=None, faults=FaultConfig(kills=((2, 1.5),)))
+    sim = Simulator(cfg)
+    _run(sim, 1.0)
+    assert not sim.vehicles[1].silent
+    _run(sim, 1.0)
+    assert sim.vehicles[1].silent and not sim.vehicles[0].silent
+
+
+def test_velocity_tau_slows_the_response():
+    def speed_after(tau: float) -> float:
+        cfg = SimConfig(gcs=None, positions=((0.0, 0.0),), velocities=((6.0, 0.0),),
+                        airborne=True, airframe=AirframeConfig(velocity_tau=tau))
+        sim = Simulator(cfg)
+        sim.fleet.v_cmd[0] = [12.0, 0.0]
+        _run(sim, 1.0)
+        return float(sim.fleet.speed[0])
+
+    fast, slow = speed_after(1.0), speed_after(2.0)
+    assert fast == pytest.approx(12.0 - 6.0 * math.exp(-1.0), abs=0.01)
+    assert slow == pytest.approx(12.0 - 6.0 * math.exp(-0.5), abs=0.01)
+
+
+def test_config_validation():
+    with pytest.raises(SimConfigError):
+        SimConfig(count=0)
+    with pytest.raises(SimConfigError):
+        SimConfig(count=10, sysid_offset=245)
+    with pytest.raises(SimConfigError):
+        SimConfig(speedup=math.nan)
+    with pytest.raises(SimConfigError):
+        SimConfig(count=2, tcp_base=65530)
+    with pytest.raises(SimConfigError):
+        FaultConfig(loss=1.0)
+    with pytest.raises(SimConfigError):
+        parse_kill("3-20")
+    assert parse_kill("3@20") == (3, 20.0)
+    assert parse_udp_address("udp:127.0.0.1:14550") == ("127.0.0.1", 14550)
+    assert parse_udp_address("none") is None
+    assert grid_positions(5, 10.0).tolist() == [[0, 0], [0, 10], [0, 20], [-10, 0], [-10, 10]]
+
+
+# ---------------------------------------------------------------------- over sockets
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def sim_proc():
+    procs = []
+
+    def start(*args: str) -> MavClient:
+        port = _free_udp_port()
+        client = MavClient.udp_listen(port)
+        procs.append((client, subprocess.Popen(
+            [sys.executable, "-m", "sim", "--gcs", f"udp:127.0.0.1:{port}", *args],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"})))
+        return client
+
+    yield start
+    for client, p in procs:
+        client.close()
+        p.terminate()
+        try:
+            p.wait(5)
+        except subprocess.TimeoutExpired:
+            p.kill()
+
+
+def test_kill_loss_and_gps_noise_over_the_wire(sim_proc):
+    c = sim_proc("--count", "2", "--speedup", "4", "--ekf-delay", "0", "--kill", "2@4",
+                 "--loss", "0.3", "--gps-noise", "2.0", "--seed", "5")
+    c.wait("HEARTBEAT", 5)
+    msgs = c.collect(0.8)
+    assert {m.get_srcSystem() for m in msgs} == {1, 2}
+    # lossy: sequence numbers of vehicle 1 have gaps
+    seqs = [m.get_seq() for m in msgs if m.get_srcSystem() == 1]
+    gaps = sum((b - a) % 256 - 1 for a, b in zip(seqs, seqs[1:], strict=False))
+    assert gaps > 0.1 * len(seqs)
+    # noisy: the reported local position of a vehicle on the ground scatters by metres
+    xs = [m.x for m in msgs if m.get_type() == "LOCAL_POSITION_NED" and m.get_srcSystem() == 1]
+    assert 0.5 < float(np.std(xs)) < 5.0
+    time.sleep(0.5)  # past 4 s simulated: vehicle 2 is silent
+    c.drain()
+    later = c.collect(0.8)
+    assert {m.get_srcSystem() for m in later} == {1}
