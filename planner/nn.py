@@ -161,17 +161,19 @@ def pad_virtual(
     n = p.shape[0]
     if n >= k:
         return p, v, e
-    centre = p.mean(axis=0)
-    radius = float(np.max(np.hypot(*(p - centre).T)))
-    v_mean = v.mean(axis=0)
-    speed = float(np.hypot(*v_mean))
-    lateral = np.array([-v_mean[1], v_mean[0]]) / speed if speed > 0 else np.array([0.0, 1.0])
-    m = np.arange(k - n)
-    side = np.where(m % 2 == 0, 1.0, -1.0)
-    dist = radius + flock.d_c + 0.5 * flock.d_d + (m // 2) * flock.d_d
-    pv = centre + (side * dist)[:, None] * lateral
-    vv = np.broadcast_to(v_mean, (k - n, 2))
-    ev = np.broadcast_to(e.mean(axis=0), (k - n, 2))
+    with np.errstate(over="ignore", invalid="ignore"):  # only for inputs near 1e308
+        centre = p.mean(axis=0)
+        radius = float(np.max(np.hypot(*(p - centre).T)))
+        v_mean = v.mean(axis=0)
+        speed = float(np.hypot(*v_mean))
+        lateral = (np.array([-v_mean[1], v_mean[0]]) / speed
+                   if 0 < speed < np.inf else np.array([0.0, 1.0]))
+        m = np.arange(k - n)
+        side = np.where(m % 2 == 0, 1.0, -1.0)
+        dist = radius + flock.d_c + 0.5 * flock.d_d + (m // 2) * flock.d_d
+        pv = centre + (side * dist)[:, None] * lateral
+        vv = np.broadcast_to(v_mean, (k - n, 2))
+        ev = np.broadcast_to(e.mean(axis=0), (k - n, 2))
     return np.vstack([p, pv]), np.vstack([v, vv]), np.vstack([e, ev])
 
 
@@ -237,8 +239,9 @@ def prepare_inputs(
         pos = pos + shift[:, None, :]
     x = encode_inputs(pos, vel, ef)
     clip_lo, clip_hi = _input_clip_bounds(model)
-    # NaN cannot arise from finite inputs; the maximum/minimum pair would propagate one.
-    x = np.minimum(np.maximum(x, clip_lo), clip_hi)
+    # Inputs near the float64 limit can overflow (inf - inf) on the way; such a NaN becomes
+    # 0 before the clip (maximum/minimum would propagate it).
+    x = np.minimum(np.maximum(np.where(np.isnan(x), 0.0, x), clip_lo), clip_hi)
     return x, index, n
 
 

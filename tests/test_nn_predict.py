@@ -171,21 +171,31 @@ def test_argpartition_path_matches_stable_sort() -> None:
 # --------------------------------------------------------------------------- bounds, any N
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=150, deadline=None)
 @given(n=st.integers(1, 40), seed=st.integers(0, 2**31),
-       scale=st.sampled_from([1.0, 1e3, 1e6, 1e12, 1e150, 1e300]),
+       scale=st.sampled_from([1.0, 1e3, 1e6, 1e12, 1e150, 1e300, 1.7e308]),
+       vscale=st.sampled_from([0.0, 15.0, 1e3, 1e300, 1.7e308]),
        mode=st.sampled_from(["auto", "neighbourhood"]))
 def test_weights_in_bounds_and_finite_for_any_flock(n: int, seed: int, scale: float,
-                                                    mode: str) -> None:
+                                                    vscale: float, mode: str) -> None:
     rng = np.random.default_rng(seed)
     p = rng.uniform(-1.0, 1.0, (n, 2)) * scale
-    v = rng.uniform(-1.0, 1.0, (n, 2)) * min(scale, 1e3)
-    e = rng.uniform(-1.0, 1.0, (n, 2)) * min(scale, 1e3)
+    v = rng.uniform(-1.0, 1.0, (n, 2)) * vscale
+    e = rng.uniform(-1.0, 1.0, (n, 2)) * min(vscale, 1e3)
     if seed % 7 == 0:
         p[:] = p[0]  # everyone in one place
-    with np.errstate(all="raise"):
-        w = predict_weights(MODEL5, p, v, e, mode=mode)
+    if seed % 5 == 0:
+        p[:, 0] = scale  # everyone at the float limit
+    assert np.all(np.isfinite(p)) and np.all(np.isfinite(v))
+    w = predict_weights(MODEL5, p, v, e, mode=mode)
     _check_bounds(w, n, 5)
+
+
+def test_no_floating_point_warnings_for_ordinary_flocks() -> None:
+    rng = np.random.default_rng(8)
+    with np.errstate(all="raise"):
+        for n in (1, 3, 5, 6, 49):
+            _check_bounds(predict_weights(MODEL5, *_flock(n, rng)), n, 5)
 
 
 def test_custom_bounds() -> None:
