@@ -74,7 +74,7 @@ __all__ = [
     "DEFAULT_MODEL",
 ]
 
-DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "weights-k5.pt"
+DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "paper-k5.pt"
 """Where the shipped k = 5 model is looked for when no path is given."""
 
 INPUT_CLIP = 10.0
