@@ -1,0 +1,97 @@
+"""The network pipeline end to end: datagen (resumable), train, the shipped model flying."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from planner.config import FlockConfig, MopsoConfig
+from planner.datagen import generate, generate_run, parts_dir
+from planner.errors import PlannerError
+from planner.metrics import summarise
+from planner.pipeline_cli import augment_permutations, default_model_path, load_weights_planner
+from planner.runner import run
+from planner.scenario import load_scenario
+
+TINY = MopsoConfig(particles=4, generations=3)
+
+
+def cli(*args):
+    return subprocess.run([sys.executable, "-m", "planner.cli", *args], capture_output=True,
+                          text=True, timeout=300)
+
+
+def test_run_samples_follow_eqs_17_18():
+    x, y = generate_run("train", 0, 3, 1, TINY)
+    assert x.shape == (100, 30) and y.shape == (100, 25)
+    w = y.reshape(-1, 5, 5)
+    diag = w[:, np.arange(5), np.arange(5)]
+    assert np.all((diag >= 1) & (diag <= 1.1))
+    off = w[:, ~np.eye(5, dtype=bool)]
+    assert np.all((off >= 0) & (off <= 1))
+    # the first sample is the start: velocities V^e, positions in the training box
+    s = x[0].reshape(5, 6)
+    assert np.allclose(s[:, 2:4], [10, 0]) and np.all((s[:, 0] >= 0) & (s[:, 0] <= 30))
+
+
+def test_datagen_resume_keeps_finished_runs(tmp_path):
+    out = tmp_path / "d.npz"
+    parts = parts_dir(out)
+    parts.mkdir()
+    # an interrupted generation: run 1 finished, the provenance written, run 0 in flight
+    generate(tmp_path / "ref.npz", runs=2, seed=5, mopso=TINY, workers=1)
+    x1, y1 = generate_run("train", 5, 2, 1, TINY)
+    np.savez(parts / "run-00001.npz", inputs=x1 + 0.0, labels=y1)
+    with pytest.raises(PlannerError, match="--resume"):
+        generate(out, runs=2, seed=5, mopso=TINY, workers=1)
+    prov = generate(out, runs=2, seed=5, mopso=TINY, workers=1, resume=True)
+    assert prov["samples"] == 200 and not parts.exists()
+    a, b = np.load(out), np.load(tmp_path / "ref.npz")
+    assert np.array_equal(a["inputs"], b["inputs"]) and np.array_equal(a["labels"], b["labels"])
+
+
+def test_cli_datagen_train_end_to_end(tmp_path):
+    data, model = tmp_path / "d.npz", tmp_path / "m.pt"
+    p = cli("datagen", "--runs", "2", "--particles", "4", "--generations", "3", "--out",
+            str(data), "--quiet")
+    assert p.returncode == 0, p.stderr
+    p = cli("train", str(data), "--out", str(model), "--max-epochs", "5", "--quiet")
+    assert p.returncode == 0, p.stderr
+    assert "MSE" in p.stdout
+    p = cli("run", "--scenario", "paper-5", "--planner", "nn", "--model", str(model),
+            "--duration", "5", "--quiet", "--json")
+    assert p.returncode == 0, p.stderr
+
+
+def test_broken_model_file_one_line(tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a model")
+    p = cli("run", "--planner", "nn", "--model", str(bad))
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1
+    assert str(bad) in p.stderr and "Traceback" not in p.stderr
+
+
+def test_permutation_augmentation_permutes_slots_rows_and_columns():
+    rng = np.random.default_rng(0)
+    x = rng.random((3, 30))
+    y = rng.random((3, 25))
+    xa, ya = augment_permutations(x, y, 2, np.random.default_rng(1))
+    assert xa.shape == (9, 30) and ya.shape == (9, 25)
+    for s in range(3, 9):
+        src = s % 3
+        xs, xo = xa[s].reshape(5, 6), x[src].reshape(5, 6)
+        perm = [int(np.flatnonzero((xo == row).all(axis=1))[0]) for row in xs]
+        assert sorted(perm) == list(range(5))
+        assert np.array_equal(ya[s].reshape(5, 5), y[src].reshape(5, 5)[np.ix_(perm, perm)])
+
+
+def test_shipped_model_flies_paper5_safely():
+    assert default_model_path().exists()
+    planner = load_weights_planner(None)
+    r = run(load_scenario("paper-5"), planner, FlockConfig(), np.random.default_rng(0))
+    m = summarise(r, FlockConfig())
+    assert m.min_distance > 2.0 and m.min_clearance > 0
+    lo = np.where(np.eye(5, dtype=bool)[None], 1.0, 0.0)
+    hi = np.where(np.eye(5, dtype=bool)[None], 1.1, 1.0)
+    assert np.all((r.weights >= lo) & (r.weights <= hi))
