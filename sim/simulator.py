@@ -5,8 +5,8 @@ the :class:`~sim.physics.Fleet`, one :class:`~sim.vehicle.Vehicle` per sysid, th
 :class:`~sim.telemetry.Telemetry` encoder and the links, then :meth:`Simulator.run` steps
 physics at ``airframe.rate`` Hz of simulated time, the autopilots at ``autopilot_rate`` Hz
 and sends whatever telemetry is due. Simulated time runs ``speedup`` times faster than
-the wall clock; when the machine cannot keep up the simulated clock slows (measured as
-``achieved_speedup``) rather than bursting.
+the wall clock; after a stall the loop catches up (up to 0.25 wall s of simulated time
+at once), beyond that the simulated clock slows (measured as ``achieved_speedup``).
 """
 
 from __future__ import annotations
@@ -381,7 +381,10 @@ class Simulator:
         dt = self.cfg.airframe.dt
         k = self.cfg.speedup
         loop = asyncio.get_running_loop()
-        max_catchup = max(5, int(0.2 / dt))  # at most 0.2 simulated s per wake-up
+        # Catch up after a stall of up to 0.25 wall s (other processes hogging the CPU),
+        # beyond that let the simulated clock slip; wake up at most every 4 wall ms.
+        max_catchup = max(10, int(0.25 * k / dt))
+        min_period = 0.004
         wall0 = loop.time()
         step0 = self.steps
         cpu0 = time.process_time()
@@ -399,9 +402,9 @@ class Simulator:
                     todo = max_catchup
                 for _ in range(todo):
                     self.step()
-                next_wall = wall0 + (self.steps + 1 - step0) * dt / k
-                delay = next_wall - loop.time()
-                await asyncio.sleep(delay if delay > 0 else 0)
+                now = loop.time()
+                next_wall = max(wall0 + (self.steps + 1 - step0) * dt / k, now + min_period)
+                await asyncio.sleep(next_wall - now)
         finally:
             self.wall_elapsed = loop.time() - wall0
             self.cpu_elapsed = time.process_time() - cpu0
