@@ -1,0 +1,452 @@
+"""``gcs``: fly a flock over MAVLink; ``gcs review FILE.rrd``; ``gcs bench``.
+
+``gcs --sitl N`` starts the built-in simulator (``flock-sim``) with N vehicles on
+127.0.0.1 (the bridge binds its UDP port first and tells the simulator, so there is no
+port race), flies the scenario and stops the simulator. ``gcs --connect URL ...`` flies
+vehicles on the given links. Only this module calls ``sys.exit``: bad input (URL, port in
+use, vehicle never appearing, scenario or model that will not load) prints one line
+naming it and exits with status 2 before anything is armed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .control import ControlConfig
+from .errors import GcsConfigError, GcsError, PlannerLoadError, SitlError
+from .mission import Bridge, FlightResult, MissionConfig
+
+__all__ = ["main", "build_parser", "DEFAULT_HOME"]
+
+DEFAULT_HOME = (-35.363261, 149.165230, 584.0)
+"""Fleet origin of ``--sitl`` (the simulator's default home, ArduPilot's CMAC)."""
+
+log = logging.getLogger("gcs")
+
+
+class _UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, status 2
+        raise _UsageError(message)
+
+
+def _num(kind: type, lo: float, hi: float):
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not (math.isfinite(value) and lo <= value <= hi):
+            raise argparse.ArgumentTypeError(f"expected {lo:g} to {hi:g}, got {text!r}")
+        return value
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="gcs", description="MAVLink swarm ground-control bridge flying the "
+                "He & Wang velocity-controllable flocking controller. Also: gcs review "
+                "FILE.rrd, gcs bench.")
+    src = p.add_argument_group("vehicles")
+    src.add_argument("--sitl", type=_num(int, 1, 250), metavar="N",
+                     help="start the built-in simulator with N vehicles")
+    src.add_argument("--connect", action="append", default=[], metavar="URL",
+                     help="link URL (repeatable): udpin:HOST:PORT, udpout:HOST:PORT, "
+                     "tcp:HOST:PORT, serial:DEVICE[:BAUD]")
+    src.add_argument("--expect", type=_num(int, 1, 250), metavar="N",
+                     help="wait for N vehicles (default: --sitl N, else 1)")
+    src.add_argument("--expect-timeout", type=_num(float, 0.1, 3600), default=20.0,
+                     help="wall s to wait for them (default 20)")
+    src.add_argument("--sysid", type=_num(int, 1, 255), default=255,
+                     help="the bridge's MAVLink system id (default 255, SYSID_MYGCS)")
+    src.add_argument("--origin", metavar="LAT,LON",
+                     help="fleet origin of the scenario frame (default: --sitl home, else "
+                     "the first position heard)")
+    src.add_argument("--autopilot", choices=("ardupilot", "px4"), default="ardupilot",
+                     help="autopilot the simulator imitates (--sitl)")
+    src.add_argument("--sim-arg", action="append", default=[], metavar="ARG",
+                     help="extra flock-sim argument (repeatable, e.g. --sim-arg=--kill=3@20)")
+    fl = p.add_argument_group("flight")
+    fl.add_argument("--scenario", help="paper-5, paper-49, train or a TOML path (default: "
+                    "paper-5 for 5 vehicles or fewer, else paper-49)")
+    fl.add_argument("--planner", choices=("nn", "mopso", "fixed"), default="nn")
+    fl.add_argument("--model", help="network file for --planner nn (default: the shipped one)")
+    fl.add_argument("--duration", type=_num(float, 0.1, 1e6),
+                    help="flock-phase length, s (default: the scenario's t_max)")
+    fl.add_argument("--speedup", type=_num(float, 0.01, 1000), default=1.0,
+                    help="simulated s per wall s (--sitl; the bridge's clock follows)")
+    fl.add_argument("--airborne", action="store_true",
+                    help="vehicles start flying (--sitl: at the scenario's initial state, "
+                    "mission t = 0 at the simulator's boot); no arming or takeoff")
+    fl.add_argument("--alt", type=_num(float, 1, 1000), default=20.0,
+                    help="takeoff altitude above home, m (default 20)")
+    fl.add_argument("--alt-step", type=_num(float, 0, 100), default=0.0,
+                    help="vehicle i flies at ALT + i * STEP, m (default 0)")
+    fl.add_argument("--arm-timeout", type=_num(float, 0, 3600), default=60.0,
+                    help="keep retrying to arm for this long, s (default 60)")
+    fl.add_argument("--takeoff-timeout", type=_num(float, 1, 3600), default=60.0)
+    fl.add_argument("--land-timeout", type=_num(float, 1, 3600), default=120.0)
+    fl.add_argument("--on-exit", choices=("land", "rtl", "hold"), default="land",
+                    help="after the flock phase and on Ctrl-C (default land)")
+    fl.add_argument("--setpoint-rate", type=_num(float, 1, 100), default=10.0,
+                    help="setpoints per s to each vehicle (default 10)")
+    fl.add_argument("--position-rate", type=_num(float, 1, 100), default=10.0,
+                    help="GLOBAL_POSITION_INT rate requested, Hz (default 10)")
+    fl.add_argument("--stale-after", type=_num(float, 0.05, 60), default=1.0,
+                    help="a position older than this (s) leaves its vehicle out (default 1)")
+    fl.add_argument("--no-extrapolate", action="store_true",
+                    help="do not carry positions to the tick's instant")
+    fl.add_argument("--seed", type=int, default=0, help="seed of the planner's generator")
+    out = p.add_argument_group("output")
+    out.add_argument("--record", metavar="PATH", help="recording file (default "
+                     "flights/<date-time>.rrd)")
+    out.add_argument("--no-record", action="store_true", help="no recording")
+    out.add_argument("--view", action="store_true", help="stream live to a rerun viewer")
+    out.add_argument("--save-run", metavar="PATH.npz",
+                     help="write the flock phase as a flock-planner run file")
+    out.add_argument("--json", action="store_true", help="print the summary as one JSON line")
+    out.add_argument("--quiet", action="store_true", help="no live table")
+    out.add_argument("--log-level", default="warning",
+                     choices=("debug", "info", "warning", "error"))
+    return p
+
+
+# ---------------------------------------------------------------------- set-up
+def _load(args: argparse.Namespace, n: int | None) -> tuple[Any, Any]:
+    from planner.cli import make_planner
+    from planner.errors import PlannerError
+    from planner.scenario import load_scenario
+    name = args.scenario or ("paper-5" if (n or 1) <= 5 else "paper-49")
+    try:
+        scenario = load_scenario(name)
+    except PlannerError as exc:
+        raise PlannerLoadError("scenario", str(exc)) from None
+    try:
+        planner = make_planner(args.planner, args)
+    except PlannerError as exc:
+        raise PlannerLoadError(f"planner {args.planner}", str(exc)) from None
+    except Exception as exc:  # a model file torch cannot read, etc.
+        raise PlannerLoadError(f"planner {args.planner}",
+                               f"{type(exc).__name__}: {exc}".splitlines()[0]) from None
+    _warm_up(scenario, planner, n or scenario.n)
+    return scenario, planner
+
+
+def _warm_up(scenario: Any, planner: Any, n: int) -> None:
+    """One plan on a made-up state (compiles the kernels, loads the model) so the first
+    tick of the flight does not stall the loop; a planner that fails here is bad input."""
+    from planner.config import FlockConfig
+    from planner.runner import plan_tick
+    rng = np.random.default_rng(0)
+    cols = max(1, math.ceil(math.sqrt(n)))
+    k = np.arange(n)
+    pos = np.stack([(k // cols) * 10.0, (k % cols) * 10.0], axis=1)
+    vel = np.tile([10.0, 0.0], (n, 1))
+    try:
+        for t in (0.0, scenario.ts):
+            plan_tick(scenario, t, pos, vel, -1, planner, FlockConfig(ts=scenario.ts), rng)
+    except Exception as exc:
+        raise PlannerLoadError(f"planner {getattr(planner, 'name', '?')}",
+                               f"fails on a test state: {type(exc).__name__}: {exc}") from None
+
+
+def _origin(text: str | None) -> tuple[float, float] | None:
+    if text is None:
+        return None
+    try:
+        lat, lon = (float(x) for x in text.split(","))
+    except ValueError:
+        raise GcsConfigError("--origin", text, "LAT,LON in degrees") from None
+    if not (abs(lat) < 85 and abs(lon) <= 180):
+        raise GcsConfigError("--origin", text, "LAT,LON with |lat| < 85")
+    return lat, lon
+
+
+class Sitl:
+    """The built-in simulator as a subprocess (``python -m sim``)."""
+
+    def __init__(self, n: int, gcs_port: int, scenario: Any, args: argparse.Namespace) -> None:
+        cmd = [sys.executable, "-m", "sim", "--gcs", f"udp:127.0.0.1:{gcs_port}",
+               "--speedup", repr(args.speedup), "--autopilot", args.autopilot,
+               "--home=" + ",".join(map(repr, DEFAULT_HOME))]
+        if scenario.initial_positions is not None and scenario.n == n:
+            cmd += ["--scenario", scenario.source]
+        else:
+            cmd += ["--count", str(n)]
+        if args.airborne:
+            cmd += ["--airborne", "--airborne-alt", repr(args.alt)]
+        cmd += list(args.sim_arg)
+        self.cmd = cmd
+        self.log = tempfile.TemporaryFile()
+        try:
+            self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=self.log,
+                                         stderr=subprocess.STDOUT)
+        except OSError as exc:
+            raise SitlError(f"cannot start: {exc}") from None
+
+    def check(self) -> None:
+        """Raise SitlError if the simulator has exited."""
+        code = self.proc.poll()
+        if code is not None:
+            raise SitlError(f"exited with status {code}: {self.last_line()}")
+
+    def last_line(self) -> str:
+        self.log.seek(0)
+        lines = [ln for ln in self.log.read().decode(errors="replace").splitlines() if ln]
+        return lines[-1] if lines else "(no output)"
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(5.0)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5.0)
+        self.log.close()
+
+
+# ---------------------------------------------------------------------- the flight
+def summary(result: FlightResult, bridge: Bridge) -> dict:
+    """The figures printed after a flight."""
+    from planner.metrics import summarise
+    reports = result.reports
+    out: dict[str, Any] = {
+        "scenario": bridge.scenario.name, "vehicles": len(reports),
+        "flew": sorted(s for s, r in reports.items() if r.flew),
+        "refused": {str(s): r.failure for s, r in sorted(reports.items()) if r.failure},
+        "link_losses": sum(r.lost for r in reports.values()),
+        "lost_sysids": sorted(s for s, r in reports.items() if r.lost),
+        "landed": sorted(s for s, r in reports.items() if r.landed),
+        "collision_reports": sum(1 for e in result.events if e.kind == "statustext"
+                                 and "Collision" in e.text),
+        "interrupted": result.interrupted, "speedup": bridge.clock.speedup,
+    }
+    fl = result.log
+    if fl is not None and len(fl.t) > 1 and len(fl.survivors()):
+        run = fl.as_run()
+        out["survivors"] = [fl.sysids[j] for j in fl.survivors()]
+        m = summarise(run, bridge.flock)
+        lat = fl.latency[np.isfinite(fl.latency)]
+        d = bridge.flock.d_ii
+        from planner.metrics import pair_distance_series
+        pd = pair_distance_series(np.nan_to_num(run["positions"], nan=1e9))
+        out.update({
+            "ticks": int(len(fl.t) - 1), "mission_s": float(fl.t[-1]),
+            "ctoha_s": m.ctoha, "ctoya_s": m.ctoya, "min_distance_m": m.min_distance,
+            "min_clearance_m": m.min_clearance,
+            "collisions": int(np.triu(pd < d, 1).any(axis=0).sum()) if pd.size else 0,
+            "setpoints_sent": int(fl.setpoints_sent), "setpoints_guarded": int(fl.guarded),
+            "missed_ticks": int(fl.missed_ticks),
+            "stale_reports": len(fl.stale_reports),
+            "latency_ms_median": float(np.median(lat) * 1e3) if lat.size else None,
+            "latency_ms_p99": float(np.percentile(lat, 99) * 1e3) if lat.size else None,
+            "wall_s": float(fl.wall_time),
+        })
+    return out
+
+
+def _print_summary(s: dict) -> None:
+    def f(x: Any, unit: str = "") -> str:
+        if x is None:
+            return "-"
+        if isinstance(x, float):
+            return "inf" if math.isinf(x) else f"{x:.2f}{unit}"
+        return str(x)
+    lines = [f"flight: {s['scenario']}, {len(s['flew'])} of {s['vehicles']} vehicles flew"
+             + (" (interrupted)" if s["interrupted"] else "")]
+    if "ticks" in s:
+        lines += [
+            f"  CTOHA                {f(s['ctoha_s'], ' s')}",
+            f"  CTOYA                {f(s['ctoya_s'], ' s')}",
+            f"  min inter-UAV dist   {f(s['min_distance_m'], ' m')}",
+            f"  min obstacle clear.  {f(s['min_clearance_m'], ' m')}",
+            f"  collisions           {s['collisions']} pairs below D_II "
+            f"({s['collision_reports']} reported by vehicles)",
+            f"  setpoints sent       {s['setpoints_sent']} ({s['setpoints_guarded']} guarded)",
+            f"  ticks                {s['ticks']} ({s['missed_ticks']} missed), tick latency "
+            f"median {f(s['latency_ms_median'], ' ms')}, p99 {f(s['latency_ms_p99'], ' ms')}",
+        ]
+    lines.append(f"  link losses          {s['link_losses']}"
+                 + (f" (sysids {', '.join(map(str, s['lost_sysids']))})" if s['lost_sysids']
+                    else ""))
+    for sysid, why in s["refused"].items():
+        lines.append(f"  vehicle {sysid} did not fly: {why}")
+    lines.append(f"  landed               {len(s['landed'])} of {len(s['flew'])}")
+    if s.get("recording"):
+        lines.append(f"  recording            {s['recording']}")
+    print("\n".join(lines), flush=True)
+
+
+async def _fly(args: argparse.Namespace) -> tuple[FlightResult, Bridge, dict]:
+    n = args.sitl
+    scenario, planner = _load(args, n or args.expect)
+    if n is not None and args.scenario and scenario.initial_positions is not None \
+            and scenario.n != n:
+        raise GcsConfigError("--scenario", args.scenario,
+                             f"a scenario of {n} vehicles for --sitl {n} ({scenario.n} given)")
+    urls = list(args.connect)
+    if n is not None:
+        urls = ["udpin:127.0.0.1:0"] + urls
+    if not urls:
+        raise GcsConfigError("--connect", None, "at least one link URL, or --sitl N")
+    expect = args.expect or n or 1
+    origin = _origin(args.origin) or (DEFAULT_HOME[:2] if n is not None else None)
+    mission = MissionConfig(
+        expect=expect, expect_timeout=args.expect_timeout, altitude=args.alt,
+        altitude_step=args.alt_step, arm_timeout=args.arm_timeout,
+        takeoff_timeout=args.takeoff_timeout, land_timeout=args.land_timeout,
+        on_exit=args.on_exit, airborne=args.airborne, position_rate=args.position_rate,
+        duration=args.duration,
+        expect_sysids=tuple(range(1, expect + 1)))
+    control = ControlConfig(setpoint_rate=args.setpoint_rate, stale_after=args.stale_after,
+                            extrapolate=not args.no_extrapolate)
+    recorder = None
+    rec_path = None
+    if not args.no_record:
+        from .recording import Recorder, default_path
+        rec_path = Path(args.record) if args.record else default_path()
+        recorder = Recorder(rec_path, view=args.view)
+    elif args.view:
+        from .recording import Recorder
+        recorder = Recorder(None, view=True)
+    table = None
+    if not args.quiet and sys.stderr.isatty():
+        from .table import FleetTable
+        table = FleetTable()
+    bridge = Bridge(urls, scenario, planner, mission, control, sysid=args.sysid,
+                    speedup=args.speedup, origin=origin, seed=args.seed, recorder=recorder,
+                    table=table)
+    sitl = None
+    await bridge.open()
+    loop = asyncio.get_running_loop()
+    try:
+        if n is not None:
+            sitl = Sitl(n, bridge.links.links[0].local_port, scenario, args)
+        task = asyncio.ensure_future(_guarded(bridge, sitl))
+        presses = []
+
+        def on_signal() -> None:
+            presses.append(time.monotonic())
+            if len(presses) == 1:
+                log.warning("interrupt: %s every vehicle (Ctrl-C again to quit now)",
+                            args.on_exit)
+                if bridge.controller.log is not None and not bridge.controller.stop:
+                    bridge.controller.stop = True
+                    bridge.interrupted = True
+                else:
+                    task.cancel()
+            else:
+                raise KeyboardInterrupt
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError):
+                loop.add_signal_handler(sig, on_signal)
+        if table is not None:
+            table.start()
+        try:
+            result = await task
+        finally:
+            if table is not None:
+                table.stop()
+        extra: dict[str, Any] = {}
+        if recorder is not None:
+            recorder.close(result.log)
+            extra["recording"] = str(rec_path) if rec_path else "viewer"
+        if args.save_run and result.log is not None:
+            from planner.metrics import save_run
+            save_run(args.save_run, result.log)
+            extra["run_file"] = args.save_run
+        return result, bridge, extra
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError):
+                loop.remove_signal_handler(sig)
+        bridge.close()
+        if sitl is not None:
+            sitl.stop()
+
+
+async def _guarded(bridge: Bridge, sitl: Sitl | None) -> FlightResult:
+    """Fly, failing fast if the simulator dies during discovery."""
+    fly = asyncio.ensure_future(bridge.fly())
+    try:
+        while not fly.done():
+            if sitl is not None and len(bridge.fleet) < bridge.mission.expect:
+                sitl.check()
+            await asyncio.wait([fly], timeout=0.1)
+        return fly.result()
+    except asyncio.CancelledError:
+        fly.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            return await fly
+        raise
+    finally:
+        if not fly.done():
+            fly.cancel()
+
+
+def _review(argv: list[str]) -> int:
+    if len(argv) != 1 or argv[0].startswith("-"):
+        raise _UsageError("usage: gcs review FILE.rrd")
+    path = Path(argv[0])
+    if not path.is_file():
+        raise GcsConfigError("FILE", str(path), "an existing .rrd recording")
+    exe = Path(sys.executable).with_name("rerun")
+    cmd = [str(exe) if exe.exists() else "rerun", str(path)]
+    try:
+        return subprocess.call(cmd)
+    except OSError as exc:
+        raise GcsError(f"cannot start the rerun viewer ({cmd[0]}): {exc}") from None
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        if argv[:1] == ["review"]:
+            sys.exit(_review(argv[1:]))
+        if argv[:1] == ["bench"]:
+            from .bench import main as bench_main
+            sys.exit(bench_main(argv[1:]))
+        args = build_parser().parse_args(argv)
+        logging.basicConfig(level=getattr(logging, args.log_level.upper()),
+                            format="gcs: %(levelname)s: %(message)s", stream=sys.stderr)
+        if args.sitl is None and not args.connect:
+            raise _UsageError("give --sitl N or --connect URL")
+        os.environ.setdefault("MAVLINK20", "1")
+        result, bridge, extra = asyncio.run(_fly(args))
+    except _UsageError as exc:
+        print(f"gcs: error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    except GcsError as exc:
+        print(f"gcs: error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    except KeyboardInterrupt:
+        print("gcs: interrupted", file=sys.stderr)
+        sys.exit(130)
+    s = summary(result, bridge)
+    s.update(extra)
+    if args.json:
+        print(json.dumps(s, default=lambda x: None if isinstance(x, float) and
+                         not math.isfinite(x) else str(x)))
+    else:
+        _print_summary(s)
+    flew = bool(s["flew"])
+    sys.exit(0 if flew and not result.interrupted else 1)

@@ -1,0 +1,343 @@
+"""The control loop: every ts one fleet snapshot -> the planner -> velocity setpoints.
+
+Each tick k (mission time t_k = k ts, on the vehicles' clock, :mod:`gcs.clock`):
+
+1. the fleet's fresh vehicles (not lost, position younger than ``stale_after``) are
+   snapshotted, each position carried along its velocity to the same instant t_k;
+   stale ones are left out of the plan, get no setpoints, and are reported;
+2. :func:`planner.runner.plan_tick` gives v* (the scenario supplies obstacles and the
+   dcore schedule by mission time);
+3. :func:`guard_setpoints` makes every v* finite and no faster than v_max;
+4. each vehicle gets SET_POSITION_TARGET_LOCAL_NED, MAV_FRAME_LOCAL_NED, velocity only
+   (type_mask 3527: vx, vy, vz used, vz = 0), resent at ``setpoint_rate`` Hz between
+   ticks (ArduPilot's GUIDED stops after GUID_TIMEOUT = 3 s, PX4's OFFBOARD after
+   COM_OF_LOSS_T = 1 s without one).
+
+The tick starts ``lead`` s before t_k, ``lead`` being the measured snapshot-to-last-send
+latency (so the setpoints reach the vehicles at t_k, not after it). Latency from the
+snapshot to the last setpoint sent is measured every tick (wall seconds).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from planner.config import FlockConfig
+from planner.dynamics import speed_yaw_of
+from planner.runner import guidance, plan_tick
+from planner.scenario import Scenario
+
+from .clock import Clock
+from .errors import GcsConfigError
+from .fleet import Fleet, Vehicle
+
+__all__ = ["VELOCITY_MASK", "ControlConfig", "FlightLog", "guard_setpoints",
+           "velocity_setpoint", "FlockController"]
+
+M = mavlink2
+VELOCITY_MASK = 3527
+"""type_mask: position, acceleration, yaw and yaw rate ignored; velocity used."""
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """Settings of the control loop (vehicle seconds throughout)."""
+
+    setpoint_rate: float = 10.0
+    """Setpoints per vehicle second to each vehicle (resends between ticks), Hz."""
+    stale_after: float = 1.0
+    """A position older than this (s) leaves its vehicle out of the plan."""
+    extrapolate: bool = True
+    """Carry each position along its velocity to the tick's instant."""
+    lead: bool = True
+    """Start each tick early by the measured latency."""
+    max_lead: float = 0.1
+    """Largest lead, s."""
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.setpoint_rate) and 1.0 <= self.setpoint_rate <= 100.0):
+            raise GcsConfigError("--setpoint-rate", self.setpoint_rate, "1 to 100 Hz")
+        if not (math.isfinite(self.stale_after) and 0.05 <= self.stale_after <= 60.0):
+            raise GcsConfigError("--stale-after", self.stale_after, "0.05 to 60 s")
+        if not (math.isfinite(self.max_lead) and 0.0 <= self.max_lead <= 1.0):
+            raise GcsConfigError("max_lead", self.max_lead, "0 to 1 s")
+
+
+def guard_setpoints(v: np.ndarray, fallback: np.ndarray | None, v_max: float
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Make velocity setpoints safe to send.
+
+    ``v`` (N, 2) m/s from the planner (anything: NaN, inf, huge); ``fallback`` (N, 2) m/s
+    used for a row that is not finite (e.g. the vehicle's measured velocity; rows of it
+    that are not finite themselves become 0). Every row of the result is finite with a
+    norm in [0, ``v_max``] (longer rows are scaled down, keeping their direction).
+    Returns (safe (N, 2), changed (N,) bool: rows replaced or scaled).
+    """
+    v = np.array(v, dtype=float, copy=True).reshape(-1, 2)
+    bad = ~np.isfinite(v).all(axis=1)
+    if bad.any():
+        fb = np.zeros_like(v) if fallback is None else \
+            np.array(fallback, dtype=float).reshape(-1, 2)
+        fb = np.where(np.isfinite(fb).all(axis=1)[:, None], fb, 0.0)
+        v[bad] = fb[bad]
+    with np.errstate(over="ignore", invalid="ignore"):
+        norm = np.hypot(v[:, 0], v[:, 1])
+    norm = np.where(np.isfinite(norm), norm, np.inf)  # rows too large to square
+    over = norm > v_max
+    if over.any():
+        big = np.abs(v[over]).max(axis=1, keepdims=True)
+        unit = v[over] / big
+        unit /= np.hypot(unit[:, 0], unit[:, 1])[:, None]
+        v[over] = unit * (v_max * (1.0 - 1e-12))
+    # rounding can leave a norm a hair above v_max: scale once more if so
+    norm = np.hypot(v[:, 0], v[:, 1])
+    v = np.where((norm > v_max)[:, None], v * (v_max / np.maximum(norm, 1e-300))[:, None], v)
+    return v, bad | over
+
+
+def velocity_setpoint(target_system: int, target_component: int, vn: float, ve: float,
+                      time_boot_ms: int = 0) -> Any:
+    """SET_POSITION_TARGET_LOCAL_NED, LOCAL_NED, velocity only (vn, ve m/s, vd 0)."""
+    return M.MAVLink_set_position_target_local_ned_message(
+        time_boot_ms & 0xFFFFFFFF, target_system, target_component, M.MAV_FRAME_LOCAL_NED,
+        VELOCITY_MASK, 0.0, 0.0, 0.0, vn, ve, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass
+class FlightLog:
+    """Time series of the flock phase, over P participating vehicles (rows NaN while a
+    vehicle was left out). K ticks planned, K+1 samples at t = 0, ts, ..., K ts.
+
+    t (K+1,) mission s; positions (K+1, P, 2) m; velocities (K+1, P, 2) m/s; speed, yaw,
+    delta (K+1, P); dcore (K+1,); v_target (K, P, 2) m/s (as sent); obj1, obj2 (K, P);
+    weights (K, P, P); obstacle (K+1,); latency (K,) wall s from snapshot to last
+    setpoint sent; included (K+1, P) bool."""
+
+    sysids: list[int]
+    t: np.ndarray
+    positions: np.ndarray
+    velocities: np.ndarray
+    speed: np.ndarray
+    yaw: np.ndarray
+    delta: np.ndarray
+    dcore: np.ndarray
+    v_target: np.ndarray
+    weights: np.ndarray
+    obj1: np.ndarray
+    obj2: np.ndarray
+    obstacle: np.ndarray
+    included: np.ndarray
+    latency: np.ndarray
+    obstacles: np.ndarray
+    setpoints_sent: int = 0
+    guarded: int = 0
+    """Setpoints the guard had to replace or scale."""
+    missed_ticks: int = 0
+    """Ticks skipped because the loop was more than one ts late."""
+    stale_reports: list = field(default_factory=list)
+    """(mission t, sysid, reason) for every vehicle left out of a tick."""
+    wall_time: float = 0.0
+    meta: dict = field(default_factory=dict)
+
+    @classmethod
+    def empty(cls, sysids: list[int], k: int, obstacles: np.ndarray, ts: float) -> FlightLog:
+        p = len(sysids)
+        nan = np.nan
+        return cls(sysids=list(sysids), t=np.arange(k + 1) * ts,
+                   positions=np.full((k + 1, p, 2), nan), velocities=np.full((k + 1, p, 2), nan),
+                   speed=np.full((k + 1, p), nan), yaw=np.full((k + 1, p), nan),
+                   delta=np.full((k + 1, p), nan), dcore=np.full(k + 1, nan),
+                   v_target=np.full((k, p, 2), nan), weights=np.full((k, p, p), nan),
+                   obj1=np.full((k, p), nan), obj2=np.full((k, p), nan),
+                   obstacle=np.full(k + 1, -1), included=np.zeros((k + 1, p), dtype=bool),
+                   latency=np.full(k, nan), obstacles=np.asarray(obstacles, float).reshape(-1, 3))
+
+    def truncated(self, k: int) -> FlightLog:
+        """The log up to sample ``k`` (a flight stopped early)."""
+        from dataclasses import replace
+        s1, s0 = slice(0, k + 1), slice(0, k)
+        return replace(self, t=self.t[s1], positions=self.positions[s1],
+                       velocities=self.velocities[s1], speed=self.speed[s1], yaw=self.yaw[s1],
+                       delta=self.delta[s1], dcore=self.dcore[s1], v_target=self.v_target[s0],
+                       weights=self.weights[s0], obj1=self.obj1[s0], obj2=self.obj2[s0],
+                       obstacle=self.obstacle[s1], included=self.included[s1],
+                       latency=self.latency[s0])
+
+    def survivors(self) -> np.ndarray:
+        """Columns of the vehicles included at every sample."""
+        return np.flatnonzero(self.included.all(axis=0))
+
+    def as_run(self) -> dict:
+        """The survivors' series as a dict :func:`planner.metrics.summarise` accepts."""
+        cols = self.survivors()
+        return {"t": self.t, "positions": self.positions[:, cols], "speed": self.speed[:, cols],
+                "yaw": self.yaw[:, cols], "delta": self.delta[:, cols],
+                "obstacles": self.obstacles, "wall_time": self.wall_time}
+
+
+TickHook = Callable[[int, float, dict], None]
+"""``hook(k, mission_t, data)`` after each tick (recording, table)."""
+
+
+class FlockController:
+    """Runs the flock phase (see the module docstring)."""
+
+    def __init__(self, fleet: Fleet, clock: Clock, scenario: Scenario, planner: Any,
+                 flock: FlockConfig, cfg: ControlConfig, rng: np.random.Generator,
+                 on_tick: TickHook | None = None) -> None:
+        self.fleet = fleet
+        self.clock = clock
+        self.scenario = scenario
+        self.planner = planner
+        self.flock = flock.replace(ts=scenario.ts) if flock.ts != scenario.ts else flock
+        self.cfg = cfg
+        self.rng = rng
+        self.on_tick = on_tick
+        self.targets: dict[int, np.ndarray] = {}
+        """slot -> the setpoint (2,) being resent."""
+        self.sent = 0
+        self.lead = 0.0
+        self.log: FlightLog | None = None
+        self.stop = False
+        """Set to end the flight at the next tick."""
+        self._stream: asyncio.Task | None = None
+
+    # ------------------------------------------------------------------ sending
+    def _send(self, v: Vehicle, sp: np.ndarray) -> None:
+        v.send(velocity_setpoint(v.sysid, v.compid, float(sp[0]), float(sp[1]),
+                                 int(self.clock.now() * 1000)))
+        v.setpoint_t = self.clock.now()
+        self.sent += 1
+
+    async def _resend(self, participants: list[Vehicle]) -> None:
+        period = 1.0 / self.cfg.setpoint_rate
+        nxt = self.clock.now()
+        while True:
+            nxt += period
+            await self.clock.until(nxt)
+            if self.clock.now() > nxt + 5 * period:  # fell behind: do not burst
+                nxt = self.clock.now()
+            for v in participants:
+                sp = self.targets.get(v.slot)
+                if sp is not None:
+                    self._send(v, sp)
+
+    def hold_stream(self, vehicles: list[Vehicle]) -> None:
+        """Stream zero velocity to ``vehicles`` (before PX4's OFFBOARD switch)."""
+        for v in vehicles:
+            self.targets[v.slot] = np.zeros(2)
+        self.start_stream(vehicles)
+
+    def start_stream(self, vehicles: list[Vehicle]) -> None:
+        """Start resending ``targets`` to ``vehicles`` at the setpoint rate."""
+        if self._stream is None or self._stream.done():
+            self._stream = asyncio.ensure_future(self._resend(vehicles))
+
+    def stop_stream(self) -> None:
+        """Stop the resends (the vehicles' setpoint timeouts take over)."""
+        if self._stream is not None:
+            self._stream.cancel()
+            self._stream = None
+        self.targets.clear()
+
+    # ------------------------------------------------------------------ ticks
+    async def run(self, participants: list[Vehicle], t0: float, steps: int) -> FlightLog:
+        """Fly ``steps`` ticks with mission time 0 at clock time ``t0``."""
+        sc, fl, ts = self.scenario, self.flock, self.scenario.ts
+        log = FlightLog.empty([v.sysid for v in participants], steps, sc.obstacles, ts)
+        log.meta = {"scenario": sc.name, "planner": getattr(self.planner, "name", "?"),
+                    "ts": ts, "speedup": self.clock.speedup, "n": len(participants)}
+        self.log = log
+        col = {v.slot: j for j, v in enumerate(participants)}
+        obstacle = -1
+        wall0 = time.perf_counter()
+        self.start_stream(participants)
+        last = -1
+        reported: set[int] = set()
+        try:
+            for k in range(steps + 1):
+                t_k = k * ts
+                at = t0 + t_k
+                await self.clock.until(at - (self.lead if self.cfg.lead else 0.0))
+                if k < steps and self.clock.now() > at + ts:
+                    log.missed_ticks += 1
+                    continue
+                started = time.perf_counter()
+                last = k
+                self.fleet.check_lost()
+                fresh, stale = self.fleet.fresh(participants, self.cfg.stale_after)
+                for v in stale:
+                    self.targets.pop(v.slot, None)
+                    why = "lost" if v.lost else "no fresh position"
+                    log.stale_reports.append((t_k, v.sysid, why))
+                    if v.slot not in reported:
+                        reported.add(v.slot)
+                        self.fleet.event("stale", v.sysid, f"vehicle {v.sysid} left out of the "
+                                         f"plan at t = {t_k:.1f} s ({why})", "warning")
+                for v in fresh:
+                    if v.slot in reported:
+                        reported.discard(v.slot)
+                        self.fleet.event("fresh", v.sysid, f"vehicle {v.sysid} back in the plan "
+                                         f"at t = {t_k:.1f} s")
+                if not fresh:
+                    continue
+                cols = np.fromiter((col[v.slot] for v in fresh), dtype=np.intp)
+                pos, vel, yaw_hdg = self.fleet.snapshot(
+                    fresh, at if self.cfg.extrapolate else None)
+                speed, course = speed_yaw_of(vel)
+                yaw = np.where(speed > 0.5, course, yaw_hdg)
+                log.included[k, cols] = True
+                log.positions[k, cols], log.velocities[k, cols] = pos, vel
+                log.speed[k, cols], log.yaw[k, cols] = speed, yaw
+                data: dict = {"fresh": fresh, "stale": stale, "positions": pos,
+                              "speed": speed, "yaw": yaw, "cols": cols}
+                if k == steps:  # the final sample: desired yaw only, no plan
+                    from planner.heading import desired_yaw
+                    dcore, c_delta, obstacle = guidance(sc, min(t_k, sc.t_max), pos,
+                                                        obstacle, fl)
+                    log.delta[k, cols], log.dcore[k] = desired_yaw(pos, dcore, c_delta), dcore
+                    log.obstacle[k] = obstacle
+                    data.update(delta=log.delta[k, cols], final=True)
+                    if self.on_tick is not None:
+                        self.on_tick(k, t_k, data)
+                    break
+                tick = plan_tick(sc, t_k, pos, vel, obstacle, self.planner, fl, self.rng,
+                                 speed, yaw)
+                obstacle = tick.obstacle
+                safe, changed = guard_setpoints(tick.v_target, vel, fl.v_max)
+                for j, v in enumerate(fresh):
+                    sp = safe[j]
+                    self.targets[v.slot] = sp
+                    self._send(v, sp)
+                latency = time.perf_counter() - started
+                log.latency[k] = latency
+                if self.cfg.lead:
+                    self.lead = min(self.cfg.max_lead, 0.8 * self.lead
+                                    + 0.2 * latency * self.clock.speedup)
+                log.guarded += int(changed.sum())
+                log.delta[k, cols], log.dcore[k] = tick.delta, tick.dcore
+                log.obstacle[k] = obstacle
+                log.v_target[k, cols] = safe
+                log.obj1[k, cols], log.obj2[k, cols] = tick.obj1, tick.obj2
+                log.weights[k, cols[:, None], cols[None, :]] = tick.weights
+                data.update(delta=tick.delta, v_target=safe, obj1=tick.obj1, obj2=tick.obj2,
+                            efv=tick.efv, final=False)
+                if self.on_tick is not None:
+                    self.on_tick(k, t_k, data)
+                if self.stop:
+                    break
+        finally:
+            log.setpoints_sent = self.sent
+            log.wall_time = time.perf_counter() - wall0
+            if last < steps:
+                log = log.truncated(max(last, 0))
+                self.log = log
+        return log

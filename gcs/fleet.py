@@ -1,0 +1,340 @@
+"""The fleet: vehicles discovered by HEARTBEAT, and their state in one local frame.
+
+A vehicle is keyed by (link name, sysid, compid). It is discovered by its first
+HEARTBEAT (ground stations and components without an autopilot are ignored) and marked
+lost after ``lost_after`` vehicle seconds without one (3 s default); a later HEARTBEAT
+brings it back. Positions come from GLOBAL_POSITION_INT and are converted to metres
+North/East of one *fleet origin* with a flat-earth approximation (each autopilot's
+LOCAL_POSITION_NED has its own origin, so it cannot be mixed across vehicles).
+
+State arrays, one row per vehicle slot (slot = discovery order):
+
+* ``pos`` (cap, 2) m North/East of the origin; ``vel`` (cap, 2) m/s North/East;
+* ``alt`` (cap,) m above the vehicle's home (relative_alt); ``yaw`` (cap,) rad from North
+  toward East (GLOBAL_POSITION_INT hdg, else the course);
+* ``t_pos`` (cap,) clock time (vehicle seconds, :class:`gcs.clock.Clock`) at which the
+  last position arrived; ``t_seen`` (cap,) the same for the last HEARTBEAT.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from .clock import Clock
+
+__all__ = ["FlatEarth", "Vehicle", "Fleet", "Event", "EARTH_RADIUS", "autopilot_name"]
+
+M = mavlink2
+EARTH_RADIUS = 6_378_137.0
+"""m, WGS-84 equatorial radius (the same approximation as the simulator's)."""
+
+
+def autopilot_name(mav_autopilot: int) -> str:
+    """"ardupilot", "px4" or "generic" from a HEARTBEAT autopilot field."""
+    if mav_autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return "ardupilot"
+    if mav_autopilot == M.MAV_AUTOPILOT_PX4:
+        return "px4"
+    return "generic"
+
+
+@dataclass(frozen=True)
+class FlatEarth:
+    """Local North/East metres around (lat0, lon0) degrees (equirectangular)."""
+
+    lat0: float
+    """Origin latitude, deg."""
+    lon0: float
+    """Origin longitude, deg."""
+
+    def to_ne(self, lat: float, lon: float) -> tuple[float, float]:
+        """(north, east) m of (lat, lon) deg."""
+        k = math.radians(1.0) * EARTH_RADIUS
+        return ((lat - self.lat0) * k, (lon - self.lon0) * k * math.cos(math.radians(self.lat0)))
+
+
+@dataclass(frozen=True)
+class Event:
+    """Something worth a line in the log and the recording."""
+
+    t: float
+    """Clock time, vehicle s."""
+    kind: str
+    """"discovered", "lost", "regained", "mode", "armed", "disarmed", "statustext", ..."""
+    sysid: int
+    """Vehicle sysid (0: the bridge)."""
+    text: str
+    """Human-readable line."""
+    level: str = "info"
+    """"info", "warning" or "error"."""
+
+
+@dataclass
+class Vehicle:
+    """One discovered vehicle (mutable; the bridge's view of it)."""
+
+    key: tuple[str, int, int]
+    """(link name, sysid, compid)."""
+    link: Any
+    """The :class:`gcs.link.Link` it was heard on."""
+    addr: Any
+    """Remote address it was last heard from (replies go there)."""
+    slot: int
+    """Row in the fleet arrays."""
+    autopilot: str = "generic"
+    """"ardupilot", "px4" or "generic"."""
+    mav_type: int = 0
+    custom_mode: int = 0
+    base_mode: int = 0
+    mode: str = "?"
+    """Decoded mode name."""
+    armed: bool = False
+    system_status: int = 0
+    landed_state: int = 0
+    """MAV_LANDED_STATE (EXTENDED_SYS_STATE), 0 when unknown."""
+    lost: bool = False
+    has_position: bool = False
+    home_amsl: float | None = None
+    """Home altitude AMSL, m (from GLOBAL_POSITION_INT alt - relative_alt)."""
+    time_boot: float = 0.0
+    """Last time_boot_ms / 1000 of GLOBAL_POSITION_INT, s."""
+    boot_offset: float = math.inf
+    """min over samples of (arrival clock time - time_boot): the vehicle's boot, clock s."""
+    texts: deque = field(default_factory=lambda: deque(maxlen=20))
+    """(clock time, severity, text) of the latest STATUSTEXTs."""
+    rx: int = 0
+    """Messages received."""
+    expected: int = 0
+    """Messages the sequence numbers say were sent."""
+    last_seq: int = -1
+    setpoint_t: float = -math.inf
+    """Clock time of the last setpoint sent to it."""
+    acks: dict = field(default_factory=dict)
+    """command -> callback(ack) of commands waiting for a COMMAND_ACK."""
+
+    @property
+    def sysid(self) -> int:
+        return self.key[1]
+
+    @property
+    def compid(self) -> int:
+        return self.key[2]
+
+    @property
+    def link_quality(self) -> float:
+        """Fraction of this vehicle's frames received (sequence-number gaps), 0..1."""
+        return self.rx / self.expected if self.expected else 1.0
+
+    def last_text(self, since: float = -math.inf) -> str | None:
+        """The latest STATUSTEXT received at or after clock time ``since``."""
+        for t, _sev, text in reversed(self.texts):
+            if t >= since:
+                return text
+            break
+        return None
+
+    def send(self, msg: Any) -> None:
+        """Send ``msg`` to this vehicle on its own link."""
+        self.link.send(msg, self.addr)
+
+
+class Fleet:
+    """Discovered vehicles and their state arrays (see the module docstring)."""
+
+    def __init__(self, clock: Clock, origin: tuple[float, float] | None = None,
+                 lost_after: float = 3.0, mode_name: Callable[[str, int], str] | None = None,
+                 on_event: Callable[[Event], None] | None = None) -> None:
+        self.clock = clock
+        self.origin = FlatEarth(*origin) if origin is not None else None
+        """Fleet origin; None: the first position heard becomes the origin."""
+        self.lost_after = float(lost_after)
+        self.mode_name = mode_name or (lambda ap, cm: str(cm))
+        self.on_event = on_event
+        self.vehicles: dict[tuple[str, int, int], Vehicle] = {}
+        self.by_slot: list[Vehicle] = []
+        self.events: list[Event] = []
+        cap = 8
+        self.pos = np.full((cap, 2), np.nan)
+        self.vel = np.zeros((cap, 2))
+        self.alt = np.zeros(cap)
+        self.yaw = np.zeros(cap)
+        self.t_pos = np.full(cap, -np.inf)
+        self.t_seen = np.full(cap, -np.inf)
+        self.ignored = 0
+        """Messages from unknown vehicles (before their first HEARTBEAT)."""
+
+    # ------------------------------------------------------------------ events
+    def event(self, kind: str, sysid: int, text: str, level: str = "info") -> Event:
+        ev = Event(self.clock.now(), kind, sysid, text, level)
+        self.events.append(ev)
+        if self.on_event is not None:
+            self.on_event(ev)
+        return ev
+
+    # ------------------------------------------------------------------ lookup
+    def __len__(self) -> int:
+        return len(self.by_slot)
+
+    def sysids(self) -> list[int]:
+        return sorted(v.sysid for v in self.by_slot)
+
+    def active(self) -> list[Vehicle]:
+        """Vehicles not lost."""
+        return [v for v in self.by_slot if not v.lost]
+
+    def _grow(self) -> None:
+        cap = 2 * len(self.t_seen)
+        for name, fill in (("pos", np.nan), ("vel", 0.0), ("alt", 0.0), ("yaw", 0.0),
+                           ("t_pos", -np.inf), ("t_seen", -np.inf)):
+            old = getattr(self, name)
+            new = np.full((cap,) + old.shape[1:], fill)
+            new[: len(old)] = old
+            setattr(self, name, new)
+
+    # ------------------------------------------------------------------ input
+    def handle(self, link: Any, addr: Any, msg: Any) -> Vehicle | None:
+        """Update the fleet from one received message; returns its vehicle (or None)."""
+        key = (link.name, msg.get_srcSystem(), msg.get_srcComponent())
+        v = self.vehicles.get(key)
+        mid = msg.get_msgId()
+        if v is None:
+            if mid != M.MAVLINK_MSG_ID_HEARTBEAT or msg.type == M.MAV_TYPE_GCS or \
+                    msg.autopilot == M.MAV_AUTOPILOT_INVALID:
+                self.ignored += 1
+                return None
+            v = self._discover(key, link, addr, msg)
+        v.addr = addr
+        seq = msg.get_seq()
+        v.expected += 1 if v.last_seq < 0 else ((seq - v.last_seq) & 0xFF) or 1
+        v.last_seq = seq
+        v.rx += 1
+        handler = _HANDLERS.get(mid)
+        if handler is not None:
+            handler(self, v, msg)
+        return v
+
+    def _discover(self, key: tuple[str, int, int], link: Any, addr: Any, msg: Any) -> Vehicle:
+        slot = len(self.by_slot)
+        if slot >= len(self.t_seen):
+            self._grow()
+        v = Vehicle(key=key, link=link, addr=addr, slot=slot,
+                    autopilot=autopilot_name(msg.autopilot), mav_type=msg.type)
+        self.vehicles[key] = v
+        self.by_slot.append(v)
+        self.event("discovered", v.sysid, f"vehicle {v.sysid} ({v.autopilot}) on {link.name}")
+        return v
+
+    def _heartbeat(self, v: Vehicle, msg: Any) -> None:
+        now = self.clock.now()
+        self.t_seen[v.slot] = now
+        if v.lost:
+            v.lost = False
+            self.event("regained", v.sysid, f"vehicle {v.sysid} heard again", "warning")
+        armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+        if armed != v.armed:
+            v.armed = armed
+            self.event("armed" if armed else "disarmed", v.sysid,
+                       f"vehicle {v.sysid} {'armed' if armed else 'disarmed'}")
+        if msg.custom_mode != v.custom_mode or v.mode == "?":
+            v.custom_mode = msg.custom_mode
+            name = self.mode_name(v.autopilot, msg.custom_mode)
+            if name != v.mode:
+                v.mode = name
+                self.event("mode", v.sysid, f"vehicle {v.sysid} mode {name}")
+        v.base_mode = msg.base_mode
+        v.system_status = msg.system_status
+
+    def _global_position(self, v: Vehicle, msg: Any) -> None:
+        now = self.clock.now()
+        lat, lon = msg.lat * 1e-7, msg.lon * 1e-7
+        if self.origin is None:
+            self.origin = FlatEarth(lat, lon)
+            self.event("origin", v.sysid, f"fleet origin {lat:.7f},{lon:.7f} (vehicle {v.sysid})")
+        n, e = self.origin.to_ne(lat, lon)
+        s = v.slot
+        self.pos[s, 0], self.pos[s, 1] = n, e
+        vn, ve = msg.vx * 0.01, msg.vy * 0.01
+        self.vel[s, 0], self.vel[s, 1] = vn, ve
+        self.alt[s] = msg.relative_alt * 1e-3
+        if msg.hdg != 65535:
+            self.yaw[s] = math.radians(msg.hdg * 0.01)
+        elif vn or ve:
+            self.yaw[s] = math.atan2(ve, vn)
+        self.t_pos[s] = now
+        v.has_position = True
+        v.home_amsl = msg.alt * 1e-3 - msg.relative_alt * 1e-3
+        v.time_boot = msg.time_boot_ms * 1e-3
+        v.boot_offset = min(v.boot_offset, now - v.time_boot)
+
+    def _statustext(self, v: Vehicle, msg: Any) -> None:
+        text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
+        text = text.split("\x00", 1)[0].strip()
+        v.texts.append((self.clock.now(), msg.severity, text))
+        level = "error" if msg.severity <= M.MAV_SEVERITY_ERROR else \
+            "warning" if msg.severity <= M.MAV_SEVERITY_WARNING else "info"
+        self.event("statustext", v.sysid, f"vehicle {v.sysid}: {text}", level)
+
+    def _extended_sys_state(self, v: Vehicle, msg: Any) -> None:
+        v.landed_state = msg.landed_state
+
+    def _command_ack(self, v: Vehicle, msg: Any) -> None:
+        callback = v.acks.get(msg.command)
+        if callback is not None:
+            callback(msg)
+
+    # ------------------------------------------------------------------ timers
+    def check_lost(self) -> list[Vehicle]:
+        """Mark vehicles without a HEARTBEAT for ``lost_after`` s lost; returns the newly
+        lost ones."""
+        now = self.clock.now()
+        out = []
+        for v in self.by_slot:
+            if not v.lost and now - self.t_seen[v.slot] > self.lost_after:
+                v.lost = True
+                out.append(v)
+                self.event("lost", v.sysid, f"vehicle {v.sysid} lost (no HEARTBEAT for "
+                           f"{self.lost_after:g} s)", "warning")
+        return out
+
+    def fresh(self, vehicles: list[Vehicle], max_age: float) -> tuple[list[Vehicle],
+                                                                       list[Vehicle]]:
+        """Split ``vehicles`` into (fresh, stale): fresh ones are not lost and have a
+        position younger than ``max_age`` vehicle s."""
+        now = self.clock.now()
+        fresh, stale = [], []
+        for v in vehicles:
+            ok = not v.lost and v.has_position and now - self.t_pos[v.slot] <= max_age
+            (fresh if ok else stale).append(v)
+        return fresh, stale
+
+    def snapshot(self, vehicles: list[Vehicle], at: float | None = None,
+                 max_extrapolation: float = 0.5) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(positions (K, 2) m, velocities (K, 2) m/s, yaw (K,) rad) of ``vehicles``.
+
+        With ``at`` (clock time), each position is moved along its velocity from the time
+        it arrived to ``at`` (at most ``max_extrapolation`` s either way), so every row
+        describes the same instant.
+        """
+        slots = np.fromiter((v.slot for v in vehicles), dtype=np.intp, count=len(vehicles))
+        pos = self.pos[slots].copy()
+        vel = self.vel[slots].copy()
+        if at is not None and len(slots):
+            dt = np.clip(at - self.t_pos[slots], -max_extrapolation, max_extrapolation)
+            pos += vel * dt[:, None]
+        return pos, vel, self.yaw[slots].copy()
+
+
+_HANDLERS: dict[int, Callable[[Fleet, Vehicle, Any], None]] = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: Fleet._heartbeat,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: Fleet._global_position,
+    M.MAVLINK_MSG_ID_STATUSTEXT: Fleet._statustext,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: Fleet._extended_sys_state,
+    M.MAVLINK_MSG_ID_COMMAND_ACK: Fleet._command_ack,
+}

@@ -1,0 +1,336 @@
+"""Links: pymavlink-style URLs, sockets on one asyncio loop, one parser per remote.
+
+URLs (:func:`parse_url`):
+
+* ``udpin:HOST:PORT`` (also ``udp:``) - listen; the shared link of many sysids; replies
+  go to the address each vehicle was heard from;
+* ``udpout:HOST:PORT`` - send to a fixed address from an ephemeral port (PX4 SITL style);
+* ``tcp:HOST:PORT`` - connect (ArduPilot SITL serves 5760 + 10 i); reconnects when lost;
+* ``serial:DEVICE[:BAUD]`` or ``DEVICE,BAUD`` (mavutil style) - a serial port (termios,
+  raw 8N1), read with the loop's ``add_reader``.
+
+Every link is a transport on the one asyncio loop (no thread per vehicle). Received bytes
+are parsed by one robust MAVLink 2 parser per (link, remote address), whole datagrams or
+TCP chunks at a time (``parse_buffer``); each link has its own encoder (srcSystem = the
+bridge's sysid, srcComponent = 190, MAV_COMP_ID_MISSIONPLANNER) whose ``seq`` is advanced
+here, since ``msg.pack`` does not.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import errno
+import os
+import re
+import socket
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from .errors import LinkOpenError, LinkUrlError
+
+__all__ = ["Endpoint", "parse_url", "Link", "LinkManager", "new_parser", "GCS_COMPID"]
+
+GCS_COMPID = 190
+"""MAV_COMP_ID_MISSIONPLANNER: the bridge's component id."""
+
+OnMessage = Callable[["Link", Any, Any], None]
+"""``on_message(link, remote_address, msg)``."""
+
+_BAUDS = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 921600, 1500000)
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """A parsed link URL."""
+
+    url: str
+    """The URL as given (the link's name in reports)."""
+    kind: str
+    """"udpin", "udpout", "tcp" or "serial"."""
+    host: str = ""
+    """Host (UDP and TCP)."""
+    port: int = 0
+    """Port 0..65535 (UDP and TCP; udpin port 0 binds any free port)."""
+    device: str = ""
+    """Serial device path."""
+    baud: int = 57600
+    """Serial baud rate."""
+
+
+def parse_url(url: str) -> Endpoint:
+    """Parse a pymavlink-style link URL; raises :class:`LinkUrlError` naming it."""
+    text = url.strip()
+    expected = ("udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or serial:DEVICE[:BAUD] "
+                "(e.g. udpin:0.0.0.0:14550)")
+    m = re.fullmatch(r"(udpin|udp|udpout|tcp):(.+):(\d+)", text)
+    if m:
+        kind, host, port = m.group(1), m.group(2).strip("[]"), int(m.group(3))
+        kind = "udpin" if kind == "udp" else kind
+        if not 0 <= port <= 65535 or (port == 0 and kind != "udpin"):
+            raise LinkUrlError(url, "a port 1..65535")
+        if not host:
+            raise LinkUrlError(url, expected)
+        return Endpoint(url=text, kind=kind, host=host, port=port)
+    m = re.fullmatch(r"serial:([^:,]+)(?::(\d+))?", text) or \
+        re.fullmatch(r"(/dev/[^,]+|COM\d+),(\d+)", text)
+    if m:
+        baud = int(m.group(2)) if m.group(2) else 57600
+        if baud not in _BAUDS:
+            raise LinkUrlError(url, f"a baud rate in {', '.join(map(str, _BAUDS))}")
+        return Endpoint(url=text, kind="serial", device=m.group(1), baud=baud)
+    raise LinkUrlError(url, expected)
+
+
+def new_parser() -> Any:
+    """A robust MAVLink 2 parser: bad bytes come back as BAD_DATA, never raise."""
+    parser = mavlink2.MAVLink(None)
+    parser.robust_parsing = True
+    return parser
+
+
+class _Datagram(asyncio.DatagramProtocol):
+    def __init__(self, link: Link) -> None:
+        self.link = link
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        self.link.feed(data, addr)
+
+    def error_received(self, exc: Exception) -> None:  # ICMP unreachable and the like
+        self.link.errors += 1
+
+
+class _Stream(asyncio.Protocol):
+    def __init__(self, link: Link) -> None:
+        self.link = link
+
+    def data_received(self, data: bytes) -> None:
+        self.link.feed(data, self.link.endpoint.url)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.link.on_stream_lost()
+
+
+class Link:
+    """One link: its transport, encoder, parsers and counters."""
+
+    def __init__(self, endpoint: Endpoint, sysid: int, on_message: OnMessage) -> None:
+        self.endpoint = endpoint
+        self.name = endpoint.url
+        self.on_message = on_message
+        self.mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=GCS_COMPID)
+        self.parsers: dict[Any, Any] = {}
+        self.remotes: list[Any] = []
+        """Remote addresses heard from (UDP), or the one peer (TCP/serial)."""
+        self.transport: Any = None
+        self.fd: int | None = None
+        self.rx = 0
+        """Messages received."""
+        self.tx = 0
+        """Messages sent."""
+        self.bad = 0
+        """BAD_DATA frames received."""
+        self.errors = 0
+        """Socket errors (ICMP unreachable, send failures)."""
+        self.closed = False
+        self._reconnect: asyncio.Task | None = None
+
+    # ------------------------------------------------------------------ open / close
+    async def open(self) -> None:
+        """Bind, connect or open the device; raises :class:`LinkOpenError`."""
+        ep, loop = self.endpoint, asyncio.get_running_loop()
+        try:
+            if ep.kind == "udpin":
+                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                with contextlib.suppress(OSError):
+                    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+                try:
+                    sock.bind((ep.host, ep.port))
+                except OSError:
+                    sock.close()
+                    raise
+                self.transport, _ = await loop.create_datagram_endpoint(
+                    lambda: _Datagram(self), sock=sock)
+            elif ep.kind == "udpout":
+                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                sock.bind(("0.0.0.0", 0))
+                self.transport, _ = await loop.create_datagram_endpoint(
+                    lambda: _Datagram(self), sock=sock)
+                self.remotes.append((socket.gethostbyname(ep.host), ep.port))
+            elif ep.kind == "tcp":
+                await self._connect_tcp()
+            else:
+                self._open_serial()
+        except OSError as exc:
+            raise LinkOpenError(ep.url, _reason(exc)) from None
+
+    async def _connect_tcp(self) -> None:
+        ep, loop = self.endpoint, asyncio.get_running_loop()
+        self.transport, _ = await asyncio.wait_for(
+            loop.create_connection(lambda: _Stream(self), ep.host, ep.port), 5.0)
+        with contextlib.suppress(OSError):
+            self.transport.get_extra_info("socket").setsockopt(
+                socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.parsers.pop(ep.url, None)
+        if ep.url not in self.remotes:
+            self.remotes.append(ep.url)
+
+    def on_stream_lost(self) -> None:
+        self.transport = None
+        if not self.closed and self._reconnect is None:
+            self._reconnect = asyncio.ensure_future(self._reconnect_loop())
+
+    async def _reconnect_loop(self) -> None:
+        try:
+            while not self.closed and self.transport is None:
+                await asyncio.sleep(1.0)
+                with contextlib.suppress(OSError, asyncio.TimeoutError):
+                    await self._connect_tcp()
+        finally:
+            self._reconnect = None
+
+    def _open_serial(self) -> None:
+        import termios
+        import tty
+        ep = self.endpoint
+        fd = os.open(ep.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        try:
+            tty.setraw(fd)
+            attrs = termios.tcgetattr(fd)
+            speed = getattr(termios, f"B{ep.baud}")
+            attrs[4] = attrs[5] = speed
+            attrs[2] |= termios.CLOCAL | termios.CREAD
+            termios.tcsetattr(fd, termios.TCSANOW, attrs)
+        except (termios.error, AttributeError) as exc:
+            os.close(fd)
+            raise OSError(errno.EINVAL, f"cannot configure serial port ({exc})") from None
+        self.fd = fd
+        self.remotes.append(ep.device)
+        asyncio.get_running_loop().add_reader(fd, self._read_serial)
+
+    def _read_serial(self) -> None:
+        try:
+            data = os.read(self.fd, 65536) if self.fd is not None else b""
+        except BlockingIOError:
+            return
+        except OSError:
+            self.errors += 1
+            return
+        if data:
+            self.feed(data, self.endpoint.device)
+
+    def close(self) -> None:
+        """Close the transport (idempotent)."""
+        self.closed = True
+        if self._reconnect is not None:
+            self._reconnect.cancel()
+        if self.transport is not None:
+            self.transport.close()
+            self.transport = None
+        if self.fd is not None:
+            with contextlib.suppress(Exception):
+                asyncio.get_running_loop().remove_reader(self.fd)
+            os.close(self.fd)
+            self.fd = None
+
+    @property
+    def local_port(self) -> int:
+        """The bound local port (UDP links)."""
+        return int(self.transport.get_extra_info("sockname")[1])
+
+    # ------------------------------------------------------------------ I/O
+    def feed(self, data: bytes, addr: Any) -> None:
+        """Parse bytes received from ``addr`` and hand each message to ``on_message``."""
+        parser = self.parsers.get(addr)
+        if parser is None:
+            if len(self.parsers) > 1024:
+                self.parsers.clear()
+            parser = self.parsers[addr] = new_parser()
+            if addr not in self.remotes:
+                self.remotes.append(addr)
+        try:
+            msgs = parser.parse_buffer(data) or ()
+        except Exception:  # robust parsing should not raise; never let a peer crash us
+            self.bad += 1
+            self.parsers.pop(addr, None)
+            return
+        for msg in msgs:
+            if msg.get_msgId() < 0:  # BAD_DATA
+                self.bad += 1
+                continue
+            self.rx += 1
+            self.on_message(self, addr, msg)
+
+    def encode(self, msg: Any) -> bytes:
+        """Pack ``msg`` with this link's encoder and advance its sequence number."""
+        mav = self.mav
+        buf = msg.pack(mav)
+        mav.seq = (mav.seq + 1) & 0xFF
+        return buf
+
+    def send_bytes(self, buf: bytes, addr: Any = None) -> None:
+        """Send packed bytes to ``addr`` (UDP; default: every remote) or the peer."""
+        kind = self.endpoint.kind
+        try:
+            if kind in ("udpin", "udpout"):
+                if self.transport is None:
+                    return
+                for a in ([addr] if addr is not None else self.remotes):
+                    self.transport.sendto(buf, a)
+            elif kind == "tcp":
+                if self.transport is not None and not self.transport.is_closing():
+                    self.transport.write(buf)
+            elif self.fd is not None:
+                os.write(self.fd, buf)
+        except OSError:
+            self.errors += 1
+            return
+        self.tx += 1
+
+    def send(self, msg: Any, addr: Any = None) -> None:
+        """Encode and send one message (see :meth:`send_bytes`)."""
+        self.send_bytes(self.encode(msg), addr)
+
+
+def _reason(exc: OSError) -> str:
+    if exc.errno == errno.EADDRINUSE:
+        return "address already in use"
+    if exc.errno == errno.ECONNREFUSED:
+        return "connection refused"
+    if isinstance(exc, (TimeoutError, asyncio.TimeoutError)):
+        return "timed out"
+    return exc.strerror or str(exc) or type(exc).__name__
+
+
+class LinkManager:
+    """Every link of the bridge, on the running loop, with one message callback."""
+
+    def __init__(self, urls: list[str], sysid: int, on_message: OnMessage) -> None:
+        self.endpoints = [parse_url(u) for u in urls]
+        self.links = [Link(ep, sysid, on_message) for ep in self.endpoints]
+
+    async def open(self) -> None:
+        """Open every link (closing the opened ones if one fails)."""
+        try:
+            for link in self.links:
+                await link.open()
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        for link in self.links:
+            link.close()
+
+    def broadcast(self, msg: Any) -> None:
+        """Send ``msg`` on every link to every remote (e.g. the GCS HEARTBEAT)."""
+        for link in self.links:
+            link.send(msg)
+
+    def stats(self) -> dict[str, dict[str, int]]:
+        """Counters per link name."""
+        return {lk.name: {"rx": lk.rx, "tx": lk.tx, "bad": lk.bad, "errors": lk.errors}
+                for lk in self.links}

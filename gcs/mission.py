@@ -1,0 +1,449 @@
+"""The flight sequence: discover, stream setup, mode, arm, take off, flock, land.
+
+:class:`Bridge` owns the links, the fleet, the clock and the controller, all on one
+asyncio loop. :meth:`Bridge.fly` runs the sequence:
+
+1. **discover** - wait until ``expect`` vehicles have sent a HEARTBEAT and a position
+   (:class:`VehiclesMissingError` naming the missing sysids after ``expect_timeout``);
+2. **streams** - MAV_CMD_SET_MESSAGE_INTERVAL on each vehicle's own link
+   (GLOBAL_POSITION_INT at ``position_rate``, the rest slow, unused ones off), falling
+   back to REQUEST_DATA_STREAM when the command is unsupported or unanswered;
+3. **prepare**, per vehicle and concurrently - ArduPilot: mode GUIDED, arm, NAV_TAKEOFF
+   (param7 = altitude above home); PX4: arm, NAV_TAKEOFF (param7 = AMSL altitude),
+   later OFFBOARD once a setpoint stream runs. Arming is retried every
+   ``arm_retry`` s until ``arm_timeout`` with the autopilot's STATUSTEXT reason
+   kept; a vehicle that still refuses, or does not reach its altitude within
+   ``takeoff_timeout``, is reported and left on the ground (landed if it took off) while
+   the rest fly on;
+4. **flock** - :class:`gcs.control.FlockController` for the scenario's duration;
+5. **land** (or RTL or hold: ``on_exit``) - and wait until every vehicle is disarmed.
+
+With ``airborne`` the vehicles are already flying in their guided mode: steps 3 and the
+takeoff are skipped and mission time 0 is the vehicles' boot time (the simulator's
+``--airborne`` start, in which t = 0 is the scenario's initial state).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from planner.config import FlockConfig
+from planner.scenario import Scenario
+
+from .clock import Clock
+from .commands import Outcome, command, mode_name, mode_params
+from .control import ControlConfig, FlightLog, FlockController
+from .errors import GcsConfigError, VehiclesMissingError
+from .fleet import Event, Fleet, Vehicle
+from .link import LinkManager
+
+__all__ = ["MissionConfig", "VehicleReport", "FlightResult", "Bridge", "STREAMS"]
+
+M = mavlink2
+log = logging.getLogger("gcs")
+
+STREAMS: dict[int, float] = {
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+    M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    M.MAVLINK_MSG_ID_VFR_HUD: 1.0,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
+    M.MAVLINK_MSG_ID_ATTITUDE: 1.0,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.0,
+    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 0.0,
+}
+"""Requested rates, Hz of vehicle time (0: off). GLOBAL_POSITION_INT is set by
+``position_rate``."""
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    """Settings of the flight sequence (durations in vehicle seconds unless noted)."""
+
+    expect: int = 1
+    """Vehicles to wait for before anything else."""
+    expect_sysids: tuple[int, ...] = ()
+    """Sysids expected (for the message naming missing ones); default 1..expect."""
+    expect_timeout: float = 20.0
+    """Wall seconds to wait for the expected vehicles."""
+    altitude: float = 20.0
+    """Takeoff altitude above home, m."""
+    altitude_step: float = 0.0
+    """Vehicle i (by sysid order) flies at altitude + i * step, m."""
+    arm_timeout: float = 60.0
+    """Keep retrying to arm this long, s."""
+    arm_retry: float = 1.0
+    """Between two arming attempts, s."""
+    takeoff_timeout: float = 60.0
+    """Time to reach the takeoff altitude, s."""
+    land_timeout: float = 120.0
+    """Time for every vehicle to land and disarm, s."""
+    on_exit: str = "land"
+    """"land", "rtl" or "hold" after the flock phase (and on Ctrl-C)."""
+    airborne: bool = False
+    """Vehicles already fly in their guided mode; mission time 0 is their boot."""
+    position_rate: float = 10.0
+    """GLOBAL_POSITION_INT rate requested, Hz."""
+    command_timeout: float = 1.0
+    """Wall seconds to wait for a COMMAND_ACK before a resend."""
+    command_retries: int = 3
+    """Resends of an unanswered command."""
+    duration: float | None = None
+    """Flock-phase length, s (default: the scenario's t_max)."""
+
+    def __post_init__(self) -> None:
+        def check(name: str, value: float, lo: float, hi: float, flag: str) -> None:
+            if not (isinstance(value, (int, float)) and math.isfinite(value)
+                    and lo <= value <= hi):
+                raise GcsConfigError(flag, value, f"{lo:g} to {hi:g}")
+        check("expect", self.expect, 1, 250, "--expect")
+        check("expect_timeout", self.expect_timeout, 0.1, 3600, "--expect-timeout")
+        check("altitude", self.altitude, 1, 1000, "--alt")
+        check("altitude_step", self.altitude_step, 0, 100, "--alt-step")
+        check("arm_timeout", self.arm_timeout, 0, 3600, "--arm-timeout")
+        check("arm_retry", self.arm_retry, 0.05, 60, "arm_retry")
+        check("takeoff_timeout", self.takeoff_timeout, 1, 3600, "--takeoff-timeout")
+        check("land_timeout", self.land_timeout, 1, 3600, "--land-timeout")
+        check("position_rate", self.position_rate, 1, 100, "--position-rate")
+        check("command_timeout", self.command_timeout, 0.01, 60, "--command-timeout")
+        check("command_retries", self.command_retries, 0, 20, "--command-retries")
+        if self.duration is not None:
+            check("duration", self.duration, 0.1, 1e6, "--duration")
+        if self.on_exit not in ("land", "rtl", "hold"):
+            raise GcsConfigError("--on-exit", self.on_exit, "land, rtl or hold")
+
+
+@dataclass
+class VehicleReport:
+    """What happened to one vehicle."""
+
+    sysid: int
+    autopilot: str
+    flew: bool = False
+    """Took part in the flock phase."""
+    failure: str | None = None
+    """Why it did not fly (the refusal with the autopilot's reason)."""
+    arm_attempts: int = 0
+    lost: int = 0
+    """Times it was marked lost."""
+    landed: bool = False
+    outcomes: list[Outcome] = field(default_factory=list)
+
+
+@dataclass
+class FlightResult:
+    """Everything :meth:`Bridge.fly` learned."""
+
+    reports: dict[int, VehicleReport]
+    log: FlightLog | None
+    events: list[Event]
+    link_stats: dict
+    interrupted: bool = False
+
+
+class Bridge:
+    """Links + fleet + clock + controller on the running loop."""
+
+    def __init__(self, urls: list[str], scenario: Scenario, planner: Any,
+                 mission: MissionConfig, control: ControlConfig, *, sysid: int = 255,
+                 speedup: float = 1.0, origin: tuple[float, float] | None = None,
+                 seed: int = 0, flock: FlockConfig | None = None, recorder: Any = None,
+                 table: Any = None) -> None:
+        self.clock = Clock(speedup)
+        self.scenario = scenario
+        self.mission = mission
+        self.recorder = recorder
+        self.table = table
+        self.fleet = Fleet(self.clock, origin, lost_after=3.0, mode_name=mode_name,
+                           on_event=self._on_event)
+        self.links = LinkManager(urls, sysid, self._on_message)
+        self.flock = (flock or FlockConfig()).replace(ts=scenario.ts)
+        self.controller = FlockController(self.fleet, self.clock, scenario, planner,
+                                          self.flock, control, np.random.default_rng(seed),
+                                          on_tick=self._on_tick)
+        self.reports: dict[int, VehicleReport] = {}
+        self._tasks: list[asyncio.Task] = []
+        self._streams_set: set[tuple] = set()
+        self.interrupted = False
+
+    # ------------------------------------------------------------------ plumbing
+    def _on_message(self, link: Any, addr: Any, msg: Any) -> None:
+        v = self.fleet.handle(link, addr, msg)
+        if v is not None and v.sysid not in self.reports:
+            self.reports[v.sysid] = VehicleReport(v.sysid, v.autopilot)
+            self._tasks.append(asyncio.ensure_future(self._setup_streams(v)))
+
+    def _on_event(self, ev: Event) -> None:
+        level = {"info": logging.INFO, "warning": logging.WARNING}.get(ev.level, logging.ERROR)
+        if ev.kind == "statustext":
+            level = min(level, logging.INFO) if ev.level == "info" else level
+            if ev.level == "info":
+                level = logging.DEBUG
+        log.log(level, "%s", ev.text)
+        if ev.kind == "lost" and ev.sysid in self.reports:
+            self.reports[ev.sysid].lost += 1
+        if self.recorder is not None:
+            self.recorder.event(self.mission_time(ev.t), ev)
+
+    def mission_time(self, clock_t: float) -> float:
+        """Mission time of a clock time (before the flock phase: negative or setup)."""
+        return clock_t - getattr(self, "t0", 0.0)
+
+    def _on_tick(self, k: int, t: float, data: dict) -> None:
+        if self.recorder is not None:
+            self.recorder.tick(t, data, self.flock)
+        if self.table is not None:
+            self.table.update(self, t)
+
+    async def open(self) -> None:
+        """Open every link (raises LinkOpenError) and start the GCS HEARTBEAT."""
+        await self.links.open()
+        self._tasks.append(asyncio.ensure_future(self._heartbeat()))
+        self._tasks.append(asyncio.ensure_future(self._watch()))
+
+    def close(self) -> None:
+        for t in self._tasks:
+            t.cancel()
+        self.controller.stop_stream()
+        self.links.close()
+
+    async def _heartbeat(self) -> None:
+        hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0,
+                                         M.MAV_STATE_ACTIVE, 3)
+        while True:
+            self.links.broadcast(hb)
+            await self.clock.sleep(1.0)
+
+    async def _watch(self) -> None:
+        while True:
+            self.fleet.check_lost()
+            if self.table is not None and self.controller.log is None:
+                self.table.update(self, None)
+            await self.clock.sleep(0.25)
+
+    async def _command(self, v: Vehicle, cmd: int, *params: float) -> Outcome:
+        out = await command(v, self.clock, cmd, params, timeout=self.mission.command_timeout,
+                            retries=self.mission.command_retries)
+        if v.sysid in self.reports:
+            self.reports[v.sysid].outcomes.append(out)
+        return out
+
+    async def _setup_streams(self, v: Vehicle) -> None:
+        rates = dict(STREAMS)
+        rates[M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT] = self.mission.position_rate
+        first = True
+        for msgid, hz in rates.items():
+            interval = 1e6 / hz if hz > 0 else -1.0
+            out = await self._command(v, M.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, interval)
+            if first and out.result in (None, M.MAV_RESULT_UNSUPPORTED):
+                log.info("vehicle %d: SET_MESSAGE_INTERVAL %s; using REQUEST_DATA_STREAM",
+                         v.sysid, out.describe())
+                for stream, rate in ((M.MAV_DATA_STREAM_POSITION, self.mission.position_rate),
+                                     (M.MAV_DATA_STREAM_EXTENDED_STATUS, 1.0),
+                                     (M.MAV_DATA_STREAM_EXTRA1, 1.0),
+                                     (M.MAV_DATA_STREAM_EXTRA2, 1.0),
+                                     (M.MAV_DATA_STREAM_EXTRA3, 1.0)):
+                    v.send(M.MAVLink_request_data_stream_message(
+                        v.sysid, v.compid, stream, int(round(rate)), 1))
+                return
+            first = False
+
+    # ------------------------------------------------------------------ 1. discover
+    async def discover(self) -> list[Vehicle]:
+        """Wait for ``expect`` vehicles with a position; returns them by sysid."""
+        mc = self.mission
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + mc.expect_timeout
+        while True:
+            ready = [v for v in self.fleet.by_slot if v.has_position and not v.lost]
+            if len(ready) >= mc.expect:
+                break
+            if loop.time() > deadline:
+                seen = self.fleet.sysids()
+                wanted = mc.expect_sysids or tuple(range(1, mc.expect + 1))
+                have_pos = {v.sysid for v in ready}
+                missing = [s for s in wanted if s not in have_pos]
+                raise VehiclesMissingError(mc.expect, seen, missing, mc.expect_timeout)
+            await asyncio.sleep(0.02)
+        await asyncio.sleep(0.05)  # let the stream requests of the last ones go out
+        return sorted(ready, key=lambda v: v.sysid)
+
+    # ------------------------------------------------------------------ 3. prepare
+    async def _arm(self, v: Vehicle, rep: VehicleReport) -> bool:
+        mc = self.mission
+        deadline = self.clock.now() + mc.arm_timeout
+        last: Outcome | None = None
+        while True:
+            rep.arm_attempts += 1
+            last = await self._command(v, M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+            if last.ok:
+                return True
+            if self.clock.now() + mc.arm_retry > deadline:
+                break
+            if rep.arm_attempts == 1 or rep.arm_attempts % 10 == 0:
+                log.info("vehicle %d: arming %s; retrying", v.sysid, last.describe())
+            await self.clock.sleep(mc.arm_retry)
+        rep.failure = f"arming refused after {rep.arm_attempts} attempts: {last.describe()}"
+        return False
+
+    async def _prepare(self, v: Vehicle, altitude: float) -> bool:
+        rep = self.reports[v.sysid]
+        ap = v.autopilot
+        if ap != "px4":
+            name, params = mode_params(ap, "guided")
+            out = await self._command(v, M.MAV_CMD_DO_SET_MODE, *params)
+            if not out.ok:
+                rep.failure = f"mode {name} refused: {out.describe()}"
+                return False
+        if not await self._arm(v, rep):
+            return False
+        if ap == "px4":
+            amsl = (v.home_amsl or 0.0) + altitude
+            out = await self._command(v, M.MAV_CMD_NAV_TAKEOFF, -1, 0, 0, math.nan, math.nan,
+                                      math.nan, amsl)
+        else:
+            out = await self._command(v, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0,
+                                      altitude)
+        if not out.ok:
+            rep.failure = f"takeoff refused: {out.describe()}"
+            await self._command(v, M.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
+            return False
+        deadline = self.clock.now() + self.mission.takeoff_timeout
+        while self.fleet.alt[v.slot] < altitude - max(0.5, 0.05 * altitude):
+            if self.clock.now() > deadline or v.lost or not v.armed and \
+                    self.clock.now() > deadline - self.mission.takeoff_timeout + 2.0:
+                rep.failure = (f"did not reach {altitude:g} m within "
+                               f"{self.mission.takeoff_timeout:g} s "
+                               f"(at {self.fleet.alt[v.slot]:.1f} m, {v.mode}, "
+                               f"{'armed' if v.armed else 'disarmed'})")
+                await self._finish_one(v, "land")
+                return False
+            await self.clock.sleep(0.1)
+        return True
+
+    async def prepare(self, vehicles: list[Vehicle]) -> list[Vehicle]:
+        """Mode, arm, take off every vehicle concurrently; returns those that made it."""
+        mc = self.mission
+        alts = {v.sysid: mc.altitude + i * mc.altitude_step for i, v in enumerate(vehicles)}
+        results = await asyncio.gather(*(self._prepare(v, alts[v.sysid]) for v in vehicles))
+        ok = [v for v, good in zip(vehicles, results, strict=True) if good]
+        for v, good in zip(vehicles, results, strict=True):
+            if not good:
+                self.fleet.event("refused", v.sysid, f"vehicle {v.sysid} will not fly: "
+                                 f"{self.reports[v.sysid].failure}", "error")
+        px4 = [v for v in ok if v.autopilot == "px4"]
+        if px4:  # OFFBOARD engages only with a setpoint stream running
+            self.controller.hold_stream(px4)
+            await self.clock.sleep(1.0)
+            name, params = mode_params("px4", "guided")
+            outs = await asyncio.gather(*(self._command(v, M.MAV_CMD_DO_SET_MODE, *params)
+                                          for v in px4))
+            for v, out in zip(px4, outs, strict=True):
+                if not out.ok:
+                    self.reports[v.sysid].failure = f"mode {name} refused: {out.describe()}"
+                    self.fleet.event("refused", v.sysid, f"vehicle {v.sysid} will not fly: "
+                                     f"{self.reports[v.sysid].failure}", "error")
+                    ok.remove(v)
+                    await self._finish_one(v, "land")
+        return ok
+
+    # ------------------------------------------------------------------ 5. land
+    async def _finish_one(self, v: Vehicle, how: str) -> None:
+        if how == "land":
+            out = await self._command(v, M.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, 0, 0, 0)
+        elif how == "rtl":
+            out = await self._command(v, M.MAV_CMD_NAV_RETURN_TO_LAUNCH)
+        else:
+            out = Outcome(v.sysid, 0, None, 0)
+        if not out.ok:  # fall back to the mode itself
+            role = {"land": "land", "rtl": "rtl"}.get(how, "hold")
+            _, params = mode_params(v.autopilot, role)
+            await self._command(v, M.MAV_CMD_DO_SET_MODE, *params)
+
+    async def finish(self, vehicles: list[Vehicle]) -> None:
+        """``on_exit`` for every vehicle, then wait for them to disarm (land, rtl)."""
+        how = self.mission.on_exit
+        self.controller.stop_stream()
+        await asyncio.gather(*(self._finish_one(v, how) for v in vehicles))
+        if how == "hold":
+            return
+        deadline = self.clock.now() + self.mission.land_timeout
+        while self.clock.now() < deadline:
+            flying = [v for v in vehicles if v.armed and not v.lost]
+            if not flying:
+                break
+            await self.clock.sleep(0.25)
+        for v in vehicles:
+            self.reports[v.sysid].landed = not v.armed
+            if v.armed:
+                self.fleet.event("not-landed", v.sysid, f"vehicle {v.sysid} still armed "
+                                 f"after {self.mission.land_timeout:g} s", "error")
+
+    # ------------------------------------------------------------------ the flight
+    async def fly(self) -> FlightResult:
+        """The whole sequence (links must be open)."""
+        vehicles = await self.discover()
+        self.fleet.event("discovered-all", 0, f"{len(vehicles)} vehicles: sysids "
+                         f"{_ranges([v.sysid for v in vehicles])}")
+        if self.recorder is not None:
+            self.recorder.setup(self.scenario, [v.sysid for v in vehicles])
+        flying: list[Vehicle] = []
+        flight_log = None
+        try:
+            if self.mission.airborne:
+                flying = vehicles
+                offsets = sorted(v.boot_offset for v in vehicles if math.isfinite(v.boot_offset))
+                self.t0 = offsets[len(offsets) // 2] if offsets else self.clock.now()
+            else:
+                flying = await self.prepare(vehicles)
+                if not flying:
+                    self.fleet.event("abort", 0, "no vehicle is ready to fly", "error")
+                    return self._result(None)
+                self.t0 = self.clock.now() + 0.05
+            for v in flying:
+                self.reports[v.sysid].flew = True
+            duration = self.mission.duration or self.scenario.t_max
+            steps = int(math.ceil(duration / self.scenario.ts - 1e-9))
+            self.fleet.event("flock", 0, f"flocking {len(flying)} vehicles for {duration:g} s "
+                             f"({steps} ticks of {self.scenario.ts:g} s)")
+            flight_log = await self.controller.run(flying, self.t0, steps)
+        except asyncio.CancelledError:
+            self.interrupted = True
+            self.controller.stop_stream()
+            flight_log = self.controller.log
+            self.fleet.event("interrupted", 0, f"interrupted: {self.mission.on_exit} "
+                             "every vehicle", "warning")
+        finally:
+            airborne = [v for v in vehicles if v in flying or v.armed]
+            if airborne:
+                with contextlib.suppress(asyncio.CancelledError):
+                    await self.finish(airborne)
+        return self._result(flight_log)
+
+    def _result(self, flight_log: FlightLog | None) -> FlightResult:
+        return FlightResult(self.reports, flight_log, list(self.fleet.events),
+                            self.links.stats(), self.interrupted)
+
+
+def _ranges(ids: list[int]) -> str:
+    """"1-5, 7" from [1, 2, 3, 4, 5, 7]."""
+    out, start, prev = [], None, None
+    for i in sorted(ids):
+        if start is None:
+            start = prev = i
+        elif i == prev + 1:
+            prev = i
+        else:
+            out.append(f"{start}-{prev}" if prev != start else f"{start}")
+            start = prev = i
+    if start is not None:
+        out.append(f"{start}-{prev}" if prev != start else f"{start}")
+    return ", ".join(out)
