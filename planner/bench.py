@@ -58,28 +58,34 @@ def _warm(cfg: FlockConfig) -> float:
 
 
 def bench(args: argparse.Namespace) -> int:
-    """Print our TST beside the paper's for each scenario and planner."""
+    """Print our TST (wall clock) and CPU time beside the paper's for each scenario and
+    planner; the run is single-threaded, so CPU time is what a quiet machine's wall clock
+    would show when other jobs share this one."""
     from .cli import PAPER, make_planner
 
     cfg = FlockConfig()
     print(f"numba kernel: {'yes' if HAVE_NUMBA else 'no (numpy fallback)'}; "
           f"kernel load/compile {_warm(cfg):.2f} s (not counted below)")
-    print(f"{'scenario':10} {'planner':8} {'TST ours s':>11} {'paper s':>10} {'target s':>9} "
-          f"{'speed-up':>9} {'CTOHA':>7} {'CTOYA':>7} {'min d m':>8} {'clear m':>8}")
+    print(f"{'scenario':10} {'planner':8} {'TST ours s':>11} {'CPU s':>7} {'paper s':>10} "
+          f"{'target s':>9} {'speed-up':>9} {'CTOHA':>7} {'CTOYA':>7} {'min d m':>8} "
+          f"{'clear m':>8}")
     for name in args.scenario:
         scen = load_scenario(name)
         for pname in args.planner:
             planner = make_planner(pname, args)
+            cpu = time.process_time()
             result = run(scen, planner, cfg.replace(ts=scen.ts),
                          np.random.default_rng(args.seed))
+            cpu = time.process_time() - cpu
             m = summarise(result, cfg)
             paper = PAPER.get((scen.name, pname), (None, None, None))[2]
             target = TARGETS.get((scen.name, pname))
             ps = f"{paper:10.1f}" if paper else f"{'-':>10}"
             ts = f"{target:9.1f}" if target else f"{'-':>9}"
             sp = f"{paper / m.tst:8.0f}x" if paper else f"{'-':>9}"
-            print(f"{scen.name:10} {pname:8} {m.tst:11.2f} {ps} {ts} {sp} {m.ctoha:7.1f} "
-                  f"{m.ctoya:7.1f} {m.min_distance:8.2f} {m.min_clearance:8.2f}", flush=True)
+            print(f"{scen.name:10} {pname:8} {m.tst:11.2f} {cpu:7.2f} {ps} {ts} {sp} "
+                  f"{m.ctoha:7.1f} {m.ctoya:7.1f} {m.min_distance:8.2f} {m.min_clearance:8.2f}",
+                  flush=True)
     if args.scaling:
         print("\none MOPSO tick (58 generations), median of 3:")
         print(f"{'N':>4} {'particles':>9} {'tick ms':>9} {'us per UAV-particle-gen':>24}")
