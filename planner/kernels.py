@@ -81,6 +81,29 @@ def _rk4_flat(p, v, a, vt, h, substeps, vmin, vmax, g):  # pragma: no cover - co
     return p_out, v_out, a_out
 
 
+def _score(i, px, py, sp, ya, vel, delta, efv, tracking, others, ve_xy, v_tol, yaw_tol,
+           d_c, d_d):  # pragma: no cover - compiled
+    """Snapping (eq 2) and (obj1, obj2) (eqs 12-13) of UAV i at its predicted state."""
+    ya = _wrap(ya)
+    if abs(sp - ve_xy) < v_tol:
+        sp = ve_xy
+    if abs(_wrap(ya - delta[i])) < yaw_tol:
+        ya = _wrap(delta[i])
+    vx, vy = sp * math.cos(ya), sp * math.sin(ya)
+    if tracking[i]:
+        o1 = -(vx * efv[i, 0] + vy * efv[i, 1]) / (2.0 * math.hypot(efv[i, 0], efv[i, 1]))
+    else:
+        o1 = abs(efv[i, 0] - vx) + abs(efv[i, 1] - vy)
+    o2 = 0.0
+    for j in range(others.shape[0]):
+        if j == i:
+            continue
+        d = math.hypot(px - others[j, 0], py - others[j, 1])
+        if d <= d_c:
+            o2 += abs(d_d - d) + (abs(vx - vel[j, 0]) + abs(vy - vel[j, 1]))
+    return o1, o2
+
+
 def _objectives_flat(pos, vel, speed, yaw, delta, efv, tracking, others, vt, h, substeps,
                      vmin, vmax, g, ve_xy, v_tol, yaw_tol, d_c, d_d):  # pragma: no cover
     # pos, vel, efv, others (N, 2); speed, yaw, delta (N,); tracking (N,) bool;
@@ -88,35 +111,18 @@ def _objectives_flat(pos, vel, speed, yaw, delta, efv, tracking, others, vt, h, 
     n, cand = vt.shape[0], vt.shape[1]
     out = np.empty((n, cand, 2))
     for i in range(n):
-        enorm = math.hypot(efv[i, 0], efv[i, 1])
         for c in range(cand):
             px, py, sp, ya = _rk4_one(pos[i, 0], pos[i, 1], speed[i], yaw[i], vt[i, c, 0],
                                       vt[i, c, 1], h, substeps, vmin, vmax, g)
-            ya = _wrap(ya)
-            if abs(sp - ve_xy) < v_tol:
-                sp = ve_xy
-            if abs(_wrap(ya - delta[i])) < yaw_tol:
-                ya = _wrap(delta[i])
-            vx, vy = sp * math.cos(ya), sp * math.sin(ya)
-            if tracking[i]:
-                o1 = -(vx * efv[i, 0] + vy * efv[i, 1]) / (2.0 * enorm)
-            else:
-                o1 = abs(efv[i, 0] - vx) + abs(efv[i, 1] - vy)
-            o2 = 0.0
-            for j in range(n):
-                if j == i:
-                    continue
-                d = math.hypot(px - others[j, 0], py - others[j, 1])
-                if d <= d_c:
-                    o2 += abs(d_d - d) + (abs(vx - vel[j, 0]) + abs(vy - vel[j, 1]))
-            out[i, c, 0] = o1
-            out[i, c, 1] = o2
+            out[i, c, 0], out[i, c, 1] = _score(i, px, py, sp, ya, vel, delta, efv, tracking,
+                                                others, ve_xy, v_tol, yaw_tol, d_c, d_d)
     return out
 
 
 if HAVE_NUMBA:
     _rk4_one = numba.njit(cache=True, inline="always")(_rk4_one)
     _wrap = numba.njit(cache=True, inline="always")(_wrap)
+    _score = numba.njit(cache=True, inline="always")(_score)
     _rk4_compiled = numba.njit(cache=True)(_rk4_flat)
     _objectives_compiled = numba.njit(cache=True)(_objectives_flat)
 

@@ -11,11 +11,9 @@ with :func:`planner.weights.candidate_objectives` is the oracle: same seed, same
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from .kernels import HAVE_NUMBA, _rk4_one, _wrap
+from .kernels import HAVE_NUMBA, _rk4_one, _score
 
 __all__ = ["HAVE_NUMBA", "move", "evaluate", "update"]
 
@@ -50,7 +48,6 @@ def _evaluate(w, inter, coll, pos, vel, speed, yaw, delta, efv, tracking, others
     n, cand, dim = w.shape
     out = np.empty((n, cand, 2))
     for i in range(n):
-        enorm = math.hypot(efv[i, 0], efv[i, 1])
         for c in range(cand):
             tx = 0.0
             ty = 0.0
@@ -61,25 +58,9 @@ def _evaluate(w, inter, coll, pos, vel, speed, yaw, delta, efv, tracking, others
             ty = ty + coll[i, 1] + c_vf * w[i, c, i] * efv[i, 1]
             px, py, sp, ya = _rk4_one(pos[i, 0], pos[i, 1], speed[i], yaw[i], tx, ty, h,
                                       substeps, vmin, vmax, g)
-            ya = _wrap(ya)
-            if abs(sp - ve_xy) < v_tol:
-                sp = ve_xy
-            if abs(_wrap(ya - delta[i])) < yaw_tol:
-                ya = _wrap(delta[i])
-            vx, vy = sp * math.cos(ya), sp * math.sin(ya)
-            if tracking[i]:
-                o1 = -(vx * efv[i, 0] + vy * efv[i, 1]) / (2.0 * enorm)
-            else:
-                o1 = abs(efv[i, 0] - vx) + abs(efv[i, 1] - vy)
-            o2 = 0.0
-            for j in range(n):
-                if j == i:
-                    continue
-                d = math.hypot(px - others[j, 0], py - others[j, 1])
-                if d <= d_c:
-                    o2 += abs(d_d - d) + (abs(vx - vel[j, 0]) + abs(vy - vel[j, 1]))
-            out[i, c, 0] = o1
-            out[i, c, 1] = o2
+            out[i, c, 0], out[i, c, 1] = _score(i, px, py, sp, ya, vel, delta, efv,
+                                                tracking, others, ve_xy, v_tol, yaw_tol,
+                                                d_c, d_d)
     return out
 
 
