@@ -163,7 +163,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="flock-planner", description=__doc__.splitlines()[0])
+    p = _Parser(prog="flock-planner", description=__doc__.splitlines()[0],
+                epilog="flock-planner node --fleet F --uavs 1-25: a planner node on the Zenoh "
+                "bus (docs/bus.md).")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     r = sub.add_parser("run", help="fly a scenario offline (Algorithm 1, no MAVLink)")
