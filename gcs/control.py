@@ -266,9 +266,10 @@ class FlockController:
             for k in range(steps + 1):
                 t_k = k * ts
                 at = t0 + t_k
-                await self.clock.until(at - (self.lead if self.cfg.lead else 0.0))
-                if k < steps and self.clock.now() > at + ts:
-                    log.missed_ticks += 1
+                lead = self.lead if self.cfg.lead else 0.0
+                await self.clock.until(at - lead)
+                if k < steps and self.clock.now() >= at + ts - lead:
+                    log.missed_ticks += 1  # the next tick is due already: run that one
                     continue
                 started = time.perf_counter()
                 last = k

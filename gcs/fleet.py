@@ -169,6 +169,7 @@ class Fleet:
         self.t_seen = np.full(cap, -np.inf)
         self.ignored = 0
         """Messages from unknown vehicles (before their first HEARTBEAT)."""
+        self._asked: dict[tuple[str, int, int], float] = {}
 
     # ------------------------------------------------------------------ events
     def event(self, kind: str, sysid: int, text: str, level: str = "info") -> Event:
@@ -205,8 +206,11 @@ class Fleet:
         v = self.vehicles.get(key)
         mid = msg.get_msgId()
         if v is None:
-            if mid != M.MAVLINK_MSG_ID_HEARTBEAT or msg.type == M.MAV_TYPE_GCS or \
-                    msg.autopilot == M.MAV_AUTOPILOT_INVALID:
+            if mid != M.MAVLINK_MSG_ID_HEARTBEAT:
+                self.ignored += 1
+                self._ask_heartbeat(key, link, addr)
+                return None
+            if msg.type == M.MAV_TYPE_GCS or msg.autopilot == M.MAV_AUTOPILOT_INVALID:
                 self.ignored += 1
                 return None
             v = self._discover(key, link, addr, msg)
@@ -219,6 +223,17 @@ class Fleet:
         if handler is not None:
             handler(self, v, msg)
         return v
+
+    def _ask_heartbeat(self, key: tuple[str, int, int], link: Any, addr: Any) -> None:
+        """A system heard before its HEARTBEAT: ask for one (MAV_CMD_REQUEST_MESSAGE), at
+        most once a second, so discovery does not wait for the 1 Hz HEARTBEAT."""
+        now = self.clock.now()
+        if now - self._asked.get(key, -math.inf) < 1.0 or key[1] == 0:
+            return
+        self._asked[key] = now
+        link.send(M.MAVLink_command_long_message(
+            key[1], key[2], M.MAV_CMD_REQUEST_MESSAGE, 0, float(M.MAVLINK_MSG_ID_HEARTBEAT),
+            0, 0, 0, 0, 0, 0), addr)
 
     def _discover(self, key: tuple[str, int, int], link: Any, addr: Any, msg: Any) -> Vehicle:
         slot = len(self.by_slot)

@@ -273,7 +273,6 @@ class Bridge:
                 missing = [s for s in wanted if s not in have_pos]
                 raise VehiclesMissingError(mc.expect, seen, missing, mc.expect_timeout)
             await asyncio.sleep(0.02)
-        await asyncio.sleep(0.05)  # let the stream requests of the last ones go out
         return sorted(ready, key=lambda v: v.sysid)
 
     # ------------------------------------------------------------------ 3. prepare

@@ -1,0 +1,5 @@
+"""``python -m gcs`` is ``gcs``."""
+
+from .cli import main
+
+main()

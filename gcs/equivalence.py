@@ -1,0 +1,111 @@
+"""Equivalence of a bridge flight with the offline closed loop (issue 5, item 8).
+
+``python -m gcs.equivalence --speedup 10`` flies ``gcs --sitl 5 --scenario paper-5
+--airborne`` (the simulator's ideal airframe, started at the scenario's initial state,
+mission t = 0 at its boot), runs ``flock-planner run`` of the same scenario and planner
+offline (:func:`planner.runner.run`), and prints the largest position deviation of any
+UAV over the flight: max over ticks k and UAVs i of |P_bridge(k ts) - P_offline(k ts)|.
+
+Positions on the bridge side are its tick snapshots (GLOBAL_POSITION_INT, 1e-7 deg, carried
+to the tick's instant). ``--no-snap`` also runs the offline loop without eq 2's snapping
+(the simulator's airframe integrates eqs 1-2 but does not snap), to attribute the
+deviation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from unittest import mock
+
+import numpy as np
+
+__all__ = ["max_deviation", "offline", "fly", "main"]
+
+
+def max_deviation(bridge: dict, reference: object) -> tuple[float, np.ndarray]:
+    """(largest deviation m, per-sample max over UAVs (K+1,)) of a bridge run (dict of
+    :func:`planner.metrics.load_run`) from an offline run (RunResult or dict)."""
+    ref = reference["positions"] if isinstance(reference, dict) else reference.positions
+    pos = bridge["positions"]
+    k = min(len(pos), len(ref))
+    d = np.hypot(*(pos[:k] - ref[:k]).transpose(2, 0, 1))
+    per = np.nanmax(np.where(np.isfinite(d), d, -np.inf), axis=1)
+    if not np.isfinite(d).all():
+        per = np.where(np.isfinite(d).all(axis=1), per, np.inf)
+    return float(per.max()), per
+
+
+def offline(scenario: str, planner: str, seed: int = 0, snapping: bool = True,
+            duration: float | None = None):
+    """``flock-planner run`` of ``scenario`` (optionally without eq 2's snapping)."""
+    from dataclasses import replace
+
+    from planner.cli import make_planner
+    from planner.config import FlockConfig
+    from planner.runner import run
+    from planner.scenario import load_scenario
+    sc = load_scenario(scenario)
+    if duration is not None:
+        sc = replace(sc, t_max=duration)
+    cfg = FlockConfig(ts=sc.ts)
+
+    def no_snap(speed, yaw, desired_yaw, cfg):
+        return speed, yaw
+    if snapping:
+        return run(sc, make_planner(planner), cfg, np.random.default_rng(seed))
+    with mock.patch("planner.runner.snap", no_snap):
+        return run(sc, make_planner(planner), cfg, np.random.default_rng(seed))
+
+
+def fly(scenario: str, planner: str, speedup: float, out: Path, duration: float | None = None,
+        extra: list[str] | None = None) -> dict:
+    """Fly the bridge airborne against the simulator; returns its summary (JSON)."""
+    cmd = [sys.executable, "-m", "gcs", "--sitl", "5", "--scenario", scenario, "--planner",
+           planner, "--airborne", "--speedup", repr(speedup), "--quiet", "--no-record",
+           "--json", "--save-run", str(out)] + (["--duration", repr(duration)] if duration
+                                              else []) + list(extra or [])
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    if res.returncode not in (0, 1) or not res.stdout.strip():
+        raise RuntimeError(f"gcs failed ({res.returncode}): {res.stderr.strip()[-500:]}")
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m gcs.equivalence", description=__doc__)
+    p.add_argument("--scenario", default="paper-5")
+    p.add_argument("--planner", default="nn", choices=("nn", "mopso", "fixed"))
+    p.add_argument("--speedup", type=float, nargs="+", default=[1.0, 10.0])
+    p.add_argument("--duration", type=float)
+    p.add_argument("--no-snap", action="store_true",
+                   help="also compare with an offline loop without eq 2's snapping")
+    args = p.parse_args(argv)
+    from planner.metrics import load_run
+    ref = offline(args.scenario, args.planner, duration=args.duration)
+    ref_ns = offline(args.scenario, args.planner, snapping=False, duration=args.duration) \
+        if args.no_snap else None
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in args.speedup:
+            path = Path(tmp) / f"run-{k:g}.npz"
+            s = fly(args.scenario, args.planner, k, path, args.duration)
+            b = load_run(path)
+            dev, per = max_deviation(b, ref)
+            row = {"speedup": k, "max_deviation_m": round(dev, 3),
+                   "at_t_s": float(b["t"][int(np.argmax(per))]),
+                   "deviation_at_10s_m": round(float(per[min(20, len(per) - 1)]), 3),
+                   "missed_ticks": s.get("missed_ticks"),
+                   "latency_ms_p99": s.get("latency_ms_p99")}
+            if ref_ns is not None:
+                row["max_deviation_no_snap_m"] = round(max_deviation(b, ref_ns)[0], 3)
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
