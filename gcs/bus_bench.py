@@ -117,18 +117,15 @@ def bench(uavs: int = 49, rate: float = 10.0, duration: float = 20.0, nodes: int
         in_calls = []
         c0, w0 = time.process_time(), time.perf_counter()
         nxt = w0
-        last_sent = first
         while time.perf_counter() - w0 < duration:
             nxt += period
             a = time.perf_counter()
+            with lock:
+                answered = (seq - 1) in done
             publish(k, k * period)
             k += 1
-            # setpoints "as sent" for the previous sample, as the bridge would
-            with lock:
-                prev = last_sent if last_sent in done else None
-            if prev is not None:
+            if answered:  # the previous sample's setpoints "as sent", as the bridge would
                 bus.publish_setpoints(k * period, ids, vel0, "remote")
-                last_sent += 1
             in_calls.append(time.perf_counter() - a)
             time.sleep(max(0.0, nxt - time.perf_counter()))
         time.sleep(0.3)
