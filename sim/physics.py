@@ -11,8 +11,9 @@ Each vehicle is in one *motion* (set by its autopilot, :mod:`sim.vehicle`):
 * ``GROUND``  - on the ground, nothing moves;
 * ``VEL``     - flies the velocity setpoint ``v_cmd`` (N, 2): the *ideal airframe* follows
   :func:`planner.dynamics.integrate` exactly (zero-order hold of the last setpoint over
-  each physics step, RK4), so V_xy stays in [V_min, V_max]. From a hover (speed below
-  V_min) it first accelerates with the simple model below until it reaches V_min;
+  each physics step, RK4), so V_xy stays in [V_min, V_max]. Below V_min (from a hover)
+  the simple model below tracks the setpoint like a multirotor; once the speed reaches
+  V_min (0.99 V_min) the ideal airframe takes over and keeps it;
 * ``HOLD``    - brakes to zero horizontal velocity and holds;
 * ``POS``     - flies to ``pos_cmd`` (N, 2) at up to ``speed_cmd`` (N,) m/s;
 * ``TAKEOFF`` / ``LAND`` - vertical only, horizontal braking.
@@ -42,6 +43,8 @@ __all__ = ["GROUND", "HOLD", "VEL", "POS", "TAKEOFF", "LAND", "MOTION_NAMES",
 GROUND, HOLD, VEL, POS, TAKEOFF, LAND = range(6)
 MOTION_NAMES = ("GROUND", "HOLD", "VEL", "POS", "TAKEOFF", "LAND")
 GRAVITY = 9.80665
+_ENGAGE = 0.99
+"""The ideal airframe engages at this fraction of V_min (then clips to V_min)."""
 
 
 @dataclass(frozen=True)
@@ -162,9 +165,9 @@ class Fleet:
             unit = d / np.maximum(dist, 1e-9)[:, None]
             vd = np.where(is_pos[:, None], unit * sp[:, None], vd)
         is_vel = motion == VEL
-        if is_vel.any():
+        if is_vel.any():  # below V_min: track the setpoint as a multirotor would
             cs, cy = speed_yaw_of(self.v_cmd)
-            vcmd = velocity_of(np.clip(cs, cfg.v_min, cfg.v_max), cy)
+            vcmd = velocity_of(np.minimum(cs, cfg.v_max), cy)
             vd = np.where(is_vel[:, None], vcmd, vd)
         dv = (vd - vel) * min(1.0, dt / af.tau)
         dvn = np.hypot(dv[:, 0], dv[:, 1])
@@ -176,7 +179,7 @@ class Fleet:
         y_simple = np.where(s_simple > 1e-3, y_simple, yaw)
 
         airborne = (self.alt > 0.3) & ~ground
-        ideal = is_vel & (speed >= cfg.v_min - 1e-9) & airborne
+        ideal = is_vel & (speed >= _ENGAGE * cfg.v_min) & airborne
         frozen = ~airborne
         new_pos = np.where(ideal[:, None], p_id, p_simple)
         new_speed = np.where(ideal, s_id, s_simple)

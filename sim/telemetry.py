@@ -276,6 +276,7 @@ class Telemetry:
     def sys_status(self, v: Any, s: Snapshot) -> Any:
         health = SENSORS if v.ekf_ready else SENSORS & ~(M.MAV_SYS_STATUS_SENSOR_GPS
                                                          | M.MAV_SYS_STATUS_PREARM_CHECK)
+        health |= M.MAV_SYS_STATUS_GEOFENCE  # as ArduPilot: healthy while not breached
         return _m(M.MAVLink_sys_status_message, SENSORS, SENSORS, health, 150, 12600,
                                             1000 if v.armed else 100, 100, 0, 0, 0, 0, 0, 0)
 

@@ -452,18 +452,20 @@ class Vehicle:
         return self.profile.refuse_result
 
     def _cmd_arm(self, channel: Any, p: tuple, frame: Any, msg: Any) -> int:
-        if not (math.isfinite(p[0]) and math.isfinite(p[1])):
+        if not math.isfinite(p[0]):  # unused params may be NaN (MAVSDK sends NaN)
             return M.MAV_RESULT_DENIED
-        why = self.arm(p[0] > 0.5, force=int(round(p[1])) == FORCE_MAGIC)
+        force = math.isfinite(p[1]) and int(round(p[1])) == FORCE_MAGIC
+        why = self.arm(p[0] > 0.5, force=force)
         return M.MAV_RESULT_ACCEPTED if why is None else self._refuse(why)
 
     def _cmd_set_mode(self, channel: Any, p: tuple, frame: Any, msg: Any) -> int:
-        if not all(math.isfinite(x) for x in p[:3]):
+        if not (math.isfinite(p[0]) and math.isfinite(p[1])):
             return M.MAV_RESULT_DENIED
         if not int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return M.MAV_RESULT_DENIED
         if self.profile.name == "px4":
-            number = (int(p[1]) << 16) | (int(p[2]) << 24)
+            sub = int(p[2]) if math.isfinite(p[2]) else 0
+            number = (int(p[1]) << 16) | (sub << 24)
         else:
             number = int(p[1])
         return self._mode_by_number(number)

@@ -420,3 +420,29 @@ def _flying_rig() -> Rig:
     rig.fleet.alt[0] = 5.0
     v._hold()
     return rig
+
+
+def test_slow_setpoint_from_hover_flies_slowly_then_fast_engages_the_paper_model():
+    rig = Rig()
+    rig.fly()
+    for _ in range(8):
+        rig.setpoint(3527, vx=2.0)
+        rig.run(0.5)
+    assert rig.fleet.speed[0] == pytest.approx(2.0, abs=0.05)  # multirotor-like below V_min
+    for _ in range(8):
+        rig.setpoint(3527, vx=12.0)
+        rig.run(0.5)
+    assert rig.fleet.speed[0] > 11.5
+    for _ in range(4):
+        rig.setpoint(3527, vx=0.0)
+        rig.run(0.5)
+    assert rig.fleet.speed[0] == pytest.approx(5.0)  # the paper's V_min holds in flight
+
+
+def test_nan_in_unused_command_params_is_accepted():
+    rig = Rig(PX4)
+    nan = math.nan
+    assert rig.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, nan, nan, nan, nan, nan, nan) == 0
+    assert rig.command(M.MAV_CMD_DO_SET_MODE, 1, 4, nan) == 0
+    assert rig.v.mode.name == "AUTO.LOITER"
+    assert rig.command(M.MAV_CMD_COMPONENT_ARM_DISARM, nan) == M.MAV_RESULT_DENIED
