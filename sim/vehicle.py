@@ -519,6 +519,60 @@ class Vehicle:
         why = self.set_mode(self.profile.mode(self.profile.rtl_mode))
         return M.MAV_RESULT_ACCEPTED if why is None else self._refuse(f"RTL: {why}")
 
+    def _cmd_reposition(self, channel: Any, p: tuple, frame: Any, msg: Any) -> int:
+        """MAV_CMD_DO_REPOSITION: fly to (param5 lat, param6 lon, param7 alt) and hold there
+        (COMMAND_INT: x, y in 1e-7 deg). NaN lat/lon keeps the position, NaN alt the
+        altitude; param1 > 0 is the ground speed, m/s."""
+        if not self.flying or not self.armed:
+            return self._refuse("Reposition: not flying")
+        f, i = self.fleet, self.i
+        lat, lon, alt = p[4], p[5], p[6]
+        if frame is not None and frame in (M.MAV_FRAME_GLOBAL_INT,
+                                           M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                           M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT):
+            lat, lon = lat * 1e-7, lon * 1e-7
+        amsl = frame in (None, M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT)
+        x, y, z = self.local_ned()
+        if math.isfinite(lat) and math.isfinite(lon):
+            if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+                return M.MAV_RESULT_DENIED
+            ne = self.geo.to_ne(lat, lon) - f.home[i]
+            x, y = float(ne[0]), float(ne[1])
+        if math.isfinite(alt):
+            z = -(alt - self.home_amsl) if amsl else -alt
+        if math.hypot(x, y) > _ABSURD_POSITION or not -10000.0 <= z <= 0.5:
+            return M.MAV_RESULT_DENIED
+        mode = self.profile.guided_mode if self.profile.name == "ardupilot" \
+            else self.profile.hold_mode
+        if self.mode.name != mode:
+            why = self.set_mode(self.profile.mode(mode))
+            if why is not None:
+                return self._refuse(f"Reposition: {why}")
+        speed = p[0] if math.isfinite(p[0]) and p[0] > 0 else self.params.si("wp_speed")
+        f.motion[i] = POS
+        f.pos_cmd[i] = f.home[i] + (x, y)
+        f.speed_cmd[i] = min(speed, 50.0)
+        f.vz_mode[i] = False
+        f.alt_cmd[i] = -z
+        self.target[:] = (x, y, z, 0.0, 0.0, 0.0)
+        self.target_mask = 0b110111111000
+        self.last_setpoint = None  # a position target does not expire
+        return M.MAV_RESULT_ACCEPTED
+
+    def _cmd_change_speed(self, channel: Any, p: tuple, frame: Any, msg: Any) -> int:
+        """MAV_CMD_DO_CHANGE_SPEED: param2 m/s becomes the position-target speed."""
+        if not (math.isfinite(p[1]) and 0.0 < p[1] <= 50.0):
+            return M.MAV_RESULT_DENIED
+        name = self.params.name_of("wp_speed")
+        d = self.params.definition(name)
+        assert d is not None
+        why = self.params.set(name, min(max(p[1] / d.scale, d.lo), d.hi))
+        if why is not None:
+            return self._refuse(f"Change speed: {why}")
+        if self.fleet.motion[self.i] == POS:
+            self.fleet.speed_cmd[self.i] = self.params.si("wp_speed")
+        return M.MAV_RESULT_ACCEPTED
+
     def _cmd_set_message_interval(self, channel: Any, p: tuple, frame: Any, msg: Any) -> int:
         if not (math.isfinite(p[0]) and math.isfinite(p[1])):
             return M.MAV_RESULT_DENIED
@@ -796,6 +850,8 @@ _COMMANDS: dict[int, Callable[..., int]] = {
     M.MAV_CMD_NAV_TAKEOFF: Vehicle._cmd_takeoff,
     M.MAV_CMD_NAV_LAND: Vehicle._cmd_land,
     M.MAV_CMD_NAV_RETURN_TO_LAUNCH: Vehicle._cmd_rtl,
+    M.MAV_CMD_DO_REPOSITION: Vehicle._cmd_reposition,
+    M.MAV_CMD_DO_CHANGE_SPEED: Vehicle._cmd_change_speed,
     M.MAV_CMD_SET_MESSAGE_INTERVAL: Vehicle._cmd_set_message_interval,
     M.MAV_CMD_GET_MESSAGE_INTERVAL: Vehicle._cmd_get_message_interval,
     M.MAV_CMD_REQUEST_MESSAGE: Vehicle._cmd_request_message,

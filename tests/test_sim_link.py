@@ -307,3 +307,44 @@ def test_airborne_scenario_start(start):
         assert m.z == pytest.approx(-20.0, abs=0.1)
     hb = c.latest("HEARTBEAT", 3)
     assert hb.custom_mode == 4 and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+def test_mavutil_connection_over_tcp(start):
+    """pymavlink's standard mavutil API (as MAVProxy and scripts use it) flies a vehicle."""
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    tcp = _free_base(2, 10, socket.SOCK_STREAM)
+    start("--count", "2", "--tcp-base", str(tcp), "--gcs", "none", "--ekf-delay", "0",
+          "--speedup", "4")
+    deadline = time.monotonic() + 10
+    while True:
+        try:
+            conn = mavutil.mavlink_connection(f"tcp:{HOST}:{tcp + 10}", source_system=255,
+                                              autoreconnect=False)
+            break
+        except OSError:
+            assert time.monotonic() < deadline
+            time.sleep(0.1)
+    try:
+        hb = conn.wait_heartbeat(timeout=5)
+        assert hb is not None and conn.target_system == 2
+        assert conn.flightmode == "STABILIZE"
+        conn.set_mode("GUIDED")
+        ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=5)
+        assert ack.result == M.MAV_RESULT_ACCEPTED
+        conn.arducopter_arm()
+        assert conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=5).result == 0
+        conn.mav.command_long_send(2, 1, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 5)
+        assert conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=5).result == 0
+        m = None
+        t_end = time.monotonic() + 5
+        while time.monotonic() < t_end:
+            m = conn.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=1)
+            if m is not None and m.relative_alt > 4800:
+                break
+        assert m is not None and m.relative_alt > 4800
+        conn.wait_heartbeat(timeout=3)
+        assert conn.motors_armed()
+    finally:
+        conn.close()

@@ -446,3 +446,21 @@ def test_nan_in_unused_command_params_is_accepted():
     assert rig.command(M.MAV_CMD_DO_SET_MODE, 1, 4, nan) == 0
     assert rig.v.mode.name == "AUTO.LOITER"
     assert rig.command(M.MAV_CMD_COMPONENT_ARM_DISARM, nan) == M.MAV_RESULT_DENIED
+
+
+def test_do_reposition_command_int_flies_to_the_point():
+    rig = Rig()
+    rig.fly(alt=10.0)
+    lat, lon = rig.geo.to_latlon(np.array([30.0, -20.0]))
+    msg = M.MAVLink_command_int_message(1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                        M.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, math.nan,
+                                        int(round(float(lat) * 1e7)),
+                                        int(round(float(lon) * 1e7)), 15.0)
+    _stamp(msg)
+    rig.v.handle(msg, rig.ch)
+    assert rig.ch.of("COMMAND_ACK")[-1].result == 0
+    assert rig.command(M.MAV_CMD_DO_CHANGE_SPEED, 1, 4.0) == 0
+    assert rig.v.params.values["WPNAV_SPEED"] == 400.0
+    rig.run(20.0)
+    assert rig.v.local_ned() == pytest.approx((30.0, -20.0, -15.0), abs=0.3)
+    assert rig.v.mode.name == "GUIDED"
