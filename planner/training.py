@@ -331,48 +331,51 @@ def train(
             gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
 
         epoch = 0
-        for epoch in range(1, max_epochs + 1):
-            if optimizer == "scg":
-                tr_loss = float(opt.step(closure))
-                grad_norm = opt.info["grad_norm"]  # type: ignore[attr-defined]
-            else:
-                xs, ys = parts["train"]
-                order = torch.randperm(xs.shape[0], generator=gen)
-                for b0 in range(0, xs.shape[0], adam_batch):
-                    idx = order[b0:b0 + adam_batch]
-                    opt.zero_grad()
-                    loss = torch.mean(((module(xs[idx]) - ys[idx]) ** 2) * scale)
-                    loss.backward()
-                    opt.step()
+        try:
+            for epoch in range(1, max_epochs + 1):
+                if optimizer == "scg":
+                    tr_loss = float(opt.step(closure))
+                    grad_norm = opt.info["grad_norm"]  # type: ignore[attr-defined]
+                else:
+                    xs, ys = parts["train"]
+                    order = torch.randperm(xs.shape[0], generator=gen)
+                    for b0 in range(0, xs.shape[0], adam_batch):
+                        idx = order[b0:b0 + adam_batch]
+                        opt.zero_grad()
+                        loss = torch.mean(((module(xs[idx]) - ys[idx]) ** 2) * scale)
+                        loss.backward()
+                        opt.step()
+                    with torch.no_grad():
+                        tr_loss = float(mse("train"))
+                    grad_norm = float("inf")
                 with torch.no_grad():
-                    tr_loss = float(mse("train"))
-                grad_norm = float("inf")
-            with torch.no_grad():
-                va_loss = float(mse("val"))
-            history.append((epoch, tr_loss, va_loss))
-            if has_val:
-                if va_loss < best_val:
-                    best_val, best_train, best_epoch, val_fail = va_loss, tr_loss, epoch, 0
+                    va_loss = float(mse("val"))
+                history.append((epoch, tr_loss, va_loss))
+                if has_val:
+                    if va_loss < best_val:
+                        best_val, best_train, best_epoch, val_fail = va_loss, tr_loss, epoch, 0
+                        best_state = [p.detach().clone() for p in params]
+                    elif va_loss > best_val:
+                        val_fail += 1
+                elif tr_loss < best_train:
+                    best_train, best_epoch = tr_loss, epoch
                     best_state = [p.detach().clone() for p in params]
-                elif va_loss > best_val:
-                    val_fail += 1
-            elif tr_loss < best_train:
-                best_train, best_epoch = tr_loss, epoch
-                best_state = [p.detach().clone() for p in params]
-            if progress is not None:
-                progress(EpochStats(epoch, max_epochs, tr_loss, va_loss, best_val, val_fail))
-            if not math.isfinite(tr_loss):
-                stop = "training loss is not finite"
-                break
-            if tr_loss <= 0.0:
-                stop = "performance goal met"
-                break
-            if grad_norm <= min_grad:
-                stop = "minimum gradient reached"
-                break
-            if has_val and val_fail >= max_fail:
-                stop = "validation stop"
-                break
+                if progress is not None:
+                    progress(EpochStats(epoch, max_epochs, tr_loss, va_loss, best_val, val_fail))
+                if not math.isfinite(tr_loss):
+                    stop = "training loss is not finite"
+                    break
+                if tr_loss <= 0.0:
+                    stop = "performance goal met"
+                    break
+                if grad_norm <= min_grad:
+                    stop = "minimum gradient reached"
+                    break
+                if has_val and val_fail >= max_fail:
+                    stop = "validation stop"
+                    break
+        except KeyboardInterrupt:  # keep what was learnt: the best weights so far
+            stop = "interrupted"
         if optimizer == "scg":
             scg_info = dict(opt.info)  # type: ignore[attr-defined]
             scg_info.pop("loss", None)
