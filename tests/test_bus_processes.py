@@ -1,0 +1,306 @@
+"""The bus across processes on 127.0.0.1 with explicit endpoints, multicast scouting off.
+
+This test process stands in for the bridge (a :class:`gcs.bus.FleetBus` listening on a
+free port, publishing the 49-UAV fleet and answering commands the way the bridge does);
+planner nodes, monitors, operators and a hostile publisher are separate processes that
+connect to it. The node-kill test runs last: it kills one of the module's nodes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gcs import schema
+from gcs.bus import BusConfig, FleetBus
+from gcs.bus_bench import free_port
+from gcs.node import apply_guidance
+from planner.cli import make_planner
+from planner.config import FlockConfig
+from planner.dynamics import speed_yaw_of
+from planner.runner import plan_tick, run
+from planner.scenario import load_scenario
+
+IDS = list(range(1, 50))
+PY = sys.executable
+
+
+class StandIn(threading.Thread):
+    """The bridge's side at 10 Hz: state (every sample a tick), commands acked the way the
+    bridge does (set_velocity checked against [V_min, V_max]; land_all -> mode LAND)."""
+
+    def __init__(self, bus: FleetBus, pos: np.ndarray, vel: np.ndarray) -> None:
+        super().__init__(daemon=True)
+        self.bus, self.pos, self.vel = bus, pos, vel
+        self.mode = ["GUIDED"] * len(IDS)
+        self.guidance: tuple[float, float] | None = None
+        self.k = 0
+        self.tick0 = 10_000
+        self.halt = threading.Event()
+        self.handled: list = []
+
+    def run(self) -> None:
+        cfg = FlockConfig()
+        while not self.halt.is_set():
+            for cmd in self.bus.commands():
+                self.handled.append(cmd)
+                if isinstance(cmd, schema.SetVelocity):
+                    if not cfg.v_min <= cmd.speed_mps <= cfg.v_max:
+                        self.bus.ack(cmd, False, f"speed {cmd.speed_mps:g} m/s outside "
+                                     f"[{cfg.v_min:g}, {cfg.v_max:g}]")
+                        continue
+                    self.guidance = (cmd.heading_rad, cmd.speed_mps)
+                elif isinstance(cmd, schema.LandAll):
+                    self.mode = ["LAND"] * len(IDS)
+                self.bus.ack(cmd, True)
+            yaw = np.arctan2(self.vel[:, 1], self.vel[:, 0])
+            self.bus.publish_state(1.0 + 0.1 * (self.k % 300), IDS, self.pos, self.vel, yaw,
+                                   self.mode, [True] * 49, np.full(49, 0.1),
+                                   tick=self.tick0 + self.k, guidance=self.guidance,
+                                   scenario="paper-49")
+            self.k += 1
+            self.halt.wait(0.1)
+
+    def stop(self) -> None:
+        self.halt.set()
+        self.join(5)
+
+
+def wait_for(pred, timeout: float, step: float = 0.02) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(step)
+    return pred()
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    fleet = f"t{port}"
+    bus = FleetBus(BusConfig(fleet=fleet, listen=(ep,)))
+    logs = tmp_path_factory.mktemp("bus")
+    nodes = {}
+    for name, uavs in (("a", "1-25"), ("b", "26-49")):
+        err = open(logs / f"{name}.log", "w")  # noqa: SIM115
+        nodes[name] = (subprocess.Popen(
+            [PY, "-m", "gcs.planner_entry", "node", "--fleet", fleet, "--uavs", uavs,
+             "--name", name, "--zenoh-connect", ep], stdout=subprocess.DEVNULL, stderr=err),
+            logs / f"{name}.log")
+    sc = load_scenario("paper-49")
+    pos, vel = sc.initial_state(np.random.default_rng(0))
+    pump = StandIn(bus, pos, vel)
+    pump.start()
+    try:
+        ok = wait_for(lambda: all(v is not None for v in bus.remote_tick(IDS).values()), 60)
+        assert ok, "the planner nodes did not answer within 60 s"
+        yield {"bus": bus, "ep": ep, "fleet": fleet, "nodes": nodes, "pump": pump,
+               "sc": sc}
+    finally:
+        pump.stop()
+        for proc, _ in nodes.values():
+            proc.terminate()
+        for proc, _ in nodes.values():
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        bus.close()
+
+
+def run_py(code: str, timeout: float = 30) -> subprocess.CompletedProcess:
+    return subprocess.run([PY, "-c", textwrap.dedent(code)], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def monitor(cluster, *args: str, timeout: float = 30) -> subprocess.CompletedProcess:
+    return subprocess.run([PY, "-m", "gcs.monitor", "--fleet", cluster["fleet"],
+                           "--zenoh-connect", cluster["ep"], *args], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def test_two_nodes_match_in_process_plan(cluster):
+    bus, pump, sc = cluster["bus"], cluster["pump"], cluster["sc"]
+    pump.stop()  # this test publishes its own snapshots, one at a time
+    try:
+        cfg = FlockConfig(ts=sc.ts)
+        res = run(sc, make_planner("fixed"), cfg, np.random.default_rng(0),
+                  initial=sc.initial_state(np.random.default_rng(0)))
+        planner = make_planner("nn")
+        obstacle = -1
+        checked = 0
+        for j, k in enumerate((0, 3, 10, 40, 130, 200)):  # t = 0 .. 100 s: track and avoid
+            t = float(res.t[k])
+            pos, vel = res.positions[k], res.velocities[k]
+            hdg = res.yaw[k] + 0.01  # a heading unlike the course: the rule must match
+            tick = 50_000 + j
+            bus.publish_state(t, IDS, pos, vel, hdg, ["GUIDED"] * 49, [True] * 49,
+                              np.zeros(49), tick=tick, scenario=sc.name)
+            assert wait_for(lambda tick=tick: all(
+                v == tick for v in bus.remote_tick(IDS).values()), 10), f"tick {tick}"
+            fresh, stale = bus.remote_setpoints(max_age=5.0, sysids=IDS)
+            assert not stale
+            got = np.array([fresh[s] for s in IDS])
+            # in process, exactly as gcs.control.FlockController calls it
+            speed, course = speed_yaw_of(vel)
+            yaw = np.where(speed > 0.5, course, hdg)
+            want = plan_tick(sc, t, pos, vel, obstacle, planner, cfg,
+                             np.random.default_rng(0), speed, yaw)
+            obstacle = want.obstacle
+            np.testing.assert_allclose(got, want.v_target, rtol=0, atol=1e-9)
+            checked += 1
+        assert checked == 6
+    finally:
+        cluster["pump"] = pump = StandIn(bus, pump.pos, pump.vel)
+        pump.start()
+
+
+def test_state_arrives_and_late_monitor_gets_snapshot(cluster):
+    out = run_py(f"""
+        import json, time, zenoh
+        from gcs.bus import BusConfig, open_session
+        from gcs import schema
+        cfg = BusConfig(fleet="{cluster['fleet']}", connect=("{cluster['ep']}",))
+        s = open_session(cfg)
+        n = {{"fleet": 0, "uav": 0, "rows": 0}}
+        def fleet(sample):
+            m = schema.decode(sample.payload.to_bytes(), "fleet_state")
+            n["fleet"] += 1; n["rows"] = len(m["sysid"])
+        def uav(sample):
+            schema.decode(sample.payload.to_bytes(), "uav_state"); n["uav"] += 1
+        a = s.declare_subscriber(cfg.keys.state, fleet)
+        b = s.declare_subscriber("flock/{cluster['fleet']}/uav/*/state", uav)
+        time.sleep(1.5)
+        print(json.dumps(n))
+        s.close()
+    """)
+    assert out.returncode == 0, out.stderr
+    n = json.loads(out.stdout.strip().splitlines()[-1])
+    assert n["rows"] == 49 and n["fleet"] >= 8 and n["uav"] >= 8 * 49
+    t0 = time.monotonic()
+    mon = monitor(cluster, "--once")
+    assert mon.returncode == 0, mon.stderr
+    assert "49 vehicles" in mon.stdout and "snapshot from flock/F/status" in mon.stdout
+    assert "GUIDED" in mon.stdout
+    assert time.monotonic() - t0 < 15
+
+
+def test_commands_are_acknowledged_and_change_the_flight(cluster):
+    bus = cluster["bus"]
+    r = monitor(cluster, "--send", "set_velocity", "--heading", "90", "--speed", "30")
+    assert r.returncode == 1 and "refused" in r.stdout and "outside [5, 15]" in r.stdout
+    r = monitor(cluster, "--send", "set_velocity", "--heading", "90", "--speed", "12")
+    assert r.returncode == 0 and "accepted" in r.stdout, r.stdout + r.stderr
+    plans: list[dict] = []
+    bus.on_plan = plans.append
+    try:  # the nodes now plan for dcore = 90 deg (East) at V^e = 12 m/s
+        assert wait_for(lambda: any(abs(p["dcore"] - math.pi / 2) < 1e-12 for p in plans), 5)
+    finally:
+        bus.on_plan = None
+    time.sleep(0.3)
+    after = np.mean([v for v in bus.remote_setpoints(max_age=0.3)[0].values()], axis=0)
+    # the flock's setpoints turn East: a symmetric grid at one velocity gives mean v* = efv
+    assert after[1] > 10.0 and abs(after[0]) < 2.0, after
+    sc, cfg = apply_guidance(cluster["sc"], FlockConfig(), math.pi / 2, 12.0)
+    assert cfg.v_e_xy == pytest.approx(12.0)
+    r = monitor(cluster, "--send", "land_all")
+    assert r.returncode == 0 and "accepted" in r.stdout
+    assert wait_for(lambda: bus.status_payload()["state"]["mode"][0] == "LAND", 2)
+    mon = monitor(cluster, "--once")
+    assert "LAND" in mon.stdout and "command land_all" in mon.stdout
+    for name in ("hold", "resume", "rtl"):
+        r = monitor(cluster, "--send", name)
+        assert r.returncode == 0, r.stdout + r.stderr
+    names = [c.name for c in cluster["pump"].handled]
+    assert {"set_velocity", "land_all", "hold", "resume", "rtl"} <= set(names)
+
+
+def test_malformed_and_wrong_version_refused_nothing_crashes(cluster):
+    bus, fleet = cluster["bus"], cluster["fleet"]
+    good = json.loads(schema.encode(bus.status_payload()["state"]))
+    out = run_py(f"""
+        import json, threading, time
+        from gcs.bus import BusConfig, open_session
+        cfg = BusConfig(fleet="{fleet}", connect=("{cluster['ep']}",))
+        s = open_session(cfg)
+        acks = []
+        sub = s.declare_subscriber(cfg.keys.ack, lambda x: acks.append(x.payload.to_string()))
+        time.sleep(0.5)
+        good = json.loads({json.dumps(json.dumps(good))})
+        bad_state = [b"garbage", b"\\xff\\x00", json.dumps(dict(good, v=2)),
+                     json.dumps(dict(good, pos=good["pos"][:3])), json.dumps([1, 2]),
+                     json.dumps(dict(good, tick="x")), b"{{" * 100000]
+        for p in bad_state:
+            s.put(cfg.keys.state, p)
+        s.put(cfg.keys.cmd("hold"), json.dumps({{"v": 2, "kind": "command", "id": "old1",
+                                                "name": "hold"}}))
+        s.put(cfg.keys.cmd("hold"), b"\\x00\\x01")
+        s.put(cfg.keys.cmd("rtl"), json.dumps({{"v": 1, "kind": "command", "id": "mix1",
+                                               "name": "hold"}}))
+        s.put(cfg.keys.plan("evil"), json.dumps({{"v": 1, "kind": "plan", "sysid": [1]}}))
+        s.put(cfg.keys.plan("evil"), b"null")
+        s.put(cfg.keys.events, b"garbage")
+        s.put("flock/{fleet}/uav/3/setpoint", b"{{}}")
+        time.sleep(1.0)
+        print(json.dumps(acks))
+        s.close()
+    """)
+    assert out.returncode == 0, out.stderr
+    acks = [json.loads(a) for a in json.loads(out.stdout.strip().splitlines()[-1])]
+    refused = {a["id"]: a for a in acks if not a["accepted"]}
+    assert "schema version v = 2" in refused["old1"]["reason"]
+    assert "sent on key" in refused["mix1"]["reason"]
+    counts = bus.refused
+    assert counts.get(f"flock/{fleet}/cmd/hold", 0) >= 2
+    assert counts.get(f"flock/{fleet}/plan/evil", 0) == 2
+    # nobody crashed: both nodes alive and still planning, the monitor still reads the bus
+    for proc, _log in cluster["nodes"].values():
+        assert proc.poll() is None
+    text = Path(cluster["nodes"]["a"][1]).read_text()
+    assert "refused a payload on flock/" + fleet + "/state: schema version v = 2" in text
+    assert "fleet_state.pos has 3 rows: expected 49" in text
+    tick_now = max(v for v in bus.remote_tick(IDS).values())
+    assert wait_for(lambda: min(bus.remote_tick(IDS).values()) > tick_now, 5)
+    mon = monitor(cluster, "--once")
+    assert mon.returncode == 0 and "49 vehicles" in mon.stdout
+
+
+def test_node_killed_its_uavs_go_stale_within_the_age(cluster):
+    bus = cluster["bus"]
+    max_age = 0.5
+    assert wait_for(lambda: not bus.remote_setpoints(max_age=max_age)[1], 5)
+    proc = cluster["nodes"]["b"][0]
+    proc.send_signal(signal.SIGKILL)
+    killed = time.monotonic()
+    proc.wait(5)
+    stale: list[int] = []
+
+    def gone() -> bool:
+        nonlocal stale
+        stale = bus.remote_setpoints(max_age=max_age)[1]
+        return bool(stale)
+
+    assert wait_for(gone, 3, step=0.01)
+    took = time.monotonic() - killed
+    assert took <= max_age + 0.15, took  # the age, plus at most one 10 Hz sample
+    assert wait_for(lambda: gone() and stale == list(range(26, 50)), 1)
+    fresh, stale = bus.remote_setpoints(max_age=max_age)
+    assert sorted(fresh) == list(range(1, 26)) and stale == list(range(26, 50))
+    status = bus.status_payload()
+    assert status["remote"]["stale"] == list(range(26, 50))
+    assert any(e["kind_of"] == "remote_stale" and "26-49" in e["text"]
+               for e in status["events"])
+    mon = monitor(cluster, "--once")
+    assert "remote planner stale" in mon.stdout

@@ -1,0 +1,165 @@
+"""Bus payloads, configuration and the node's pure parts (no network)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from gcs import schema
+from gcs.bus import BusConfig, BusError, _ranges, parse_endpoint
+from gcs.node import apply_guidance, parse_uavs, snapshot_arrays
+from gcs.schema import SchemaError
+
+
+def fleet_state(n: int = 3, **over) -> dict:
+    rng = np.random.default_rng(1)
+    msg = {"v": 1, "kind": "fleet_state", "t": 1.5, "seq": 7, "tick": 3, "sent": 1.0e9,
+           "sysid": list(range(1, n + 1)), "pos": rng.normal(size=(n, 2)).tolist(),
+           "vel": rng.normal(size=(n, 2)).tolist(), "yaw": [0.1] * n, "mode": ["GUIDED"] * n,
+           "armed": [True] * n, "link_age": [0.2] * n, "guidance": None, "scenario": "paper-49"}
+    msg.update(over)
+    return msg
+
+
+def test_fleet_state_round_trip_is_exact():
+    msg = fleet_state(49)
+    back = schema.decode(schema.encode(msg), "fleet_state")
+    assert back == msg
+    assert np.array_equal(np.array(back["pos"]), np.array(msg["pos"]))
+
+
+@pytest.mark.parametrize("kind,msg", [
+    ("uav_state", {"t": 0.0, "sysid": 4, "pos": [1.0, 2.0], "vel": None, "yaw": None,
+                   "mode": "LAND", "armed": False, "link_age": None}),
+    ("setpoint", {"t": 0.0, "sysid": 4, "vel": [1.0, -2.0], "source": "remote"}),
+    ("plan", {"t": 0.5, "tick": 1, "seq": 2, "sent": 3.0, "node": "a", "planner": "nn",
+              "sysid": [1, 2], "v_target": [[1.0, 2.0], [3.0, 4.0]], "dcore": 0.0,
+              "obstacle": -1, "compute": 0.001}),
+    ("event", {"t": 1.0, "kind_of": "lost", "sysid": 3, "text": "x", "level": "warning"}),
+    ("ack", {"id": "a1", "name": "hold", "accepted": False, "reason": "not flying"}),
+    ("status", {"state": None, "events": [], "remote": None}),
+])
+def test_other_kinds_round_trip(kind, msg):
+    msg = {"v": 1, "kind": kind, **msg}
+    assert schema.decode(schema.encode(msg), kind) == msg
+
+
+@pytest.mark.parametrize("data,words", [
+    (b"\xff\xfe", "not UTF-8"),
+    (b"{not json", "not JSON"),
+    (b"[1, 2]", "JSON list"),
+    (b'{"v": 2, "kind": "fleet_state"}', "schema version v = 2"),
+    (b'{"kind": "fleet_state"}', "schema version v = None"),
+    (b'{"v": true, "kind": "fleet_state"}', "schema version"),
+    (b'{"v": 1, "kind": "plan"}', "kind = 'plan'"),
+    (b'{"v": 1, "kind": "fleet_state", "t": NaN}', "not JSON"),
+])
+def test_refusals_name_the_reason(data, words):
+    with pytest.raises(SchemaError) as err:
+        schema.decode(data, "fleet_state")
+    assert words in err.value.reason
+
+
+@pytest.mark.parametrize("over,words", [
+    ({"pos": [[0.0, 0.0]]}, "fleet_state.pos has 1 rows: expected 3"),
+    ({"sysid": [1, 1, 2]}, "duplicates"),
+    ({"sysid": [0, 1, 2]}, "fleet_state.sysid"),
+    ({"vel": [[0.0, 0.0], [1.0], None]}, "fleet_state.vel[1]"),
+    ({"armed": [1, 1, 1]}, "fleet_state.armed[0]"),
+    ({"tick": "3"}, "fleet_state.tick"),
+    ({"guidance": {"heading": 1.0}}, "fleet_state.guidance"),
+])
+def test_malformed_fields_are_named(over, words):
+    with pytest.raises(SchemaError) as err:
+        schema.decode(schema.encode(fleet_state(**over)), "fleet_state")
+    assert words in err.value.reason
+
+
+def test_missing_field_is_named():
+    msg = fleet_state()
+    del msg["link_age"]
+    with pytest.raises(SchemaError, match="fleet_state.link_age missing"):
+        schema.decode(json.dumps(msg), "fleet_state")
+
+
+def test_commands_typed_and_validated():
+    cmd = schema.SetVelocity("op-1", math.pi / 2, 12.0)
+    back = schema.command_from_payload(schema.decode(
+        schema.encode(schema.command_payload(cmd)), "command"), "set_velocity")
+    assert back == cmd
+    for cls in (schema.Hold, schema.Resume, schema.LandAll, schema.RTL):
+        c = cls("x")
+        assert schema.command_from_payload(schema.command_payload(c)) == c
+    with pytest.raises(SchemaError) as err:
+        schema.decode(json.dumps({"v": 1, "kind": "command", "id": "c9",
+                                  "name": "set_velocity", "heading": 0.0}), "command")
+    assert err.value.payload_id == "c9" and "speed" in err.value.reason
+    with pytest.raises(SchemaError, match="sent on key"):
+        schema.command_from_payload({"id": "a", "name": "hold"}, "rtl")
+    with pytest.raises(SchemaError, match="command id"):
+        schema.Hold("bad id with spaces")
+    with pytest.raises(SchemaError, match="speed"):
+        schema.SetVelocity("a", 0.0, -1.0)
+    with pytest.raises(SchemaError) as err:
+        schema.decode(b'{"v": 3, "kind": "command", "id": "old", "name": "hold"}', "command")
+    assert err.value.payload_id == "old"
+
+
+def test_endpoints_and_config():
+    assert parse_endpoint("tcp/127.0.0.1:7447") == "tcp/127.0.0.1:7447"
+    for bad in ("127.0.0.1:7447", "tcp/127.0.0.1", "tcp/127.0.0.1:0", "tcp/:80", "x"):
+        with pytest.raises(BusError):
+            parse_endpoint(bad)
+    with pytest.raises(BusError, match="fleet name"):
+        BusConfig(fleet="a/b")
+    with pytest.raises(BusError, match="mode"):
+        BusConfig(mode="server")
+    with pytest.raises(BusError, match="client mode"):
+        BusConfig(mode="client")
+    assert BusConfig(fleet="f").keys.uav_state(3) == "flock/f/uav/3/state"
+
+
+def test_parse_uavs_and_ranges():
+    assert parse_uavs("1-3,7") == (1, 2, 3, 7)
+    assert _ranges([1, 2, 3, 7, 9, 10]) == "1-3,7,9-10"
+    for bad in ("", "0-3", "5-2", "a", "1-300"):
+        with pytest.raises(BusError):
+            parse_uavs(bad)
+
+
+def test_snapshot_rows_and_yaw():
+    msg = fleet_state(3, pos=[[0.0, 0.0], None, [1.0, 1.0]],
+                      vel=[[10.0, 0.0], [1.0, 1.0], [0.1, 0.0]], yaw=[0.3, 0.3, 0.7])
+    ids, pos, vel, speed, yaw = snapshot_arrays(msg)
+    assert ids == [1, 3] and pos.shape == (2, 2)
+    assert yaw[0] == 0.0 and yaw[1] == 0.7  # course above 0.5 m/s, else the heading
+
+
+def test_apply_guidance():
+    from planner.config import FlockConfig
+    from planner.scenario import load_scenario
+
+    sc = load_scenario("paper-49")
+    sc2, cfg = apply_guidance(sc, FlockConfig(), math.pi / 2, 12.0)
+    assert cfg.v_e_xy == pytest.approx(12.0) and cfg.v_e_yaw == pytest.approx(math.pi / 2)
+    for p in sc2.phases:
+        if p.mode == "track":
+            assert p.dcore(1.0) == pytest.approx(math.pi / 2)
+
+
+@pytest.mark.parametrize("argv,words", [
+    (["gcs.planner_entry", "node", "--uavs", "9-3"], "--uavs '9-3'"),
+    (["gcs.planner_entry", "node", "--uavs", "1-5", "--zenoh-connect", "127.0.0.1"],
+     "endpoint"),
+    (["gcs.monitor", "--zenoh-listen", "tcp/127.0.0.1:99999"], "port 1..65535"),
+])
+def test_cli_bad_input_one_line_exit_2(argv, words):
+    r = subprocess.run([sys.executable, "-m", *argv], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2
+    assert words in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
