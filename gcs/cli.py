@@ -146,8 +146,21 @@ def _load(args: argparse.Namespace, n: int | None) -> tuple[Any, Any]:
     except Exception as exc:  # a model file torch cannot read, etc.
         raise PlannerLoadError(f"planner {args.planner}",
                                f"{type(exc).__name__}: {exc}".splitlines()[0]) from None
+    _quiet_runtime(args.planner)
     _warm_up(scenario, planner, n or scenario.n)
     return scenario, planner
+
+
+def _quiet_runtime(planner_name: str) -> None:
+    """One torch thread (a busy second core turns multi-threaded calls into 2-20 ms
+    spikes) and a frozen GC heap (fewer long collections inside a tick)."""
+    import gc
+    if planner_name == "nn":
+        with contextlib.suppress(Exception):
+            import torch
+            torch.set_num_threads(1)
+    gc.collect()
+    gc.freeze()
 
 
 def _warm_up(scenario: Any, planner: Any, n: int) -> None:
@@ -193,8 +206,9 @@ class Sitl:
             cmd += ["--count", str(n)]
         if args.airborne:
             cmd += ["--airborne", "--airborne-alt", repr(args.alt)]
-        cmd += list(args.sim_arg)
+        cmd += ["--stats"] + list(args.sim_arg)
         self.cmd = cmd
+        self.stats: dict | None = None
         self.log = tempfile.TemporaryFile()
         try:
             self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=self.log,
@@ -213,7 +227,8 @@ class Sitl:
         lines = [ln for ln in self.log.read().decode(errors="replace").splitlines() if ln]
         return lines[-1] if lines else "(no output)"
 
-    def stop(self) -> None:
+    def stop(self) -> dict | None:
+        """Stop the simulator (SIGINT, then SIGKILL after 5 s); returns its --stats."""
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGINT)
             try:
@@ -221,7 +236,14 @@ class Sitl:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(5.0)
+        self.log.seek(0)
+        for line in reversed(self.log.read().decode(errors="replace").splitlines()):
+            if line.startswith("{"):
+                with contextlib.suppress(ValueError):
+                    self.stats = json.loads(line)
+                break
         self.log.close()
+        return self.stats
 
 
 # ---------------------------------------------------------------------- the flight
@@ -236,6 +258,7 @@ def summary(result: FlightResult, bridge: Bridge) -> dict:
         "link_losses": sum(r.lost for r in reports.values()),
         "lost_sysids": sorted(s for s, r in reports.items() if r.lost),
         "landed": sorted(s for s, r in reports.items() if r.landed),
+        "arm_attempts": {str(s): r.arm_attempts for s, r in sorted(reports.items())},
         "collision_reports": sum(1 for e in result.events if e.kind == "statustext"
                                  and "Collision" in e.text),
         "interrupted": result.interrupted, "speedup": bridge.clock.speedup,
@@ -260,6 +283,7 @@ def summary(result: FlightResult, bridge: Bridge) -> dict:
             "latency_ms_median": float(np.median(lat) * 1e3) if lat.size else None,
             "latency_ms_p99": float(np.percentile(lat, 99) * 1e3) if lat.size else None,
             "wall_s": float(fl.wall_time),
+            "bridge_cpu_percent": 100.0 * fl.cpu_time / fl.wall_time if fl.wall_time else None,
         })
     return out
 
@@ -284,6 +308,8 @@ def _print_summary(s: dict) -> None:
             f"  setpoints sent       {s['setpoints_sent']} ({s['setpoints_guarded']} guarded)",
             f"  ticks                {s['ticks']} ({s['missed_ticks']} missed), tick latency "
             f"median {f(s['latency_ms_median'], ' ms')}, p99 {f(s['latency_ms_p99'], ' ms')}",
+            f"  bridge CPU           {f(s['bridge_cpu_percent'], ' %')} of one core "
+            f"over {f(s['wall_s'], ' s')} wall",
         ]
     lines.append(f"  link losses          {s['link_losses']}"
                  + (f" (sysids {', '.join(map(str, s['lost_sysids']))})" if s['lost_sysids']
@@ -291,6 +317,10 @@ def _print_summary(s: dict) -> None:
     for sysid, why in s["refused"].items():
         lines.append(f"  vehicle {sysid} did not fly: {why}")
     lines.append(f"  landed               {len(s['landed'])} of {len(s['flew'])}")
+    if s.get("sim"):
+        lines.append(f"  simulator            achieved speedup {s['sim']['achieved_speedup']}, "
+                     f"{s['sim']['collisions']} collisions, "
+                     f"{s['sim']['setpoints_nonfinite']} non-finite setpoints")
     if s.get("recording"):
         lines.append(f"  recording            {s['recording']}")
     print("\n".join(lines), flush=True)
@@ -381,7 +411,9 @@ async def _fly(args: argparse.Namespace) -> tuple[FlightResult, Bridge, dict]:
                 loop.remove_signal_handler(sig)
         bridge.close()
         if sitl is not None:
-            sitl.stop()
+            stats = sitl.stop()
+            if stats:
+                bridge.sim_stats = stats
 
 
 async def _guarded(bridge: Bridge, sitl: Sitl | None) -> FlightResult:
@@ -401,6 +433,19 @@ async def _guarded(bridge: Bridge, sitl: Sitl | None) -> FlightResult:
     finally:
         if not fly.done():
             fly.cancel()
+
+
+def _plain(x: Any) -> Any:
+    """JSON-safe copy: non-finite floats become None."""
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, (np.floating, np.integer)):
+        return _plain(x.item())
+    return x
 
 
 def _review(argv: list[str]) -> int:
@@ -443,9 +488,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.exit(130)
     s = summary(result, bridge)
     s.update(extra)
+    sim = getattr(bridge, "sim_stats", None)
+    if sim:
+        s["sim"] = {k: sim.get(k) for k in ("achieved_speedup", "cpu_percent", "sim_time_s",
+                                            "collisions", "setpoints", "setpoints_ignored",
+                                            "setpoints_nonfinite", "lag_events")}
     if args.json:
-        print(json.dumps(s, default=lambda x: None if isinstance(x, float) and
-                         not math.isfinite(x) else str(x)))
+        print(json.dumps(_plain(s)))
     else:
         _print_summary(s)
     flew = bool(s["flew"])

@@ -44,6 +44,9 @@ __all__ = ["VELOCITY_MASK", "ControlConfig", "FlightLog", "guard_setpoints",
 
 M = mavlink2
 VELOCITY_MASK = 3527
+_SPIN = 0.002
+"""Wall s the loop spins before a tick: an idle core wakes slowly (at real time the
+tick latency's p99 drops from ~11 to ~6 ms here)."""
 """type_mask: position, acceleration, yaw and yaw rate ignored; velocity used."""
 
 
@@ -137,6 +140,8 @@ class FlightLog:
     included: np.ndarray
     latency: np.ndarray
     obstacles: np.ndarray
+    plan_latency: np.ndarray | None = None
+    """(K,) wall s inside plan_tick alone."""
     setpoints_sent: int = 0
     guarded: int = 0
     """Setpoints the guard had to replace or scale."""
@@ -145,6 +150,8 @@ class FlightLog:
     stale_reports: list = field(default_factory=list)
     """(mission t, sysid, reason) for every vehicle left out of a tick."""
     wall_time: float = 0.0
+    cpu_time: float = 0.0
+    """CPU seconds of the bridge's process during the flock phase."""
     meta: dict = field(default_factory=dict)
 
     @classmethod
@@ -158,7 +165,8 @@ class FlightLog:
                    v_target=np.full((k, p, 2), nan), weights=np.full((k, p, p), nan),
                    obj1=np.full((k, p), nan), obj2=np.full((k, p), nan),
                    obstacle=np.full(k + 1, -1), included=np.zeros((k + 1, p), dtype=bool),
-                   latency=np.full(k, nan), obstacles=np.asarray(obstacles, float).reshape(-1, 3))
+                   latency=np.full(k, nan), obstacles=np.asarray(obstacles, float).reshape(-1, 3),
+                   plan_latency=np.full(k, nan))
 
     def truncated(self, k: int) -> FlightLog:
         """The log up to sample ``k`` (a flight stopped early)."""
@@ -169,7 +177,7 @@ class FlightLog:
                        delta=self.delta[s1], dcore=self.dcore[s1], v_target=self.v_target[s0],
                        weights=self.weights[s0], obj1=self.obj1[s0], obj2=self.obj2[s0],
                        obstacle=self.obstacle[s1], included=self.included[s1],
-                       latency=self.latency[s0])
+                       latency=self.latency[s0], plan_latency=self.plan_latency[s0])
 
     def survivors(self) -> np.ndarray:
         """Columns of the vehicles included at every sample."""
@@ -259,6 +267,7 @@ class FlockController:
         col = {v.slot: j for j, v in enumerate(participants)}
         obstacle = -1
         wall0 = time.perf_counter()
+        cpu0 = time.process_time()
         self.start_stream(participants)
         last = -1
         reported: set[int] = set()
@@ -267,7 +276,9 @@ class FlockController:
                 t_k = k * ts
                 at = t0 + t_k
                 lead = self.lead if self.cfg.lead else 0.0
-                await self.clock.until(at - lead)
+                await self.clock.until(at - lead - self.clock.speedup * _SPIN)
+                while self.clock.now() < at - lead:  # wake the core before the tick
+                    pass
                 if k < steps and self.clock.now() >= at + ts - lead:
                     log.missed_ticks += 1  # the next tick is due already: run that one
                     continue
@@ -310,8 +321,10 @@ class FlockController:
                     if self.on_tick is not None:
                         self.on_tick(k, t_k, data)
                     break
+                planned = time.perf_counter()
                 tick = plan_tick(sc, t_k, pos, vel, obstacle, self.planner, fl, self.rng,
                                  speed, yaw)
+                log.plan_latency[k] = time.perf_counter() - planned
                 obstacle = tick.obstacle
                 safe, changed = guard_setpoints(tick.v_target, vel, fl.v_max)
                 for j, v in enumerate(fresh):
@@ -338,6 +351,7 @@ class FlockController:
         finally:
             log.setpoints_sent = self.sent
             log.wall_time = time.perf_counter() - wall0
+            log.cpu_time = time.process_time() - cpu0
             if last < steps:
                 log = log.truncated(max(last, 0))
                 self.log = log
