@@ -23,7 +23,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from .errors import PortInUseError
 from .faults import Faults
-from .telemetry import StreamTable, Telemetry
+from .telemetry import Snapshot, StreamTable, Telemetry
 from .wire import pack_fields
 
 __all__ = ["Channel", "SharedUdpLink", "VehicleUdpLink", "VehicleTcpServer", "new_parser",
@@ -89,19 +89,39 @@ class Channel:
         if not self.closed:
             self._write(buf)
 
-    def pump(self, now: float, telemetry: Telemetry) -> None:
-        """Send the messages of this channel due at ``now``."""
+    def pump(self, now: float, telemetry: Telemetry, snap: Snapshot | None = None) -> None:
+        """Send the messages of this channel due at ``now`` (from ``snap``, the fleet's
+        snapshot of this step, computed if not given)."""
         streams = self.streams
         if now < streams.earliest or self.closed:
             return
         vehicle = self.vehicle
         if vehicle.silent:
             return
-        snap = telemetry.snapshot()
+        if snap is None:
+            snap = telemetry.snapshot()
+        mav = self.mav
+        faults = self.faults
+        frames = []
         for msgid in streams.due(now):
             out = telemetry.fields(msgid, vehicle, snap)
-            if out is not None:
-                self.send_fields(*out)
+            if out is None:
+                continue
+            buf = pack_fields(out[0], out[1], mav)
+            mav.seq = (mav.seq + 1) & 0xFF
+            self.sent += 1
+            if faults.cfg.loss and faults.drop():
+                continue
+            frames.append(buf)
+        if not frames:
+            return
+        # The messages due together leave in one datagram (one TCP write), as an
+        # autopilot's serial buffer flush does; MAVLink parsers take several frames a read.
+        buf = frames[0] if len(frames) == 1 else b"".join(frames)
+        if faults.delay > 0:
+            asyncio.get_running_loop().call_later(faults.delay, self._write_safe, buf)
+        else:
+            self._write(buf)
 
 
 Receive = Callable[[Any, Any, bytes, dict[int, Channel]], None]

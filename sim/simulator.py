@@ -169,7 +169,7 @@ class Simulator:
         self.faults = Faults(cfg.faults, cfg.speedup)
         self.telemetry = Telemetry(self.fleet, self.geo, np.full(n, cfg.home[2]),
                                    lambda: self.steps, cfg.faults.gps_noise,
-                                   np.random.default_rng(cfg.faults.seed + 1))
+                                   np.random.default_rng(cfg.faults.seed + 1), self._clock)
         self.channels: list[list[Channel]] = [[] for _ in range(n)]
         self.vehicles: list[Vehicle] = []
         for i in range(n):
@@ -182,6 +182,7 @@ class Simulator:
         self._touching = np.zeros((n, n), dtype=bool)
         self._touching_obst = np.zeros((n, len(self.obstacles)), dtype=bool)
         self.links: list[Any] = []
+        self._sent_closed = 0
         self.parsers: dict[tuple[int, Any], Any] = {}
         self.stats = {"received": 0, "bad_data": 0, "parse_errors": 0, "collisions": 0,
                       "lag_events": 0}
@@ -229,6 +230,7 @@ class Simulator:
 
     def _drop_channel(self, ch: Channel) -> None:
         ch.closed = True
+        self._sent_closed += ch.sent
         lst = self.channels[ch.vehicle.index]
         if ch in lst:
             lst.remove(ch)
@@ -345,10 +347,13 @@ class Simulator:
         self._check_collisions()
         now = self.t
         tel = self.telemetry
+        snap = None
         for chans in self.channels:
             for ch in chans:
                 if now >= ch.streams.earliest:
-                    ch.pump(now, tel)
+                    if snap is None:
+                        snap = tel.snapshot()
+                    ch.pump(now, tel, snap)
 
     def _check_collisions(self) -> None:
         f = self.fleet
@@ -382,9 +387,9 @@ class Simulator:
         k = self.cfg.speedup
         loop = asyncio.get_running_loop()
         # Catch up after a stall of up to 0.25 wall s (other processes hogging the CPU),
-        # beyond that let the simulated clock slip; wake up at most every 4 wall ms.
+        # beyond that let the simulated clock slip; wake up at most every 10 wall ms.
         max_catchup = max(10, int(0.25 * k / dt))
-        min_period = 0.004
+        min_period = 0.01
         wall0 = loop.time()
         step0 = self.steps
         cpu0 = time.process_time()
@@ -426,7 +431,7 @@ class Simulator:
             "achieved_speedup": round(self.achieved_speedup, 3),
             "cpu_percent": round(100.0 * self.cpu_elapsed / self.wall_elapsed, 1)
             if self.wall_elapsed > 0 else 0.0,
-            "sent": sum(ch.sent for chans in self.channels for ch in chans),
+            "sent": self._sent_closed + sum(ch.sent for chans in self.channels for ch in chans),
             "dropped_by_faults": self.faults.dropped,
             "nonfinite_physics_steps": self.fleet.nonfinite_steps,
             **self.stats, **counters,

@@ -166,6 +166,7 @@ class Snapshot:
     """The fleet's reported state at one instant, as Python lists over vehicles."""
 
     step: int
+    time_boot_ms: int
     lat_e7: list[int]
     lon_e7: list[int]
     alt_mm: list[int]
@@ -173,6 +174,9 @@ class Snapshot:
     vn: list[float]
     ve: list[float]
     vup: list[float]
+    vn_cm: list[int]
+    ve_cm: list[int]
+    vd_cm: list[int]
     speed: list[float]
     yaw: list[float]
     hdg_cdeg: list[int]
@@ -195,8 +199,10 @@ class Telemetry:
 
     def __init__(self, fleet: Fleet, geo: FlatEarth, home_amsl: np.ndarray,
                  step: Callable[[], int], gps_noise: float = 0.0,
-                 rng: np.random.Generator | None = None) -> None:
+                 rng: np.random.Generator | None = None,
+                 clock: Callable[[], float] | None = None) -> None:
         self.fleet = fleet
+        self._clock = clock or (lambda: step() * fleet.airframe.dt)
         self.geo = geo
         self.home_amsl = np.asarray(home_amsl, dtype=float)
         self.home_lat, self.home_lon = geo.to_latlon(fleet.home)
@@ -238,8 +244,11 @@ class Telemetry:
         hdg = np.degrees(f.yaw) % 360.0
         roll = np.arctan2(f.speed * f.yaw_rate, GRAVITY)
         pitch = -np.arctan2(f.accel, GRAVITY)
+        cm = np.clip(np.round(np.stack([vel[:, 0], vel[:, 1], -f.vz]) * 100.0), -32768, 32767
+                     ).astype(np.int64)
         self._snap = Snapshot(
-            step=step,
+            step=step, time_boot_ms=int(self._clock() * 1000.0),
+            vn_cm=cm[0].tolist(), ve_cm=cm[1].tolist(), vd_cm=cm[2].tolist(),
             lat_e7=np.round(lat * 1e7).astype(np.int64).tolist(),
             lon_e7=np.round(lon * 1e7).astype(np.int64).tolist(),
             alt_mm=np.round(alt_amsl * 1000.0).astype(np.int64).tolist(),
@@ -296,20 +305,20 @@ class Telemetry:
         if not v.ekf_ready:
             return None
         i = v.index
-        return _m(M.MAVLink_global_position_int_message, v.time_boot_ms, s.lat_e7[i],
-                  s.lon_e7[i], s.alt_mm[i], s.rel_mm[i], _i16(s.vn[i] * 100.0),
-                  _i16(s.ve[i] * 100.0), _i16(-s.vup[i] * 100.0), s.hdg_cdeg[i])
+        return _m(M.MAVLink_global_position_int_message, s.time_boot_ms, s.lat_e7[i],
+                  s.lon_e7[i], s.alt_mm[i], s.rel_mm[i], s.vn_cm[i], s.ve_cm[i], s.vd_cm[i],
+                  s.hdg_cdeg[i])
 
     def local_position_ned(self, v: Any, s: Snapshot) -> Any:
         if not v.ekf_ready:
             return None
         i = v.index
-        return _m(M.MAVLink_local_position_ned_message, v.time_boot_ms, s.x[i], s.y[i], s.z[i],
+        return _m(M.MAVLink_local_position_ned_message, s.time_boot_ms, s.x[i], s.y[i], s.z[i],
                                                     s.vn[i], s.ve[i], -s.vup[i])
 
     def attitude(self, v: Any, s: Snapshot) -> Any:
         i = v.index
-        return _m(M.MAVLink_attitude_message, v.time_boot_ms, s.roll[i], s.pitch[i], s.yaw[i],
+        return _m(M.MAVLink_attitude_message, s.time_boot_ms, s.roll[i], s.pitch[i], s.yaw[i],
                                           0.0, 0.0, s.yaw_rate[i])
 
     def vfr_hud(self, v: Any, s: Snapshot) -> Any:
@@ -346,7 +355,3 @@ class Telemetry:
 
 def _m(cls: type, *args: Any) -> tuple[type, tuple]:
     return cls, args
-
-
-def _i16(x: float) -> int:
-    return max(-32768, min(32767, int(round(x))))

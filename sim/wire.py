@@ -34,7 +34,9 @@ def _spec(cls: type) -> tuple[Any, ...] | None:
         perm = tuple(cls.fieldnames.index(name) for name in cls.ordered_fieldnames)
         params = list(inspect.signature(cls.__init__).parameters.values())[1:]
         defaults = tuple(p.default for p in params)  # extension fields have defaults
-        spec = (cls.id, cls.crc_extra, cls.unpacker, perm, defaults)
+        identity = perm == tuple(range(len(perm)))
+        spec = (cls.id, cls.crc_extra, cls.unpacker, None if identity else perm, defaults,
+                len(perm), bytes((cls.crc_extra,)))
     _SPECS[cls] = spec
     return spec
 
@@ -45,20 +47,15 @@ def pack_fields(cls: type, args: tuple, mav: Any) -> bytes:
     spec = _spec(cls)
     if spec is None or mav.signing.sign_outgoing:
         return cls(*args).pack(mav)
-    msgid, crc_extra, packer, perm, defaults = spec
-    if len(args) < len(perm):
+    msgid, _, packer, perm, defaults, nfields, extra = spec
+    if len(args) < nfields:
         args = args + defaults[len(args):]
     try:
-        payload = packer.pack(*[args[k] for k in perm])
+        payload = packer.pack(*args) if perm is None else packer.pack(*[args[k] for k in perm])
     except (struct.error, TypeError):
         return cls(*args).pack(mav)
-    n = len(payload)
-    while n > 1 and payload[n - 1] == 0:
-        n -= 1
-    if n != len(payload):
-        payload = payload[:n]
-    header = _HEADER.pack(253, n, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
+    payload = payload.rstrip(b"\0") or payload[:1]  # MAVLink 2 trims trailing zeros
+    header = _HEADER.pack(253, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
                           msgid & 0xFFFF, msgid >> 16)
     body = header + payload
-    crc = _mcrf4xx(body[1:] + bytes((crc_extra,)), 0xFFFF)
-    return body + _CRC.pack(crc)
+    return body + _CRC.pack(_mcrf4xx(body[1:] + extra, 0xFFFF))

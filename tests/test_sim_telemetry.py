@@ -22,7 +22,7 @@ def _rig(n=1, ne=(0.0, 0.0)):
     t = [0.0]
     fleet = Fleet(np.array([ne] * n, dtype=float))
     geo = FlatEarth(-35.0, 149.0)
-    tel = Telemetry(fleet, geo, np.full(n, 500.0), lambda: steps[0])
+    tel = Telemetry(fleet, geo, np.full(n, 500.0), lambda: steps[0], clock=lambda: t[0])
     out: list = []
     vs = [Vehicle(i, i + 1, fleet, ARDUPILOT, geo, 500.0, lambda: t[0], out.append,
                   ekf_delay=0.0, encode=tel.encode) for i in range(n)]

@@ -42,7 +42,8 @@ class Rig:
         homes = np.array([[0.0, 10.0 * i] for i in range(n)])
         self.fleet = Fleet(homes)
         self.geo = FlatEarth(-35.0, 149.0)
-        self.tel = Telemetry(self.fleet, self.geo, np.full(n, HOME_AMSL), lambda: self.steps)
+        self.tel = Telemetry(self.fleet, self.geo, np.full(n, HOME_AMSL), lambda: self.steps,
+                             clock=lambda: self.t)
         self.events = [[] for _ in range(n)]
         self.vehicles = [Vehicle(i, i + 1, self.fleet, profile, self.geo, HOME_AMSL,
                                  lambda: self.t, self.events[i].append, ekf_delay=ekf_delay,
