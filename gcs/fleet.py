@@ -252,17 +252,17 @@ class Fleet:
         if v.lost:
             v.lost = False
             self.event("regained", v.sysid, f"vehicle {v.sysid} heard again", "warning")
-        armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
-        if armed != v.armed:
-            v.armed = armed
-            self.event("armed" if armed else "disarmed", v.sysid,
-                       f"vehicle {v.sysid} {'armed' if armed else 'disarmed'}")
         if msg.custom_mode != v.custom_mode or v.mode == "?":
             v.custom_mode = msg.custom_mode
             name = self.mode_name(v.autopilot, msg.custom_mode)
             if name != v.mode:
                 v.mode = name
                 self.event("mode", v.sysid, f"vehicle {v.sysid} mode {name}")
+        armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+        if armed != v.armed:
+            v.armed = armed
+            self.event("armed" if armed else "disarmed", v.sysid,
+                       f"vehicle {v.sysid} {'armed' if armed else 'disarmed'}")
         v.base_mode = msg.base_mode
         v.system_status = msg.system_status
 

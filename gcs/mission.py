@@ -92,6 +92,8 @@ class MissionConfig:
     """Vehicles already fly in their guided mode; mission time 0 is their boot."""
     position_rate: float = 10.0
     """GLOBAL_POSITION_INT rate requested, Hz."""
+    position_wait: float = 3.0
+    """After discovery, wait this long for every vehicle's first position, s."""
     command_timeout: float = 1.0
     """Wall seconds to wait for a COMMAND_ACK before a resend."""
     command_retries: int = 3
@@ -258,50 +260,63 @@ class Bridge:
 
     # ------------------------------------------------------------------ 1. discover
     async def discover(self) -> list[Vehicle]:
-        """Wait for ``expect`` vehicles with a position; returns them by sysid."""
+        """Wait for ``expect`` vehicles (HEARTBEAT), then up to ``position_wait`` s more for
+        their positions (a vehicle without a position estimate still takes part: its
+        arming is refused with the reason); returns them by sysid."""
         mc = self.mission
         loop = asyncio.get_running_loop()
         deadline = loop.time() + mc.expect_timeout
         while True:
-            ready = [v for v in self.fleet.by_slot if v.has_position and not v.lost]
+            ready = [v for v in self.fleet.by_slot if not v.lost]
             if len(ready) >= mc.expect:
                 break
             if loop.time() > deadline:
-                seen = self.fleet.sysids()
+                seen = sorted(v.sysid for v in ready)
                 wanted = mc.expect_sysids or tuple(range(1, mc.expect + 1))
-                have_pos = {v.sysid for v in ready}
-                missing = [s for s in wanted if s not in have_pos]
+                missing = [s for s in wanted if s not in seen]
                 raise VehiclesMissingError(mc.expect, seen, missing, mc.expect_timeout)
-            await asyncio.sleep(0.02)
+            await asyncio.sleep(0.01)
+        wait_until = self.clock.now() + mc.position_wait
+        while not all(v.has_position for v in ready) and self.clock.now() < wait_until:
+            await asyncio.sleep(0.01)
+        for v in ready:
+            if not v.has_position:
+                self.fleet.event("no-position", v.sysid, f"vehicle {v.sysid} sends no "
+                                 "position yet", "warning")
         return sorted(ready, key=lambda v: v.sysid)
 
     # ------------------------------------------------------------------ 3. prepare
     async def _arm(self, v: Vehicle, rep: VehicleReport) -> bool:
+        """Guided mode (ArduPilot; PX4 switches to OFFBOARD later) and arm, both retried
+        every ``arm_retry`` s until ``arm_timeout``: a vehicle not ready yet (no position
+        estimate) refuses either with a STATUSTEXT reason, kept for the report."""
         mc = self.mission
         deadline = self.clock.now() + mc.arm_timeout
-        last: Outcome | None = None
+        step, last = "arming", None
+        guided, params = mode_params(v.autopilot, "guided")
         while True:
-            rep.arm_attempts += 1
-            last = await self._command(v, M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
-            if last.ok:
-                return True
+            if v.autopilot != "px4" and v.mode != guided:
+                step = f"mode {guided}"
+                last = await self._command(v, M.MAV_CMD_DO_SET_MODE, *params)
+            if last is None or last.ok or step == "arming":
+                step = "arming"
+                rep.arm_attempts += 1
+                last = await self._command(v, M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+                if last.ok:
+                    return True
             if self.clock.now() + mc.arm_retry > deadline:
                 break
-            if rep.arm_attempts == 1 or rep.arm_attempts % 10 == 0:
-                log.info("vehicle %d: arming %s; retrying", v.sysid, last.describe())
+            if rep.arm_attempts <= 1 or rep.arm_attempts % 10 == 0:
+                log.info("vehicle %d: %s %s; retrying", v.sysid, step, last.describe())
             await self.clock.sleep(mc.arm_retry)
-        rep.failure = f"arming refused after {rep.arm_attempts} attempts: {last.describe()}"
+            step = "arming"
+        rep.failure = (f"{step} refused for {mc.arm_timeout:g} s ({rep.arm_attempts} arming "
+                       f"attempts): {last.describe()}")
         return False
 
     async def _prepare(self, v: Vehicle, altitude: float) -> bool:
         rep = self.reports[v.sysid]
         ap = v.autopilot
-        if ap != "px4":
-            name, params = mode_params(ap, "guided")
-            out = await self._command(v, M.MAV_CMD_DO_SET_MODE, *params)
-            if not out.ok:
-                rep.failure = f"mode {name} refused: {out.describe()}"
-                return False
         if not await self._arm(v, rep):
             return False
         if ap == "px4":
@@ -371,6 +386,11 @@ class Bridge:
         """``on_exit`` for every vehicle, then wait for them to disarm (land, rtl)."""
         how = self.mission.on_exit
         self.controller.stop_stream()
+        for v in vehicles:
+            if v.lost:
+                self.fleet.event("not-commanded", v.sysid, f"vehicle {v.sysid} is lost: "
+                                 f"cannot {how} it (its own failsafes apply)", "error")
+        vehicles = [v for v in vehicles if not v.lost]
         await asyncio.gather(*(self._finish_one(v, how) for v in vehicles))
         if how == "hold":
             return

@@ -1,0 +1,96 @@
+"""Unit tests of the bridge: URLs, the setpoint guard, modes, flat earth, FlightLog."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from gcs.commands import mode_name, mode_params
+from gcs.control import VELOCITY_MASK, guard_setpoints, velocity_setpoint
+from gcs.errors import LinkUrlError
+from gcs.fleet import FlatEarth
+from gcs.link import parse_url
+
+
+@pytest.mark.parametrize("url, kind, host, port", [
+    ("udpin:0.0.0.0:14550", "udpin", "0.0.0.0", 14550),
+    ("udp:127.0.0.1:14550", "udpin", "127.0.0.1", 14550),
+    ("udpout:10.0.0.2:14557", "udpout", "10.0.0.2", 14557),
+    ("tcp:127.0.0.1:5760", "tcp", "127.0.0.1", 5760),
+])
+def test_parse_url(url: str, kind: str, host: str, port: int) -> None:
+    ep = parse_url(url)
+    assert (ep.kind, ep.host, ep.port) == (kind, host, port)
+
+
+def test_parse_serial() -> None:
+    assert parse_url("serial:/dev/ttyUSB0:921600").device == "/dev/ttyUSB0"
+    assert parse_url("/dev/ttyACM0,115200").baud == 115200
+
+
+@pytest.mark.parametrize("bad", ["", "udpin:14550", "tcp:host:99999", "tcp:host:0",
+                                 "http://x", "serial:/dev/x:12345", "udpout::5"])
+def test_parse_url_rejects(bad: str) -> None:
+    with pytest.raises(LinkUrlError) as err:
+        parse_url(bad)
+    assert repr(bad) in str(err.value) and "\n" not in str(err.value)
+
+
+weird = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
+                  st.floats(-1e300, 1e300), st.sampled_from([0.0, -0.0, 1e-320, 1e308]))
+
+
+@settings(max_examples=300, deadline=None)
+@given(arrays(np.float64, st.tuples(st.integers(0, 12), st.just(2)), elements=weird),
+       arrays(np.float64, st.tuples(st.just(12), st.just(2)), elements=weird),
+       st.floats(0.5, 50.0))
+def test_guard_always_safe(v: np.ndarray, fallback: np.ndarray, v_max: float) -> None:
+    fb = fallback[: len(v)]
+    safe, changed = guard_setpoints(v, fb, v_max)
+    assert safe.shape == v.shape
+    assert np.isfinite(safe).all()
+    assert (np.hypot(safe[:, 0], safe[:, 1]) <= v_max).all()
+    ok = np.isfinite(v).all(axis=1) & (np.hypot(v[:, 0], v[:, 1]) <= v_max)
+    assert np.array_equal(safe[ok], v[ok]) and not changed[ok].any()
+    # a long finite row keeps its direction
+    long = np.isfinite(v).all(axis=1) & ~ok & (np.abs(v).max(axis=1) > 1e-3)
+    for a, b in zip(v[long], safe[long], strict=True):
+        a = a / np.abs(a).max()
+        assert a @ b > 0
+
+
+def test_guard_examples() -> None:
+    v = np.array([[np.nan, 1.0], [np.inf, 0.0], [1e308, 1e308], [3.0, 4.0], [-30.0, 40.0]])
+    fb = np.array([[1.0, 2.0], [np.nan, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
+    safe, changed = guard_setpoints(v, fb, 15.0)
+    assert np.allclose(safe[0], [1.0, 2.0]) and np.allclose(safe[1], [0.0, 0.0])
+    assert np.allclose(safe[2], [15 / math.sqrt(2)] * 2)
+    assert np.allclose(safe[3], [3.0, 4.0]) and np.allclose(safe[4], [-9.0, 12.0])
+    assert changed.tolist() == [True, True, True, False, True]
+
+
+def test_velocity_setpoint_message() -> None:
+    m = velocity_setpoint(7, 1, 3.0, -4.0)
+    assert (m.target_system, m.type_mask, m.coordinate_frame) == (7, VELOCITY_MASK, 1)
+    assert (m.vx, m.vy, m.vz) == (3.0, -4.0, 0.0) and VELOCITY_MASK == 3527
+
+
+def test_modes() -> None:
+    assert mode_params("ardupilot", "guided") == ("GUIDED", (1.0, 4.0, 0.0))
+    assert mode_params("ardupilot", "land") == ("LAND", (1.0, 9.0, 0.0))
+    assert mode_params("px4", "guided") == ("OFFBOARD", (1.0, 6.0, 0.0))
+    assert mode_params("px4", "land") == ("AUTO.LAND", (1.0, 4.0, 6.0))
+    assert mode_name("px4", (4 << 16) | (3 << 24)) == "AUTO.LOITER"
+    assert mode_name("ardupilot", 4) == "GUIDED"
+
+
+def test_flat_earth_matches_simulator() -> None:
+    from sim.geo import FlatEarth as SimFlat
+    ours, theirs = FlatEarth(-35.36, 149.16), SimFlat(-35.36, 149.16)
+    lat, lon = theirs.to_latlon(np.array([123.4, -567.8]))
+    assert np.allclose(ours.to_ne(float(lat), float(lon)), [123.4, -567.8], atol=1e-6)
