@@ -348,3 +348,28 @@ def test_mavutil_connection_over_tcp(start):
         assert conn.motors_armed()
     finally:
         conn.close()
+
+
+def test_message_interval_is_per_link(start):
+    tcp = _free_base(1, 10, socket.SOCK_STREAM)
+    sim = start("--count", "1", "--tcp-base", str(tcp), "--speedup", "4", "--ekf-delay", "0")
+    shared = sim.client
+    shared.wait("HEARTBEAT", 5)
+    gpi = M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+
+    def rate(c: MavClient) -> float:
+        c.drain()
+        msgs = c.collect(1.0, ["GLOBAL_POSITION_INT"])
+        return (len(msgs) - 1) / ((msgs[-1].time_boot_ms - msgs[0].time_boot_ms) / 1000.0)
+
+    with MavClient.tcp(tcp) as c:
+        assert c.command(1, M.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, 250_000).result == 0
+        ack = c.command(1, M.MAV_CMD_GET_MESSAGE_INTERVAL, gpi)
+        assert ack.result == 0 and c.wait("MESSAGE_INTERVAL", 3).interval_us == 250_000
+        assert rate(c) == pytest.approx(4.0, rel=0.15)
+        assert rate(shared) == pytest.approx(10.0, rel=0.15)
+        # REQUEST_DATA_STREAM (ArduPilot groups) on the shared link only
+        shared.send(M.MAVLink_request_data_stream_message(1, 1, M.MAV_DATA_STREAM_POSITION,
+                                                          2, 1))
+        assert rate(shared) == pytest.approx(2.0, rel=0.2)
+        assert rate(c) == pytest.approx(4.0, rel=0.15)
