@@ -25,6 +25,7 @@ from .faults import FaultConfig, Faults
 from .geo import FlatEarth
 from .link import Channel, SharedUdpLink, VehicleTcpServer, VehicleUdpLink, new_parser
 from .modes import profile_named
+from .params import ParamStore
 from .physics import GROUND, AirframeConfig, Fleet, contacts
 from .telemetry import StreamTable, Telemetry
 from .vehicle import Vehicle
@@ -139,6 +140,15 @@ class SimConfig:
             if base is not None and not (1 <= base and base + step * (n - 1) <= 65535):
                 raise SimConfigError(name, base, f"a port with {base} + {step} * "
                                      f"{n - 1} <= 65535")
+        store = ParamStore(self.autopilot)
+        for name, value in self.params:
+            if name in ("SYSID_THISMAV", "MAV_SYS_ID"):
+                raise SimConfigError("--param", name, "not the sysid (use --sysid-offset)")
+            why = store.set(name, value)
+            if why is not None:
+                known = ", ".join(d.name for d in store.defs)
+                raise SimConfigError("--param", f"{name}={value:g}",
+                                     f"a known parameter in range ({why}); known: {known}")
         for arr, name in ((self.positions, "positions"), (self.velocities, "velocities")):
             if arr is not None:
                 a = np.asarray(arr, dtype=float)
