@@ -133,3 +133,15 @@ def test_kill_loss_and_gps_noise_over_the_wire(sim_proc):
     c.drain()
     later = c.collect(0.8)
     assert {m.get_srcSystem() for m in later} == {1}
+
+
+def test_latency_delays_both_ways(sim_proc):
+    from pymavlink.dialects.v20 import ardupilotmega as M
+
+    c = sim_proc("--count", "1", "--ekf-delay", "0", "--latency", "150")
+    c.wait("HEARTBEAT", 5)
+    t0 = time.monotonic()
+    ack = c.command(1, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    rtt = time.monotonic() - t0
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    assert 0.3 <= rtt < 1.0  # 150 ms each way (commands are handled on arrival)
