@@ -284,3 +284,41 @@ def test_broken_scenario_and_model(tmp_path: Path) -> None:
     code, _, err = gcs("--sitl", "5", "--no-record", "--planner", "nn", "--model", str(model))
     assert code == 2 and "broken.pt" in err or "planner nn" in err
     assert len(err.strip().splitlines()) == 1
+
+
+def test_px4_flight_sequence(tmp_path: Path) -> None:
+    """PX4 conventions: arm, NAV_TAKEOFF (AMSL), setpoint stream, then OFFBOARD, AUTO.LAND."""
+    code, s, err = gcs("--sitl", "5", "--autopilot", "px4", "--scenario", scenario(tmp_path),
+                       "--planner", "fixed", "--speedup", "10", "--alt", "5", "--no-record",
+                       "--log-level", "info")
+    assert code == 0, err[-2000:]
+    assert s["flew"] == [1, 2, 3, 4, 5] and s["landed"] == [1, 2, 3, 4, 5]
+    for step in ("vehicle 2 mode AUTO.TAKEOFF", "vehicle 2 mode OFFBOARD",
+                 "vehicle 2 mode AUTO.LAND", "vehicle 2 disarmed"):
+        assert step in err, step
+    assert err.index("vehicle 2 mode AUTO.TAKEOFF") < err.index("vehicle 2 mode OFFBOARD") \
+        < err.index("vehicle 2 mode AUTO.LAND")
+
+
+def test_ctrl_c_lands_the_fleet(tmp_path: Path) -> None:
+    import signal
+    proc = subprocess.Popen([sys.executable, "-m", "gcs", "--sitl", "5", "--scenario",
+                             scenario(tmp_path, 600.0), "--planner", "fixed", "--speedup",
+                             "10", "--alt", "5", "--no-record", "--json", "--quiet",
+                             "--log-level", "info"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        seen = ""
+        while "flocking 5 vehicles" not in seen and time.monotonic() < deadline:
+            seen += proc.stderr.readline()
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    s = json.loads(out.strip().splitlines()[-1])
+    assert proc.returncode == 1 and s["interrupted"] is True
+    assert s["landed"] == [1, 2, 3, 4, 5] and 0 < s["ticks"] < 1200
+    assert "mode LAND" in err
