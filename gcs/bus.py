@@ -37,6 +37,7 @@ import math
 import re
 import threading
 import time
+import weakref
 from collections import deque
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -51,7 +52,8 @@ from .schema import Command, SchemaError
 
 __all__ = ["BusError", "BusConfig", "FleetKeys", "FleetBus", "open_session",
            "parse_endpoint", "add_bus_arguments", "bus_config_from_args", "send_command",
-           "DEFAULT_ENDPOINT", "DEFAULT_REMOTE_AGE", "main"]
+           "fleet_telemetry", "check_command", "DEFAULT_ENDPOINT", "DEFAULT_REMOTE_AGE",
+           "main"]
 
 log = logging.getLogger("gcs.bus")
 
@@ -176,6 +178,20 @@ class FleetKeys:
         return f"{self.root}/status"
 
 
+def _close_at_exit(obj: object) -> None:
+    """Close ``obj`` (weakly held) when the interpreter exits: zenoh runs callbacks on a
+    non-daemon Python thread, so a session left open would keep the process alive. The
+    hook runs before Python joins its threads (``threading._register_atexit``)."""
+    ref = weakref.ref(obj)
+
+    def hook() -> None:
+        o = ref()
+        if o is not None:
+            o.close()
+
+    getattr(threading, "_register_atexit", __import__("atexit").register)(hook)
+
+
 def open_session(cfg: BusConfig) -> zenoh.Session:
     """A Zenoh session per ``cfg``; raises :class:`BusError` with zenoh's reason."""
     try:
@@ -276,6 +292,7 @@ class FleetBus:
         except Exception:
             self.session.close()
             raise
+        _close_at_exit(self)
 
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> None:
@@ -353,11 +370,13 @@ class FleetBus:
         return msg
 
     def publish_setpoints(self, t: float, sysids: Sequence[int], v_target: np.ndarray,
-                          source: str = "local") -> None:
+                          source: str | Sequence[str] = "local") -> None:
         """Put each setpoint as sent: ``flock/F/uav/<sysid>/setpoint``; ``v_target``
-        (N, 2) m/s N/E; ``source``: "local", "remote" (a node's), "hold", ..."""
+        (N, 2) m/s N/E; ``source``: "local", "remote" (a node's), "fallback", "hold", ...
+        for all, or one per row."""
         v = np.asarray(v_target, dtype=float).reshape(len(sysids), 2).tolist()
-        for sid, row in zip(sysids, v, strict=True):
+        sources = [source] * len(v) if isinstance(source, str) else list(source)
+        for sid, row, src in zip(sysids, v, sources, strict=True):
             sid = int(sid)
             pub = self._pub_sp.get(sid)
             if pub is None:
@@ -367,7 +386,7 @@ class FleetBus:
                 continue
             pub.put(schema.encode({"v": schema.SCHEMA_VERSION, "kind": "setpoint",
                                    "t": float(t), "sysid": sid, "vel": row,
-                                   "source": str(source)}))
+                                   "source": str(src)[:32]}))
         with self._lock:
             self.counters.published += len(v)
 
@@ -522,6 +541,29 @@ class FleetBus:
             query.reply(self.keys.status, schema.encode(self.status_payload()))
         except Exception as exc:
             log.warning("status query not answered: %s", exc)
+
+
+def fleet_telemetry(fleet, vehicles: Sequence, now: float) -> dict:
+    """Keyword arguments of :meth:`FleetBus.publish_state` (all but ``t``) for the
+    bridge's :class:`gcs.fleet.Fleet` and a list of its vehicles, at clock time ``now``
+    (vehicle s): last received positions/velocities/yaw, mode, armed, link age since the
+    last HEARTBEAT. Reads the fleet's arrays only."""
+    slots = np.fromiter((v.slot for v in vehicles), dtype=np.intp, count=len(vehicles))
+    return {"sysids": [v.sysid for v in vehicles], "positions": fleet.pos[slots],
+            "velocities": fleet.vel[slots], "yaw": fleet.yaw[slots],
+            "mode": [v.mode for v in vehicles], "armed": [v.armed for v in vehicles],
+            "link_age": now - fleet.t_seen[slots]}
+
+
+def check_command(cmd: Command, v_min: float, v_max: float) -> tuple[bool, str]:
+    """(accepted, reason) of a command before the bridge applies it: ``set_velocity``
+    needs ``v_min <= speed <= v_max`` (m/s, the planner's FlockConfig limits); the others
+    are always acceptable here (the bridge refuses them if its state forbids, e.g.
+    ``resume`` before take-off, with its own reason)."""
+    if isinstance(cmd, schema.SetVelocity) and not v_min <= cmd.speed_mps <= v_max:
+        return False, (f"speed {cmd.speed_mps:g} m/s outside [{v_min:g}, {v_max:g}] m/s "
+                       "(V_min, V_max)")
+    return True, ""
 
 
 def _ranges(ids: Sequence[int]) -> str:

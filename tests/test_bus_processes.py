@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from gcs import schema
-from gcs.bus import BusConfig, FleetBus
+from gcs.bus import BusConfig, FleetBus, check_command
 from gcs.bus_bench import free_port
 from gcs.node import apply_guidance
 from planner.cli import make_planner
@@ -54,11 +54,11 @@ class StandIn(threading.Thread):
         while not self.halt.is_set():
             for cmd in self.bus.commands():
                 self.handled.append(cmd)
+                ok, why = check_command(cmd, cfg.v_min, cfg.v_max)
+                if not ok:
+                    self.bus.ack(cmd, False, why)
+                    continue
                 if isinstance(cmd, schema.SetVelocity):
-                    if not cfg.v_min <= cmd.speed_mps <= cfg.v_max:
-                        self.bus.ack(cmd, False, f"speed {cmd.speed_mps:g} m/s outside "
-                                     f"[{cfg.v_min:g}, {cfg.v_max:g}]")
-                        continue
                     self.guidance = (cmd.heading_rad, cmd.speed_mps)
                 elif isinstance(cmd, schema.LandAll):
                     self.mode = ["LAND"] * len(IDS)
@@ -304,3 +304,46 @@ def test_node_killed_its_uavs_go_stale_within_the_age(cluster):
                for e in status["events"])
     mon = monitor(cluster, "--once")
     assert "remote planner stale" in mon.stdout
+
+
+def test_through_a_router_with_clients():
+    """Several machines: a Python zenoh router, the bridge, a node, a monitor and an
+    operator all in client mode."""
+    rport = free_port()
+    rep = f"tcp/127.0.0.1:{rport}"
+    router = subprocess.Popen([PY, "-m", "gcs.bus", "--router", "--zenoh-listen", rep],
+                              stdout=subprocess.PIPE, text=True)
+    procs = [router]
+    bus = None
+    try:
+        assert "router listening" in router.stdout.readline()
+        fleet = f"r{rport}"
+        bus = FleetBus(BusConfig(fleet=fleet, mode="client", connect=(rep,)))
+        procs.append(subprocess.Popen(
+            [PY, "-m", "gcs.planner_entry", "node", "--fleet", fleet, "--uavs", "1-49",
+             "--planner", "fixed", "--zenoh-mode", "client", "--zenoh-connect", rep,
+             "--quiet"]))
+        sc = load_scenario("paper-49")
+        pos, vel = sc.initial_state(np.random.default_rng(0))
+        pump = StandIn(bus, pos, vel)
+        pump.start()
+        try:
+            assert wait_for(lambda: not bus.remote_setpoints(max_age=0.5)[1], 30)
+            base = ["--fleet", fleet, "--zenoh-mode", "client", "--zenoh-connect", rep]
+            mon = subprocess.run([PY, "-m", "gcs.monitor", *base, "--once"],
+                                 capture_output=True, text=True, timeout=30)
+            assert mon.returncode == 0 and "49 vehicles" in mon.stdout, mon.stderr
+            r = subprocess.run([PY, "-m", "gcs.monitor", *base, "--send", "hold"],
+                               capture_output=True, text=True, timeout=30)
+            assert r.returncode == 0 and "accepted" in r.stdout
+        finally:
+            pump.stop()
+    finally:
+        if bus is not None:
+            bus.close()
+        for p in procs[::-1]:
+            p.terminate()
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()

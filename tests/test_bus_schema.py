@@ -163,3 +163,32 @@ def test_cli_bad_input_one_line_exit_2(argv, words):
                        timeout=60)
     assert r.returncode == 2
     assert words in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_fleet_telemetry_reads_the_bridge_fleet():
+    from pymavlink.dialects.v20 import ardupilotmega as m
+
+    from gcs.bus import check_command, fleet_telemetry
+    from gcs.clock import Clock
+    from gcs.fleet import Fleet
+
+    class Link:
+        name = "udp:test"
+
+    fleet = Fleet(Clock(), origin=(47.0, 8.0))
+    mav = m.MAVLink(None, srcSystem=7, srcComponent=1)
+    parser = m.MAVLink(None)
+    for msg in (m.MAVLink_heartbeat_message(m.MAV_TYPE_QUADROTOR,
+                                            m.MAV_AUTOPILOT_ARDUPILOTMEGA, 128, 4, 4, 3),
+                m.MAVLink_global_position_int_message(1000, 470001000, 80000000, 0, 0,
+                                                      500, 100, 0, 9000)):
+        for got in parser.parse_buffer(msg.pack(mav)) or []:
+            fleet.handle(Link(), ("127.0.0.1", 1), got)
+    kw = fleet_telemetry(fleet, fleet.by_slot, fleet.clock.now())
+    assert kw["sysids"] == [7] and kw["armed"] == [True]
+    assert kw["positions"][0, 0] == pytest.approx(11.13, abs=0.01)
+    assert kw["velocities"][0].tolist() == [5.0, 1.0]
+    assert 0 <= kw["link_age"][0] < 1.0
+    ok, why = check_command(schema.SetVelocity("a", 0.0, 16.0), 5.0, 15.0)
+    assert not ok and "outside [5, 15]" in why
+    assert check_command(schema.Hold("b"), 5.0, 15.0) == (True, "")
