@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -193,6 +194,9 @@ class Simulator:
         self._touching_obst = np.zeros((n, len(self.obstacles)), dtype=bool)
         self.links: list[Any] = []
         self._sent_closed = 0
+        self._inbox: deque[tuple] = deque()
+        self._clock_map: tuple[float, float] | None = None
+        self._step0 = 0
         self.parsers: dict[tuple[int, Any], Any] = {}
         self.stats = {"received": 0, "bad_data": 0, "parse_errors": 0, "collisions": 0,
                       "lag_events": 0}
@@ -294,9 +298,27 @@ class Simulator:
         if faults.cfg.loss and faults.drop():
             return
         if faults.delay > 0:
-            asyncio.get_running_loop().call_later(faults.delay, self._parse, link, addr, data,
+            asyncio.get_running_loop().call_later(faults.delay, self._arrive, link, addr, data,
                                                   channels)
         else:
+            self._arrive(link, addr, data, channels)
+
+    def _arrive(self, link: Any, addr: Any, data: bytes, channels: dict[int, Channel]) -> None:
+        """While :meth:`run` runs, input is stamped with the physics step of its arrival
+        and handled just before that step's successor, in order with the simulated clock
+        (a setpoint takes effect at the step it arrived in, however the loop batches
+        steps); otherwise it is handled at once."""
+        if self._clock_map is None:
+            self._parse(link, addr, data, channels)
+            return
+        wall0, k_dt = self._clock_map
+        arrival = self._step0 + int((asyncio.get_running_loop().time() - wall0) * k_dt)
+        self._inbox.append((arrival, link, addr, data, channels))
+
+    def _handle_inbox(self, upto: int) -> None:
+        inbox = self._inbox
+        while inbox and inbox[0][0] <= upto:
+            _, link, addr, data, channels = inbox.popleft()
             self._parse(link, addr, data, channels)
 
     def _parse(self, link: Any, addr: Any, data: bytes, channels: dict[int, Channel]) -> None:
@@ -397,30 +419,38 @@ class Simulator:
         k = self.cfg.speedup
         loop = asyncio.get_running_loop()
         # Catch up after a stall of up to 0.25 wall s (other processes hogging the CPU),
-        # beyond that let the simulated clock slip; wake up at most every 10 wall ms.
+        # beyond that let the simulated clock slip; wake up at most every 2 wall ms.
         max_catchup = max(10, int(0.25 * k / dt))
-        min_period = 0.01
+        min_period = 0.002
         wall0 = loop.time()
-        step0 = self.steps
+        self._step0 = self.steps
+        self._clock_map = (wall0, k / dt)
         cpu0 = time.process_time()
         self.wall_start = wall0
         end_step = None if duration is None else self.steps + int(round(duration / dt))
         try:
             while end_step is None or self.steps < end_step:
-                target = step0 + int((loop.time() - wall0) * k / dt)
+                target = self._step0 + int((loop.time() - wall0) * k / dt)
                 if end_step is not None:
                     target = min(target, end_step)
                 todo = target - self.steps
                 if todo > max_catchup:  # cannot keep up: let the simulated clock slip
                     self.stats["lag_events"] += 1
-                    step0 -= todo - max_catchup
+                    slip = todo - max_catchup
+                    self._step0 -= slip
+                    self._inbox = deque((max(a - slip, 0), *rest) for a, *rest in self._inbox)
                     todo = max_catchup
                 for _ in range(todo):
+                    self._handle_inbox(self.steps)
                     self.step()
+                self._handle_inbox(self.steps)
                 now = loop.time()
-                next_wall = max(wall0 + (self.steps + 1 - step0) * dt / k, now + min_period)
+                next_wall = max(wall0 + (self.steps + 1 - self._step0) * dt / k,
+                                now + min_period)
                 await asyncio.sleep(next_wall - now)
         finally:
+            self._clock_map = None
+            self._handle_inbox(1 << 62)
             self.wall_elapsed = loop.time() - wall0
             self.cpu_elapsed = time.process_time() - cpu0
 
