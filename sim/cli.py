@@ -122,8 +122,12 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         count = len(pos)
     if not (args.body_radius > 0):
         raise SimConfigError("--body-radius", args.body_radius, "a number > 0 m")
-    airframe = AirframeConfig(rate=args.rate, body_radius=args.body_radius,
-                              velocity_tau=args.tau)
+    try:
+        airframe = AirframeConfig(rate=args.rate, body_radius=args.body_radius,
+                                  velocity_tau=args.tau)
+    except SimConfigError as exc:
+        flag = {"rate": "--rate", "body_radius": "--body-radius", "velocity_tau": "--tau"}
+        raise SimConfigError(flag.get(exc.field, exc.field), exc.value, exc.expected) from None
     faults = FaultConfig(loss=args.loss, latency_ms=args.latency, gps_noise=args.gps_noise,
                          kills=tuple(parse_kill(k) for k in args.kill), seed=args.seed)
     if not 0 <= args.gcs_bind <= 65535:
