@@ -262,6 +262,8 @@ def summary(result: FlightResult, bridge: Bridge) -> dict:
         "collision_reports": sum(1 for e in result.events if e.kind == "statustext"
                                  and "Collision" in e.text),
         "interrupted": result.interrupted, "speedup": bridge.clock.speedup,
+        "link_quality_min": min((v.link_quality for v in bridge.fleet.by_slot), default=None),
+        "links": result.link_stats,
     }
     fl = result.log
     if fl is not None and len(fl.t) > 1 and len(fl.survivors()):

@@ -179,15 +179,24 @@ class FlightLog:
                        obstacle=self.obstacle[s1], included=self.included[s1],
                        latency=self.latency[s0], plan_latency=self.plan_latency[s0])
 
+    def executed(self) -> np.ndarray:
+        """Samples actually taken (a missed tick leaves its row empty), bool (K+1,)."""
+        return self.included.any(axis=1)
+
     def survivors(self) -> np.ndarray:
-        """Columns of the vehicles included at every sample."""
-        return np.flatnonzero(self.included.all(axis=0))
+        """Columns of the vehicles included at every sample taken."""
+        rows = self.executed()
+        if not rows.any():
+            return np.zeros(0, dtype=np.intp)
+        return np.flatnonzero(self.included[rows].all(axis=0))
 
     def as_run(self) -> dict:
-        """The survivors' series as a dict :func:`planner.metrics.summarise` accepts."""
-        cols = self.survivors()
-        return {"t": self.t, "positions": self.positions[:, cols], "speed": self.speed[:, cols],
-                "yaw": self.yaw[:, cols], "delta": self.delta[:, cols],
+        """The survivors' series at the samples taken, as a dict
+        :func:`planner.metrics.summarise` accepts."""
+        cols, rows = self.survivors(), self.executed()
+        pick = np.ix_(rows, cols)
+        return {"t": self.t[rows], "positions": self.positions[rows][:, cols],
+                "speed": self.speed[pick], "yaw": self.yaw[pick], "delta": self.delta[pick],
                 "obstacles": self.obstacles, "wall_time": self.wall_time}
 
 

@@ -193,11 +193,7 @@ class Bridge:
         if ev.kind == "lost" and ev.sysid in self.reports:
             self.reports[ev.sysid].lost += 1
         if self.recorder is not None:
-            self.recorder.event(self.mission_time(ev.t), ev)
-
-    def mission_time(self, clock_t: float) -> float:
-        """Mission time of a clock time (before the flock phase: negative or setup)."""
-        return clock_t - getattr(self, "t0", 0.0)
+            self.recorder.event(ev.t, ev)
 
     def _on_tick(self, k: int, t: float, data: dict) -> None:
         if self.recorder is not None:
@@ -429,6 +425,8 @@ class Bridge:
                 self.t0 = self.clock.now() + 0.05
             for v in flying:
                 self.reports[v.sysid].flew = True
+            if self.recorder is not None:
+                self.recorder.start(self.t0)
             duration = self.mission.duration or self.scenario.t_max
             steps = int(math.ceil(duration / self.scenario.ts - 1e-9))
             self.fleet.event("flock", 0, f"flocking {len(flying)} vehicles for {duration:g} s "

@@ -14,8 +14,9 @@ Entities (2D coordinates are (North, East) m; rerun draws y downward, so East is
 * ``setpoints/speed`` - |v*| per vehicle, m/s;
 * ``events`` - TextLog: discovery, modes, arming, refusals, link losses, STATUSTEXT.
 
-Time: ``rec.set_time("mission_time", duration=t)`` (setup events before the flock phase
-have negative mission time). One batched call per entity per tick.
+Time: ``rec.set_time("mission_time", duration=t)``; events before the flock phase are held
+and logged at negative mission times once t = 0 is known. One batched call per entity
+per tick.
 The default blueprint lays out the paper's six panels (Fig. 3 a-f) plus the event log.
 """
 
@@ -82,6 +83,9 @@ class Recorder:
             self.rec.spawn(default_blueprint=bp)
         self.sysids: list[int] = []
         self.ticks = 0
+        self.t0: float | None = None
+        """Clock time of mission t = 0 (None until the flock phase starts)."""
+        self._pending: list[tuple[float, Any]] = []
         self._track: list[tuple[float, np.ndarray, np.ndarray]] = []
 
     def setup(self, scenario: Any, sysids: list[int]) -> None:
@@ -106,7 +110,22 @@ class Recorder:
         rec.log("events", rr.TextLog(f"scenario {scenario.name}: {len(sysids)} vehicles",
                                      level="INFO"), static=False)
 
-    def event(self, t: float, ev: Any) -> None:
+    def start(self, t0: float) -> None:
+        """Mission t = 0 is clock time ``t0``: log the set-up events held so far, at
+        negative mission times."""
+        self.t0 = t0
+        pending, self._pending = self._pending, []
+        for clock_t, ev in pending:
+            self._log_event(clock_t - t0, ev)
+
+    def event(self, clock_t: float, ev: Any) -> None:
+        """One event at clock time ``clock_t`` (held until :meth:`start`)."""
+        if self.t0 is None:
+            self._pending.append((clock_t, ev))
+        else:
+            self._log_event(clock_t - self.t0, ev)
+
+    def _log_event(self, t: float, ev: Any) -> None:
         rr = self.rr
         self.rec.set_time("mission_time", duration=float(t))
         level = {"info": "INFO", "warning": "WARN", "error": "ERROR"}.get(ev.level, "INFO")
@@ -147,6 +166,8 @@ class Recorder:
     def close(self, log: Any = None) -> None:
         """Trajectories of the whole flight, then flush and close the file."""
         rr, rec = self.rr, self.rec
+        if self.t0 is None and self._pending:  # never flocked: the last event is t = 0
+            self.start(self._pending[-1][0])
         if log is not None and len(log.t):
             strips = []
             for j in range(log.positions.shape[1]):

@@ -170,6 +170,7 @@ def test_recording_contents(flight) -> None:
     rows: dict[str, int] = {}
     columns: dict[str, set] = {}
     texts: list[str] = []
+    stamps: dict[str, float] = {}
     widths: dict[str, int] = {}
     for chunk in reader.stream().to_chunks():
         batch = chunk.to_record_batch()
@@ -179,8 +180,12 @@ def test_recording_contents(flight) -> None:
         if "mission_time" in names:
             rows[path] = rows.get(path, 0) + batch.num_rows
         if path == "/events" and "TextLog:text" in names:
-            texts += [str(t) for col in batch.column("TextLog:text").to_pylist()
-                      for t in (col if isinstance(col, list) else [col])]
+            import pyarrow as pa
+            times = batch.column("mission_time").cast(pa.int64()).to_pylist()
+            for t_ns, col in zip(times, batch.column("TextLog:text").to_pylist(), strict=True):
+                for t in (col if isinstance(col, list) else [col]):
+                    texts.append(str(t))
+                    stamps[str(t)] = t_ns * 1e-9
         if path == "/airspeed/uav" and "Scalars:scalars" in names:
             widths[path] = len(batch.column("Scalars:scalars").to_pylist()[0])
     for entity in ("/flock/uavs", "/airspeed/uav", "/yaw/uav", "/yaw/desired",
@@ -195,6 +200,7 @@ def test_recording_contents(flight) -> None:
     joined = "\n".join(texts)
     assert "vehicle 3 armed" in joined and "flocking 5 vehicles" in joined
     assert "vehicle 5 mode LAND" in joined
+    assert stamps["vehicle 3 armed"] < 0 < stamps["vehicle 5 mode LAND"]  # set-up before t = 0
 
 
 # ---------------------------------------------------------------------- faults
@@ -322,3 +328,9 @@ def test_ctrl_c_lands_the_fleet(tmp_path: Path) -> None:
     assert proc.returncode == 1 and s["interrupted"] is True
     assert s["landed"] == [1, 2, 3, 4, 5] and 0 < s["ticks"] < 1200
     assert "mode LAND" in err
+
+
+def test_review_needs_a_recording(tmp_path: Path) -> None:
+    res = subprocess.run([sys.executable, "-m", "gcs", "review", str(tmp_path / "none.rrd")],
+                         capture_output=True, text=True, timeout=30)
+    assert res.returncode == 2 and "none.rrd" in res.stderr

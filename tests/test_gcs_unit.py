@@ -94,3 +94,14 @@ def test_flat_earth_matches_simulator() -> None:
     ours, theirs = FlatEarth(-35.36, 149.16), SimFlat(-35.36, 149.16)
     lat, lon = theirs.to_latlon(np.array([123.4, -567.8]))
     assert np.allclose(ours.to_ne(float(lat), float(lon)), [123.4, -567.8], atol=1e-6)
+
+
+def test_flight_log_survivors_ignore_missed_ticks() -> None:
+    from gcs.control import FlightLog
+    log = FlightLog.empty([1, 2, 3], 4, np.zeros((0, 3)), 0.5)
+    log.included[:] = True
+    log.included[2] = False          # a missed tick: nobody sampled
+    log.included[3, 1] = False       # vehicle 2 left out once
+    assert log.survivors().tolist() == [0, 2]
+    run = log.as_run()
+    assert run["t"].tolist() == [0.0, 0.5, 1.5, 2.0] and run["positions"].shape == (4, 2, 2)
