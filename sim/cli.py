@@ -52,8 +52,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="parameter override for every vehicle (repeatable)")
     g.add_argument("--seed", type=int, default=0, help="seed of random starts and faults")
     lk = p.add_argument_group("links")
-    lk.add_argument("--gcs", default="udp:127.0.0.1:14550",
-                    help="shared link: every vehicle sends to udp:HOST:PORT ('none': off)")
+    lk.add_argument("--gcs", action="append", default=None,
+                    help="shared link: every vehicle sends to udp:HOST:PORT (default "
+                    "udp:127.0.0.1:14550; 'none': off; repeat for more ground stations, each "
+                    "its own link)")
     lk.add_argument("--gcs-bind", type=int, default=0,
                     help="local UDP port of the shared link (default: any)")
     lk.add_argument("--tcp-base", type=int, help="vehicle i listens on TCP BASE + 10 i")
@@ -130,13 +132,16 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         raise SimConfigError(flag.get(exc.field, exc.field), exc.value, exc.expected) from None
     faults = FaultConfig(loss=args.loss, latency_ms=args.latency, gps_noise=args.gps_noise,
                          kills=tuple(parse_kill(k) for k in args.kill), seed=args.seed)
+    gcs = [a for a in (parse_udp_address(g) for g in (args.gcs or ["udp:127.0.0.1:14550"]))
+           if a is not None]
     if not 0 <= args.gcs_bind <= 65535:
         raise SimConfigError("--gcs-bind", args.gcs_bind, "a port 0..65535")
     return SimConfig(
         count=count, sysid_offset=args.sysid_offset, autopilot=args.autopilot,
         home=home, spacing=args.spacing, positions=positions, velocities=velocities,
         obstacles=obstacles, airborne=args.airborne, airborne_alt=args.airborne_alt,
-        gcs=parse_udp_address(args.gcs), shared_bind=(args.bind, args.gcs_bind),
+        gcs=gcs[0] if gcs else None, extra_gcs=tuple(gcs[1:]),
+        shared_bind=(args.bind, args.gcs_bind),
         tcp_base=args.tcp_base, udp_base=args.udp_base, udp_out_base=args.udp_out_base,
         bind_host=args.bind, speedup=args.speedup, airframe=airframe,
         ekf_delay=args.ekf_delay, duration=args.duration, faults=faults,
@@ -163,8 +168,8 @@ def _describe(sim: Simulator) -> str:
     cfg = sim.cfg
     first, last = sim.vehicles[0].sysid, sim.vehicles[-1].sysid
     parts = [f"flock-sim: {cfg.n} {cfg.autopilot} vehicles, sysids {first}..{last}"]
-    if cfg.gcs is not None:
-        parts.append(f"shared udp -> {cfg.gcs[0]}:{cfg.gcs[1]}")
+    for host, port in ([cfg.gcs] if cfg.gcs else []) + list(cfg.extra_gcs):
+        parts.append(f"shared udp -> {host}:{port}")
     if cfg.tcp_base is not None:
         parts.append(f"tcp {cfg.bind_host}:{cfg.tcp_base}+10i")
     if cfg.udp_base is not None:

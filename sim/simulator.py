@@ -87,6 +87,8 @@ class SimConfig:
     """Altitude of an airborne start, m above home."""
     gcs: tuple[str, int] | None = ("127.0.0.1", 14550)
     """Shared link's ground-station address (None: no shared link)."""
+    extra_gcs: tuple[tuple[str, int], ...] = ()
+    """More ground stations, each a shared link of its own (own socket, rates, seq)."""
     shared_bind: tuple[str, int] = ("127.0.0.1", 0)
     """Local address of the shared link's socket."""
     tcp_base: int | None = None
@@ -254,12 +256,14 @@ class Simulator:
         cfg = self.cfg
         host = cfg.bind_host
         try:
-            if cfg.gcs is not None:
-                link = SharedUdpLink(cfg.gcs, cfg.shared_bind, self.receive)
+            shared = ([cfg.gcs] if cfg.gcs is not None else []) + list(cfg.extra_gcs)
+            for k, dest in enumerate(shared):
+                bind = cfg.shared_bind if k == 0 else (cfg.shared_bind[0], 0)
+                link = SharedUdpLink(dest, bind, self.receive)
                 await link.open()
                 self.links.append(link)
                 for v in self.vehicles:
-                    link.channels[v.sysid] = self._new_channel(v, "shared", link.write)
+                    link.channels[v.sysid] = self._new_channel(v, f"shared{k}", link.write)
             for v in self.vehicles:
                 if cfg.udp_base is not None:
                     ul = VehicleUdpLink(v.sysid, (host, cfg.udp_base + v.index), self.receive)

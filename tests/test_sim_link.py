@@ -373,3 +373,17 @@ def test_message_interval_is_per_link(start):
                                                           2, 1))
         assert rate(shared) == pytest.approx(2.0, rel=0.2)
         assert rate(c) == pytest.approx(4.0, rel=0.15)
+
+
+def test_two_ground_stations_each_get_their_own_shared_link(start):
+    other_port = _free_udp_port()
+    other = MavClient.udp_listen(other_port)
+    try:
+        sim = start("--count", "2", "--gcs", f"udp:{HOST}:{other_port}", "--ekf-delay", "0",
+                    "--speedup", "2")
+        # start() put its own --gcs first: both ground stations hear both vehicles
+        assert _sysids_heard(sim.client, 2) == {1, 2}
+        assert _sysids_heard(other, 2) == {1, 2}
+        assert other.arm(2).result == M.MAV_RESULT_ACCEPTED  # ACKed on the asking link
+    finally:
+        other.close()

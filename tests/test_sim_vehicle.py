@@ -465,3 +465,23 @@ def test_do_reposition_command_int_flies_to_the_point():
     rig.run(20.0)
     assert rig.v.local_ned() == pytest.approx((30.0, -20.0, -15.0), abs=0.3)
     assert rig.v.mode.name == "GUIDED"
+
+
+def test_set_position_target_global_int_position_and_velocity():
+    rig = Rig(n=2)
+    rig.fly(alt=10.0, vehicle=1)  # vehicle 2's home is 10 m East of the fleet origin
+    lat, lon = rig.geo.to_latlon(np.array([25.0, 10.0]))
+    msg = M.MAVLink_set_position_target_global_int_message(
+        0, 2, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0b110111111000,
+        int(round(float(lat) * 1e7)), int(round(float(lon) * 1e7)), 12.0, 0, 0, 0, 0, 0, 0,
+        0, 0)
+    _stamp(msg)
+    rig.vehicles[1].handle(msg, rig.ch)
+    rig.run(15.0)
+    assert rig.vehicles[1].local_ned() == pytest.approx((25.0, 0.0, -12.0), abs=0.3)
+    # AMSL altitude frame, velocity only
+    msg = M.MAVLink_set_position_target_global_int_message(
+        0, 2, 1, M.MAV_FRAME_GLOBAL_INT, 3527, 0, 0, 0.0, 0.0, 8.0, 0.0, 0, 0, 0, 0, 0)
+    _stamp(msg)
+    rig.vehicles[1].handle(msg, rig.ch)
+    assert rig.fleet.motion[1] == VEL and rig.fleet.v_cmd[1] == pytest.approx([0.0, 8.0])
