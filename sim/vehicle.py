@@ -447,8 +447,8 @@ class Vehicle:
             channel.send(out)
         self._after_ack = []
 
-    def _refuse(self, text: str) -> int:
-        self.statustext(text, M.MAV_SEVERITY_WARNING)
+    def _refuse(self, text: str, severity: int = M.MAV_SEVERITY_WARNING) -> int:
+        self.statustext(text, severity)
         return self.profile.refuse_result
 
     def _cmd_arm(self, channel: Any, p: tuple, frame: Any, msg: Any) -> int:
@@ -456,7 +456,10 @@ class Vehicle:
             return M.MAV_RESULT_DENIED
         force = math.isfinite(p[1]) and int(round(p[1])) == FORCE_MAGIC
         why = self.arm(p[0] > 0.5, force=force)
-        return M.MAV_RESULT_ACCEPTED if why is None else self._refuse(why)
+        if why is None:
+            return M.MAV_RESULT_ACCEPTED
+        # ArduPilot and PX4 send arming-check failures as CRITICAL
+        return self._refuse(why, M.MAV_SEVERITY_CRITICAL)
 
     def _cmd_set_mode(self, channel: Any, p: tuple, frame: Any, msg: Any) -> int:
         if not (math.isfinite(p[0]) and math.isfinite(p[1])):

@@ -195,7 +195,7 @@ def test_refusals_are_acked_with_the_right_result(start):
     assert c.set_mode(1, 6).result == M.MAV_RESULT_ACCEPTED  # RTL
     assert c.arm(1).result == M.MAV_RESULT_FAILED  # RTL is not armable
     texts = [m for m in c.history if m.get_type() == "STATUSTEXT" and "armable" in m.text]
-    assert texts and texts[0].severity == M.MAV_SEVERITY_WARNING
+    assert texts and texts[0].severity == M.MAV_SEVERITY_CRITICAL
     assert c.command(1, 31000).result == M.MAV_RESULT_UNSUPPORTED
 
 
