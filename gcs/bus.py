@@ -52,8 +52,8 @@ from .schema import Command, SchemaError
 
 __all__ = ["BusError", "BusConfig", "FleetKeys", "FleetBus", "open_session",
            "parse_endpoint", "add_bus_arguments", "bus_config_from_args", "send_command",
-           "fleet_telemetry", "check_command", "DEFAULT_ENDPOINT", "DEFAULT_REMOTE_AGE",
-           "main"]
+           "fleet_telemetry", "check_command", "compose_setpoints", "DEFAULT_ENDPOINT",
+           "DEFAULT_REMOTE_AGE", "main"]
 
 log = logging.getLogger("gcs.bus")
 
@@ -289,6 +289,9 @@ class FleetBus:
             self._subs = [s.declare_subscriber(k.cmds, self._on_command),
                           s.declare_subscriber(k.plans, self._on_plan)]
             self._queryable = s.declare_queryable(k.status, self._on_status)
+            self._nodes: set[str] = set()
+            self._node_sub = s.liveliness().declare_subscriber(
+                f"{k.root}/node/*", self._on_node, history=True)
         except Exception:
             self.session.close()
             raise
@@ -526,6 +529,20 @@ class FleetBus:
                 return False
             await asyncio.sleep(0.001)
 
+    def _on_node(self, sample: zenoh.Sample) -> None:
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._nodes.add(name)
+            else:
+                self._nodes.discard(name)
+
+    def nodes(self) -> list[str]:
+        """Names of the planner nodes alive now (their liveliness tokens
+        ``flock/F/node/<name>``; a node whose process dies vanishes when its link drops)."""
+        with self._lock:
+            return sorted(self._nodes)
+
     # ------------------------------------------------------------------ status
     def status_payload(self) -> dict:
         """The ``status`` payload the queryable answers with."""
@@ -534,7 +551,8 @@ class FleetBus:
             seen = sorted(self._remote_seen - self._remote_stale)
             return {"v": schema.SCHEMA_VERSION, "kind": "status", "state": self._last_state,
                     "events": list(self._events),
-                    "remote": {"fresh": seen, "stale": stale} if (stale or seen) else None}
+                    "remote": {"fresh": seen, "stale": stale, "nodes": sorted(self._nodes)}
+                    if (stale or seen or self._nodes) else None}
 
     def _on_status(self, query: zenoh.Query) -> None:
         try:
@@ -564,6 +582,26 @@ def check_command(cmd: Command, v_min: float, v_max: float) -> tuple[bool, str]:
         return False, (f"speed {cmd.speed_mps:g} m/s outside [{v_min:g}, {v_max:g}] m/s "
                        "(V_min, V_max)")
     return True, ""
+
+
+def compose_setpoints(sysids: Sequence[int], remote: dict[int, np.ndarray],
+                      fallback: np.ndarray | None) -> tuple[np.ndarray, list[str]]:
+    """The tick's setpoints in remote mode: (v (N, 2) m/s, sources (N,)). Row i is
+    ``remote[sysids[i]]`` ("remote") when fresh, else ``fallback[i]`` ("fallback": the
+    bridge's own plan of the same snapshot, (N, 2)) or, with ``fallback`` None, (0, 0)
+    ("hold"). Pass the result through ``gcs.control.guard_setpoints`` before sending."""
+    v = np.zeros((len(sysids), 2))
+    sources = []
+    for i, sid in enumerate(sysids):
+        r = remote.get(int(sid))
+        if r is not None:
+            v[i], src = r, "remote"
+        elif fallback is not None:
+            v[i], src = fallback[i], "fallback"
+        else:
+            src = "hold"
+        sources.append(src)
+    return v, sources
 
 
 def _ranges(ids: Sequence[int]) -> str:

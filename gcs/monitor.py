@@ -180,14 +180,15 @@ def render(view: dict) -> Group:
     for c in range(cols):
         t = Table(box=None, padding=(0, 1), header_style="bold")
         for name in ("id", "mode", "arm", "N m", "E m", "m/s", "yaw", "link", "sp m/s", "src"):
-            t.add_column(name, justify="left" if name in ("mode", "arm", "src") else "right")
+            t.add_column(name, justify="left" if name in ("mode", "arm", "src") else "right",
+                         no_wrap=True)
         for i in order[c * per:(c + 1) * per]:
             sid = state["sysid"][i]
             pos, vel = state["pos"][i], state["vel"][i]
             sp = view["setpoints"].get(sid)
             sp_txt, src = "-", "-"
             if sp is not None and now - sp[2] < 5.0:
-                sp_txt, src = f"{math.hypot(*sp[0]):.1f}", sp[1][:6]
+                sp_txt, src = f"{math.hypot(*sp[0]):.1f}", sp[1][:8]
             yaw = state["yaw"][i]
             t.add_row(str(sid), state["mode"][i][:10], "A" if state["armed"][i] else "-",
                       _fmt(pos[0] if pos else None, ".0f"), _fmt(pos[1] if pos else None, ".0f"),
@@ -202,6 +203,8 @@ def render(view: dict) -> Group:
     grid.add_row(*tables)
     lines = [Text(head, style="bold"), grid]
     remote = view["remote"]
+    if remote and remote.get("nodes"):
+        lines.append(Text(f"planner nodes: {', '.join(remote['nodes'])}"))
     if remote and remote["stale"]:
         lines.append(Text(f"remote planner stale for UAVs {remote['stale']}", style="yellow"))
     for ack in view["acks"][-2:]:
@@ -268,7 +271,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     except (GcsError, SchemaError) as exc:
         sys.stderr.write(f"gcs monitor: error: {exc}\n")
         sys.exit(2)
-    console = Console(width=max(120, Console().width))
+    console = Console(width=max(150, Console().width))
     try:
         got = mon.query_status(args.timeout)
         if args.once:

@@ -101,15 +101,15 @@ def cluster(tmp_path_factory):
             logs / f"{name}.log")
     sc = load_scenario("paper-49")
     pos, vel = sc.initial_state(np.random.default_rng(0))
-    pump = StandIn(bus, pos, vel)
-    pump.start()
+    c = {"bus": bus, "ep": ep, "fleet": fleet, "nodes": nodes, "pump": StandIn(bus, pos, vel),
+         "sc": sc}
+    c["pump"].start()
     try:
         ok = wait_for(lambda: all(v is not None for v in bus.remote_tick(IDS).values()), 60)
         assert ok, "the planner nodes did not answer within 60 s"
-        yield {"bus": bus, "ep": ep, "fleet": fleet, "nodes": nodes, "pump": pump,
-               "sc": sc}
+        yield c
     finally:
-        pump.stop()
+        c["pump"].stop()  # the one running now (a test may have replaced it)
         for proc, _ in nodes.values():
             proc.terminate()
         for proc, _ in nodes.values():
@@ -281,6 +281,7 @@ def test_node_killed_its_uavs_go_stale_within_the_age(cluster):
     bus = cluster["bus"]
     max_age = 0.5
     assert wait_for(lambda: not bus.remote_setpoints(max_age=max_age)[1], 5)
+    assert bus.nodes() == ["a", "b"]
     proc = cluster["nodes"]["b"][0]
     proc.send_signal(signal.SIGKILL)
     killed = time.monotonic()
@@ -294,6 +295,7 @@ def test_node_killed_its_uavs_go_stale_within_the_age(cluster):
 
     assert wait_for(gone, 3, step=0.01)
     took = time.monotonic() - killed
+    assert wait_for(lambda: bus.nodes() == ["a"], 2), bus.nodes()  # liveliness token gone
     assert took <= max_age + 0.15, took  # the age, plus at most one 10 Hz sample
     assert wait_for(lambda: gone() and stale == list(range(26, 50)), 1)
     fresh, stale = bus.remote_setpoints(max_age=max_age)

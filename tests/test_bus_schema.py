@@ -192,3 +192,13 @@ def test_fleet_telemetry_reads_the_bridge_fleet():
     ok, why = check_command(schema.SetVelocity("a", 0.0, 16.0), 5.0, 15.0)
     assert not ok and "outside [5, 15]" in why
     assert check_command(schema.Hold("b"), 5.0, 15.0) == (True, "")
+
+
+def test_compose_setpoints():
+    from gcs.bus import compose_setpoints
+
+    remote = {1: np.array([1.0, 2.0])}
+    v, src = compose_setpoints([1, 2], remote, np.array([[9.0, 9.0], [3.0, 4.0]]))
+    assert v.tolist() == [[1.0, 2.0], [3.0, 4.0]] and src == ["remote", "fallback"]
+    v, src = compose_setpoints([1, 2], remote, None)
+    assert v.tolist() == [[1.0, 2.0], [0.0, 0.0]] and src == ["remote", "hold"]
