@@ -349,3 +349,23 @@ def test_through_a_router_with_clients():
                 p.wait(10)
             except subprocess.TimeoutExpired:
                 p.kill()
+
+
+def test_zenoh_config_file(cluster, tmp_path):
+    conf = tmp_path / "zenoh.json5"
+    conf.write_text('{ mode: "peer", connect: { endpoints: ["' + cluster["ep"] + '"] },\n'
+                    '  scouting: { multicast: { enabled: false } } }\n')
+    mon = subprocess.run([PY, "-m", "gcs.monitor", "--fleet", cluster["fleet"],
+                          "--zenoh-config", str(conf), "--once"], capture_output=True,
+                         text=True, timeout=30)
+    assert mon.returncode == 0 and "49 vehicles" in mon.stdout, mon.stderr
+
+
+def test_client_without_router_fails_at_once():
+    t0 = time.monotonic()
+    r = subprocess.run([PY, "-m", "gcs.monitor", "--zenoh-mode", "client", "--zenoh-connect",
+                        f"tcp/127.0.0.1:{free_port()}", "--once"], capture_output=True,
+                       text=True, timeout=30)
+    assert r.returncode == 2 and "cannot open a client session" in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    assert time.monotonic() - t0 < 10
