@@ -145,3 +145,44 @@ def test_latency_delays_both_ways(sim_proc):
     rtt = time.monotonic() - t0
     assert ack.result == M.MAV_RESULT_ACCEPTED
     assert 0.3 <= rtt < 1.0  # 150 ms each way (commands are handled on arrival)
+
+
+def test_input_takes_effect_at_its_arrival_step_whatever_the_batching():
+    import asyncio
+
+    from pymavlink.dialects.v20 import ardupilotmega as M
+
+    cfg = SimConfig(gcs=None, positions=((0.0, 0.0),), velocities=((10.0, 0.0),),
+                    airborne=True, speedup=20.0)
+    sim = Simulator(cfg)
+    seen: list[tuple[int, float]] = []
+    step = sim.fleet.step
+
+    def recording_step() -> None:  # v_cmd in force during each physics step
+        seen.append((sim.steps, float(sim.fleet.v_cmd[0, 1])))
+        step()
+
+    sim.fleet.step = recording_step
+    mav = M.MAVLink(None, srcSystem=255, srcComponent=190)
+    data = M.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, 1, 3527, 0, 0, 0, 0.0, 7.0, 0, 0, 0, 0, 0, 0).pack(mav)
+
+    class Chan:
+        vehicle = sim.vehicles[0]
+
+        def send(self, msg):
+            pass
+
+    async def main() -> int:
+        task = asyncio.ensure_future(sim.run(2.0))
+        await asyncio.sleep(0.033)  # mid-batch, most likely
+        loop = asyncio.get_running_loop()
+        wall0, k_dt = sim._clock_map
+        expected = sim._step0 + int((loop.time() - wall0) * k_dt)
+        sim._arrive("link", ("127.0.0.1", 1), data, {1: Chan()})
+        await task
+        return expected
+
+    expected = asyncio.run(main())
+    first = next(s for s, ve in seen if ve == 7.0)
+    assert first == expected  # in force from the first step starting after its arrival
