@@ -52,8 +52,8 @@ from .schema import Command, SchemaError
 
 __all__ = ["BusError", "BusConfig", "FleetKeys", "FleetBus", "open_session",
            "parse_endpoint", "add_bus_arguments", "bus_config_from_args", "send_command",
-           "fleet_telemetry", "check_command", "compose_setpoints", "DEFAULT_ENDPOINT",
-           "DEFAULT_REMOTE_AGE", "main"]
+           "fleet_telemetry", "check_command", "compose_setpoints", "attach_bus",
+           "DEFAULT_ENDPOINT", "DEFAULT_REMOTE_AGE", "main"]
 
 log = logging.getLogger("gcs.bus")
 
@@ -602,6 +602,68 @@ def compose_setpoints(sysids: Sequence[int], remote: dict[int, np.ndarray],
             src = "hold"
         sources.append(src)
     return v, sources
+
+
+def attach_bus(bridge, bus: FleetBus, rate: float = 10.0) -> asyncio.Task:
+    """Put a running :class:`gcs.mission.Bridge` on the bus without editing it (local
+    planning; call inside its event loop after constructing it, before ``fly``).
+
+    Chains the bridge's hooks: every fleet event goes to ``flock/F/events``; after each
+    tick the tick's snapshot (the arrays given to ``plan_tick``: positions extrapolated to
+    the tick, velocities, yaw) is put with ``tick`` set, so shadow planner nodes plan the
+    same tick, and the setpoints as sent go to ``flock/F/uav/<sysid>/setpoint``. A task
+    at ``rate`` Hz (vehicle clock) puts the whole fleet's telemetry and serves commands:
+    ``land_all``, ``rtl``, ``hold`` end the flock phase with that exit (the bridge's
+    ``on_exit``); ``set_velocity`` and ``resume`` are refused with a reason (they need the
+    controller wiring of docs/bus.md). Returns the task (cancel it when done)."""
+    from dataclasses import replace as _replace
+
+    fleet, ctl = bridge.fleet, bridge.controller
+    scenario = getattr(bridge.scenario, "name", None)
+    prev_event, prev_tick = fleet.on_event, ctl.on_tick
+
+    def on_event(ev) -> None:
+        if prev_event is not None:
+            prev_event(ev)
+        t0 = getattr(bridge, "t0", None)
+        bus.publish_event(ev.kind, ev.text, ev.sysid, ev.level,
+                          t=None if t0 is None else ev.t - t0)
+
+    def on_tick(k: int, t: float, data: dict) -> None:
+        if prev_tick is not None:
+            prev_tick(k, t, data)
+        fresh, cols = data["fresh"], data["cols"]
+        ids = [v.sysid for v in fresh]
+        vel = ctl.log.velocities[k][cols]
+        bus.publish_state(t, ids, data["positions"], vel, data["yaw"],
+                          [v.mode for v in fresh], [v.armed for v in fresh],
+                          bridge.clock.now() - fleet.t_seen[[v.slot for v in fresh]],
+                          tick=k, scenario=scenario)
+        if not data.get("final") and "v_target" in data:
+            bus.publish_setpoints(t, ids, data["v_target"], "local")
+
+    fleet.on_event, ctl.on_tick = on_event, on_tick
+    exits = {"land_all": "land", "rtl": "rtl", "hold": "hold"}
+
+    async def serve() -> None:
+        while True:
+            now = bridge.clock.now()
+            t0 = getattr(bridge, "t0", None)
+            bus.publish_state(now - t0 if t0 is not None else now,
+                              **fleet_telemetry(fleet, fleet.by_slot, now), scenario=scenario)
+            for cmd in bus.commands():
+                if cmd.name in exits and ctl.log is not None and not ctl.stop:
+                    bridge.mission = _replace(bridge.mission, on_exit=exits[cmd.name])
+                    ctl.stop = True
+                    bus.ack(cmd, True, f"flock phase ends: {exits[cmd.name]} every vehicle")
+                elif cmd.name in exits:
+                    bus.ack(cmd, False, "not flocking (no flock phase to end)")
+                else:
+                    bus.ack(cmd, False, f"{cmd.name} is not wired into this bridge yet "
+                            "(docs/bus.md, bridge wiring step 5)")
+            await bridge.clock.sleep(1.0 / rate)
+
+    return asyncio.ensure_future(serve())
 
 
 def _ranges(ids: Sequence[int]) -> str:

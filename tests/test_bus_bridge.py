@@ -1,0 +1,144 @@
+"""The real bridge (gcs.mission.Bridge, run here) on the bus through :func:`gcs.bus.attach_bus`,
+the simulator, a shadow planner node, a monitor and an operator as separate processes on
+127.0.0.1 (speedup 10, a 5-UAV scenario written to tmp_path)."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from gcs.bus import BusConfig, FleetBus, attach_bus
+from gcs.bus_bench import free_port
+from gcs.control import ControlConfig, guard_setpoints
+from gcs.mission import Bridge, MissionConfig
+from planner.cli import make_planner
+from planner.config import FlockConfig
+from planner.runner import run
+from planner.scenario import load_scenario
+
+HOME = (-35.363261, 149.165230, 584.0)
+PY = sys.executable
+SHORT = """name = "short"
+t_max = 60.0
+ts = 0.5
+obstacles = [[400.0, 40.0, 5.0]]
+[start]
+kind = "fixed"
+positions = [[22.0, 108.0], [25.6, 114.5], [24.7, 117.0], [10.5, 113.9], [8.5, 120.7]]
+velocities = [[10.0, 0.0]]
+[[phases]]
+end = 4.0
+mode = "avoid"
+[[phases]]
+mode = "track"
+dcore = { kind = "sine", amplitude_deg = -60.0, period = 8.0, t0 = 4.0 }
+"""
+
+
+async def _fly(path: str, tmp: Path) -> dict:
+    sc = load_scenario(path)
+    planner = make_planner("nn")
+    # compile every kernel of both phases first: a JIT pause of 0.5 s wall is 5 vehicle
+    # seconds at speedup 10, and the bridge would (rightly) call every vehicle lost
+    run(replace(sc, t_max=8.0), planner, FlockConfig(ts=sc.ts), np.random.default_rng(0))
+    bridge = Bridge(["udpin:127.0.0.1:0"], sc, planner,
+                    MissionConfig(expect=5, airborne=True, on_exit="hold", duration=60.0,
+                                  expect_sysids=(1, 2, 3, 4, 5)),
+                    ControlConfig(), speedup=10.0, origin=HOME[:2], flock=FlockConfig())
+    await bridge.open()
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    fleet = f"e{port}"
+    bus = FleetBus(BusConfig(fleet=fleet, listen=(ep,)), clock=bridge.clock.now)
+    plans: list[dict] = []
+    bus.on_plan = plans.append
+    events: list[str] = []
+    watch = bus.session.declare_subscriber(bus.keys.events,
+                                           lambda x: events.append(x.payload.to_string()))
+    procs = []
+    try:
+        node = subprocess.Popen([PY, "-m", "gcs.planner_entry", "node", "--fleet", fleet,
+                                 "--uavs", "1-5", "--scenario", path, "--name", "shadow",
+                                 "--zenoh-connect", ep, "--quiet"])
+        procs.append(node)
+        deadline = time.monotonic() + 60
+        while bus.nodes() != ["shadow"] and time.monotonic() < deadline:
+            await asyncio.sleep(0.05)
+        assert bus.nodes() == ["shadow"]
+        procs.append(subprocess.Popen(
+            [PY, "-m", "sim", "--gcs", f"udp:127.0.0.1:{bridge.links.links[0].local_port}",
+             "--speedup", "10", "--scenario", path, "--airborne", "--airborne-alt", "20",
+             "--home=" + ",".join(map(repr, HOME))], stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL))
+        served = attach_bus(bridge, bus)
+        flight = asyncio.ensure_future(bridge.fly())
+        base = [PY, "-m", "gcs.monitor", "--fleet", fleet, "--zenoh-connect", ep]
+        while (bridge.controller.log is None or bridge.controller.log.included.sum() < 5 * 20
+               ) and not flight.done():
+            await asyncio.sleep(0.05)
+        mon = await asyncio.create_subprocess_exec(*base, "--once",
+                                                   stdout=asyncio.subprocess.PIPE)
+        mon_out = (await mon.communicate())[0].decode()
+        refuse = await asyncio.create_subprocess_exec(
+            *base, "--send", "set_velocity", "--heading", "90", "--speed", "10",
+            stdout=asyncio.subprocess.PIPE)
+        refuse_out = (await refuse.communicate())[0].decode()
+        land = await asyncio.create_subprocess_exec(*base, "--send", "land_all",
+                                                    stdout=asyncio.subprocess.PIPE)
+        land_out = (await land.communicate())[0].decode()
+        result = await asyncio.wait_for(flight, 60)
+        served.cancel()
+        return {"result": result, "plans": plans, "monitor": mon_out, "refuse": refuse_out,
+                "land": land_out, "land_code": land.returncode, "bridge": bridge,
+                "status": bus.status_payload(), "events": list(events)}
+    finally:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        watch.undeclare()
+        bus.close()
+        bridge.close()
+
+
+def test_bridge_on_the_bus(tmp_path):
+    path = tmp_path / "short.toml"
+    path.write_text(SHORT)
+    out = asyncio.run(_fly(str(path), tmp_path))
+    result, log = out["result"], out["result"].log
+    # the monitor saw the real fleet mid-flight
+    assert "5 vehicles" in out["monitor"] and "GUIDED" in out["monitor"], out["monitor"]
+    # live heading is not wired by attach_bus: refused with the reason
+    assert "refused" in out["refuse"] and "not wired" in out["refuse"]
+    # land_all ends the flock phase early and lands every vehicle
+    assert out["land_code"] == 0 and "accepted" in out["land"], out["land"]
+    assert out["bridge"].mission.on_exit == "land"
+    assert len(log.t) - 1 < 120  # fewer ticks than the 60 s mission
+    assert all(r.landed for r in result.reports.values()), result.reports
+    # the shadow node planned the bridge's own ticks: same setpoints as sent
+    checked = 0
+    fl = FlockConfig()
+    for plan in out["plans"]:
+        k = plan["tick"]
+        if k is None or k >= len(log.v_target) or not log.included[k].all():
+            continue
+        cols = [log.sysids.index(s) for s in plan["sysid"]]
+        mine, _ = guard_setpoints(np.array(plan["v_target"]), None, fl.v_max)
+        np.testing.assert_allclose(mine, log.v_target[k, cols], rtol=0, atol=1e-9)
+        checked += 1
+    assert checked >= 15, checked
+    events = [json.loads(e) for e in out["events"]]
+    kinds = {e["kind_of"] for e in events}
+    assert {"flock", "command", "mode"} <= kinds, kinds
+    assert any("command land_all" in e["text"] and "accepted" in e["text"] for e in events)
+    assert "lost" not in kinds
