@@ -38,7 +38,7 @@ import re
 import threading
 import time
 import weakref
-from collections import deque
+from collections import OrderedDict, deque
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -270,6 +270,10 @@ class FleetBus:
         self.counters = _Counters()
         self._lock = threading.Lock()
         self._commands: deque[Command] = deque(maxlen=1000)
+        self._pending: set[str] = set()
+        """Ids of commands delivered by :meth:`commands` and not yet acknowledged."""
+        self._answered: OrderedDict[str, bytes] = OrderedDict()
+        """id -> its ack payload, for the last 256 commands (a resend is answered again)."""
         self._remote: dict[int, _Remote] = {}
         self._remote_stale: set[int] = set()
         self._remote_seen: set[int] = set()
@@ -424,14 +428,23 @@ class FleetBus:
             self._refuse(key, f"unreadable ({exc!r})")
             return
         with self._lock:
-            self._commands.append(cmd)
-            self.counters.received += 1
+            again = self._answered.get(cmd.id)
+            repeat = again is not None or cmd.id in self._pending
+            if not repeat:
+                self._pending.add(cmd.id)
+                self._commands.append(cmd)
+                self.counters.received += 1
+        if again is not None:  # a resend of an answered command: the same answer, once more
+            self._pub_ack.put(again)
+        if repeat:
+            return
         if self.on_command is not None:
             self.on_command(cmd)
 
     def commands(self) -> list[Command]:
         """Accepted operator commands since the last call, oldest first (the caller must
-        :meth:`ack` each one)."""
+        :meth:`ack` each one). Each command id is delivered once: a resend before the ack
+        is dropped, one after it is answered again with the same ack."""
         with self._lock:
             out = list(self._commands)
             self._commands.clear()
@@ -442,10 +455,15 @@ class FleetBus:
         self._put_ack(cmd.id, cmd.name, accepted, reason)
 
     def _put_ack(self, cid: str, name: str, accepted: bool, reason: str) -> None:
-        self._pub_ack.put(schema.encode({"v": schema.SCHEMA_VERSION, "kind": "ack",
-                                         "id": cid, "name": name[:64],
-                                         "accepted": bool(accepted),
-                                         "reason": str(reason)[:2000]}))
+        data = schema.encode({"v": schema.SCHEMA_VERSION, "kind": "ack", "id": cid,
+                              "name": name[:64], "accepted": bool(accepted),
+                              "reason": str(reason)[:2000]})
+        with self._lock:
+            self._pending.discard(cid)
+            self._answered[cid] = data
+            while len(self._answered) > 256:
+                self._answered.popitem(last=False)
+        self._pub_ack.put(data)
         self.publish_event("command", f"command {name} ({cid}) "
                            f"{'accepted' if accepted else 'refused'}"
                            f"{': ' + reason if reason else ''}",
@@ -687,7 +705,7 @@ def send_command(session: zenoh.Session, keys: FleetKeys, cmd: Command,
                  timeout: float = 2.0) -> dict | None:
     """Put ``cmd`` on ``flock/F/cmd/<name>`` and wait up to ``timeout`` wall s for its ack;
     returns the ``ack`` payload, or None if none came. Resent every 0.5 s until then (the
-    bridge acknowledges a repeated id again; commands are idempotent by design)."""
+    bridge applies an id once and answers a resend with the same ack)."""
     got: list[dict] = []
     ready = threading.Event()
 

@@ -225,6 +225,34 @@ def test_commands_are_acknowledged_and_change_the_flight(cluster):
         assert r.returncode == 0, r.stdout + r.stderr
     names = [c.name for c in cluster["pump"].handled]
     assert {"set_velocity", "land_all", "hold", "resume", "rtl"} <= set(names)
+    ids = [c.id for c in cluster["pump"].handled]
+    assert len(ids) == len(set(ids))  # each command applied once
+
+
+def test_a_resent_command_is_applied_once_and_answered_again(cluster):
+    fleet = cluster["fleet"]
+    out = run_py(f"""
+        import json, time
+        from gcs.bus import BusConfig, open_session
+        cfg = BusConfig(fleet="{fleet}", connect=("{cluster['ep']}",))
+        s = open_session(cfg)
+        acks = []
+        sub = s.declare_subscriber(cfg.keys.ack, lambda x: acks.append(x.payload.to_string()))
+        time.sleep(0.5)
+        cmd = json.dumps({{"v": 1, "kind": "command", "id": "twice", "name": "rtl"}})
+        for _ in range(3):
+            s.put(cfg.keys.cmd("rtl"), cmd)
+        time.sleep(0.6)
+        s.put(cfg.keys.cmd("rtl"), cmd)
+        time.sleep(0.6)
+        print(json.dumps(acks))
+        s.close()
+    """)
+    assert out.returncode == 0, out.stderr
+    acks = [json.loads(a) for a in json.loads(out.stdout.strip().splitlines()[-1])]
+    mine = [a for a in acks if a["id"] == "twice"]
+    assert len(mine) >= 2 and all(a == mine[0] for a in mine) and mine[0]["accepted"]
+    assert [c.id for c in cluster["pump"].handled].count("twice") == 1
 
 
 def test_malformed_and_wrong_version_refused_nothing_crashes(cluster):
