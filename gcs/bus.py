@@ -52,7 +52,7 @@ from .schema import Command, SchemaError
 
 __all__ = ["BusError", "BusConfig", "FleetKeys", "FleetBus", "open_session",
            "parse_endpoint", "add_bus_arguments", "bus_config_from_args", "send_command",
-           "fleet_telemetry", "check_command", "compose_setpoints", "attach_bus",
+           "fleet_telemetry", "check_command", "compose_setpoints", "attach_bus", "RemoteWeights",
            "DEFAULT_ENDPOINT", "DEFAULT_REMOTE_AGE", "main"]
 
 log = logging.getLogger("gcs.bus")
@@ -235,6 +235,8 @@ class _Remote:
     tick: int | None
     t: float
     node: str
+    w: np.ndarray | None = None
+    columns: tuple | None = None
 
 
 @dataclass
@@ -482,9 +484,13 @@ class FleetBus:
             return
         now = self.clock()
         v = np.asarray(msg["v_target"], dtype=float).reshape(-1, 2)
+        cols = tuple(msg["columns"]) if msg.get("columns") is not None else None
+        w = np.asarray(msg["weights"], dtype=float) if cols is not None else \
+            [None] * len(v)
         with self._lock:
-            for sid, row in zip(msg["sysid"], v, strict=True):
-                self._remote[sid] = _Remote(row, now, msg["tick"], msg["t"], msg["node"])
+            for sid, row, wrow in zip(msg["sysid"], v, w, strict=True):
+                self._remote[sid] = _Remote(row, now, msg["tick"], msg["t"], msg["node"],
+                                            wrow, cols)
             self.counters.received += 1
         if self.on_plan is not None:
             self.on_plan(msg)
@@ -525,6 +531,17 @@ class FleetBus:
             self.publish_event("remote_fresh", "remote setpoints for UAVs "
                                f"{_ranges(sorted(set(came_back) | set(first)))}")
         return fresh, stale
+
+    def remote_weights(self, columns: Sequence[int], now: float | None = None,
+                       max_age: float = DEFAULT_REMOTE_AGE) -> dict[int, tuple[np.ndarray, int]]:
+        """sysid -> (weight row W^i (K,), tick) of the fresh remote plans made from a
+        snapshot with exactly these ``columns`` (sysids in row order)."""
+        now = self.clock() if now is None else now
+        cols = tuple(int(c) for c in columns)
+        with self._lock:
+            return {s: (r.w.copy(), r.tick) for s in cols
+                    if (r := self._remote.get(s)) is not None and r.columns == cols
+                    and r.w is not None and now - r.received <= max_age}
 
     def remote_tick(self, sysids: Iterable[int]) -> dict[int, int | None]:
         """sysid -> the tick of its latest remote setpoint (None: none yet)."""
@@ -622,7 +639,87 @@ def compose_setpoints(sysids: Sequence[int], remote: dict[int, np.ndarray],
     return v, sources
 
 
-def attach_bus(bridge, bus: FleetBus, rate: float = 10.0) -> asyncio.Task:
+class RemoteWeights:
+    """A weight planner for the bridge's controller that plans on the bus (``--planner
+    remote`` with no edit of :mod:`gcs.control`): :meth:`weights` puts the tick's snapshot
+    on ``flock/F/state`` (with ``tick``), waits up to ``wait`` wall s for the nodes' plans
+    of that tick, and returns their weight rows; ``plan_tick`` then computes the same v*
+    as the nodes. Rows of UAVs without a fresh plan (older than ``max_age`` clock s, or
+    made from another set of vehicles) come from ``fallback`` (the local planner), and
+    the bus reports them (``remote_stale`` events). Installed by :func:`attach_bus`.
+
+    ``last_sources``: per row of the last tick, "remote" (this tick's plan), "late" (an
+    earlier tick's, still fresh) or "fallback"."""
+
+    name = "remote"
+
+    def __init__(self, bus: FleetBus, bridge, fallback, max_age: float = DEFAULT_REMOTE_AGE,
+                 wait: float = 0.02) -> None:
+        self.bus, self.bridge, self.fallback = bus, bridge, fallback
+        self.max_age, self.wait = float(max_age), float(wait)
+        self.last_sources: list[str] = []
+        self.last_tick: int | None = None
+        self.exact_ticks: list[int] = []
+        """Ticks whose every row came from a node's plan of that tick."""
+
+    def _fresh_vehicles(self, snap) -> list | None:
+        """The controller's fresh vehicles of this tick, in its row order (None if they
+        cannot be matched exactly to the snapshot)."""
+        ctl, fleet = self.bridge.controller, self.bridge.fleet
+        if ctl.log is None:
+            return None
+        by_id = {v.sysid: v for v in fleet.by_slot}
+        parts = [by_id[s] for s in ctl.log.sysids if s in by_id]
+        fresh, _ = fleet.fresh(parts, ctl.cfg.stale_after)
+        slots = [v.slot for v in fresh]
+        if len(fresh) != len(snap.velocities) or not np.array_equal(
+                fleet.vel[slots], snap.velocities):
+            return None
+        return fresh
+
+    def weights(self, snap, cfg, rng) -> np.ndarray:
+        """(K, K) weights of the snapshot (see the class docstring)."""
+        fresh = self._fresh_vehicles(snap)
+        if fresh is None:
+            self.last_sources = ["fallback"] * len(snap.velocities)
+            return self.fallback.weights(snap, cfg, rng)
+        bridge, fleet = self.bridge, self.bridge.fleet
+        log = bridge.controller.log
+        # the controller marks its tick's rows included just before planning: that is k
+        k = int(np.flatnonzero(log.included.any(axis=1)).max())
+        ids = [v.sysid for v in fresh]
+        self.bus.publish_state(float(log.t[k]), ids, snap.positions, snap.velocities,
+                               snap.yaw, [v.mode for v in fresh], [v.armed for v in fresh],
+                               bridge.clock.now() - fleet.t_seen[[v.slot for v in fresh]],
+                               tick=k, scenario=getattr(bridge.scenario, "name", None))
+        deadline = time.monotonic() + self.wait
+        while True:  # blocks the loop at most ``wait`` s (the round trip is ~5-10 ms)
+            rows = self.bus.remote_weights(ids, max_age=self.max_age)
+            # wait only for the UAVs whose planners are alive (a fresh plan of any tick)
+            if all(tk == k for _, tk in rows.values()) or time.monotonic() >= deadline:
+                break
+            time.sleep(0.0005)
+        self.bus.remote_setpoints(max_age=self.max_age, sysids=ids)  # reports hand-overs
+        w = None
+        sources = []
+        out = np.zeros((len(ids), len(ids)))
+        for i, s in enumerate(ids):
+            if s in rows:
+                out[i] = rows[s][0]
+                sources.append("remote" if rows[s][1] == k else "late")
+            else:
+                if w is None:
+                    w = self.fallback.weights(snap, cfg, rng)
+                out[i] = w[i]
+                sources.append("fallback")
+        self.last_sources, self.last_tick = sources, k
+        if all(src == "remote" for src in sources):
+            self.exact_ticks.append(k)
+        return out
+
+
+def attach_bus(bridge, bus: FleetBus, rate: float = 10.0, *, remote: bool = False,
+               max_age: float = DEFAULT_REMOTE_AGE, wait: float = 0.02) -> asyncio.Task:
     """Put a running :class:`gcs.mission.Bridge` on the bus without editing it (local
     planning; call inside its event loop after constructing it, before ``fly``).
 
@@ -633,7 +730,12 @@ def attach_bus(bridge, bus: FleetBus, rate: float = 10.0) -> asyncio.Task:
     at ``rate`` Hz (vehicle clock) puts the whole fleet's telemetry and serves commands:
     ``land_all``, ``rtl``, ``hold`` end the flock phase with that exit (the bridge's
     ``on_exit``); ``set_velocity`` and ``resume`` are refused with a reason (they need the
-    controller wiring of docs/bus.md). Returns the task (cancel it when done)."""
+    controller wiring of docs/bus.md). Returns the task (cancel it when done).
+
+    ``remote``: plan on the bus: the controller's planner is wrapped in
+    :class:`RemoteWeights` (the original becomes the fallback), the tick snapshot is put
+    before planning instead of after, and each setpoint's source is "remote", "late" or
+    "fallback"."""
     from dataclasses import replace as _replace
 
     fleet, ctl = bridge.fleet, bridge.controller
@@ -652,13 +754,23 @@ def attach_bus(bridge, bus: FleetBus, rate: float = 10.0) -> asyncio.Task:
             prev_tick(k, t, data)
         fresh, cols = data["fresh"], data["cols"]
         ids = [v.sysid for v in fresh]
-        vel = ctl.log.velocities[k][cols]
-        bus.publish_state(t, ids, data["positions"], vel, data["yaw"],
-                          [v.mode for v in fresh], [v.armed for v in fresh],
-                          bridge.clock.now() - fleet.t_seen[[v.slot for v in fresh]],
-                          tick=k, scenario=scenario)
+        if remote_planner is None:
+            vel = ctl.log.velocities[k][cols]
+            bus.publish_state(t, ids, data["positions"], vel, data["yaw"],
+                              [v.mode for v in fresh], [v.armed for v in fresh],
+                              bridge.clock.now() - fleet.t_seen[[v.slot for v in fresh]],
+                              tick=k, scenario=scenario)
         if not data.get("final") and "v_target" in data:
-            bus.publish_setpoints(t, ids, data["v_target"], "local")
+            src = "local"
+            if remote_planner is not None and remote_planner.last_tick == k and \
+                    len(remote_planner.last_sources) == len(ids):
+                src = remote_planner.last_sources
+            bus.publish_setpoints(t, ids, data["v_target"], src)
+
+    remote_planner = None
+    if remote:
+        remote_planner = RemoteWeights(bus, bridge, ctl.planner, max_age, wait)
+        ctl.planner = remote_planner
 
     fleet.on_event, ctl.on_tick = on_event, on_tick
     exits = {"land_all": "land", "rtl": "rtl", "hold": "hold"}

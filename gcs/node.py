@@ -213,6 +213,7 @@ class PlannerNode:
                 "planner": self.planner.name, "sysid": [ids[i] for i in rows],
                 "v_target": [[float(a), float(b)] for a, b in v.tolist()],
                 "dcore": float(tick.dcore), "obstacle": int(tick.obstacle),
+                "columns": ids, "weights": tick.weights[rows].tolist(),
                 "compute": time.perf_counter() - started}
 
     def run(self, duration: float | None = None, stop: threading.Event | None = None) -> None:

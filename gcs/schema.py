@@ -21,6 +21,8 @@ East):
 * ``plan``: a planner node's setpoints for its UAVs: t and tick and seq of the
   ``fleet_state`` it planned from, sent (copied from it), node (name), planner, sysid [int],
   v_target [[vn, ve]] m/s, dcore rad, obstacle (index or -1), compute (s of planning);
+  optional columns [int] (the snapshot's sysids, in its row order) and weights (one row
+  W^i of len(columns) per sysid: the weights behind v_target);
 * ``event``: t, kind_of (event kind), sysid (0: the bridge), text, level;
 * ``command``: id (str, chosen by the sender), name (one of :data:`COMMAND_NAMES`),
   heading (rad) and speed (m/s) for ``set_velocity``;
@@ -336,6 +338,15 @@ def _plan(msg: dict) -> None:
     _need(msg, "dcore", _is_number, "rad")
     _need(msg, "obstacle", lambda x: isinstance(x, int) and not isinstance(x, bool), "an int")
     _need(msg, "compute", _is_number, "s")
+    cols = msg.get("columns")
+    w = msg.get("weights")
+    if cols is not None or w is not None:
+        if not _list_of(_sysid)(cols):
+            raise SchemaError(f"plan.columns = {_short(cols)}: expected the snapshot's sysids")
+        if not (isinstance(w, list) and len(w) == len(ids) and all(
+                isinstance(r, list) and len(r) == len(cols) and all(map(_is_number, r))
+                for r in w)):
+            raise SchemaError(f"plan.weights: expected {len(ids)} rows of {len(cols)} numbers")
 
 
 def _event(msg: dict) -> None:

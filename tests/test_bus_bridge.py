@@ -142,3 +142,96 @@ def test_bridge_on_the_bus(tmp_path):
     assert {"flock", "command", "mode"} <= kinds, kinds
     assert any("command land_all" in e["text"] and "accepted" in e["text"] for e in events)
     assert "lost" not in kinds
+
+
+async def _fly_remote(path: str) -> dict:
+    sc = load_scenario(path)
+    planner = make_planner("nn")
+    run(replace(sc, t_max=8.0), planner, FlockConfig(ts=sc.ts), np.random.default_rng(0))
+    bridge = Bridge(["udpin:127.0.0.1:0"], sc, planner,
+                    MissionConfig(expect=5, airborne=True, on_exit="land", duration=25.0,
+                                  expect_sysids=(1, 2, 3, 4, 5)),
+                    ControlConfig(), speedup=10.0, origin=HOME[:2], flock=FlockConfig())
+    await bridge.open()
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    fleet = f"m{port}"
+    bus = FleetBus(BusConfig(fleet=fleet, listen=(ep,)), clock=bridge.clock.now)
+    sources: dict[int, list] = {}
+    watch = bus.session.declare_subscriber(
+        f"{bus.keys.root}/uav/*/setpoint",
+        lambda x: sources.setdefault(int(str(x.key_expr).split("/")[3]), []).append(
+            json.loads(x.payload.to_string())))
+    events: list[dict] = []
+    watch_ev = bus.session.declare_subscriber(
+        bus.keys.events, lambda x: events.append(json.loads(x.payload.to_string())))
+    plans: dict[tuple[int, int], list] = {}
+    bus.on_plan = lambda m: [plans.__setitem__((m["tick"], s), v)
+                             for s, v in zip(m["sysid"], m["v_target"], strict=True)]
+    procs = {}
+    try:
+        for name, uavs in (("a", "1-3"), ("b", "4-5")):
+            procs[name] = subprocess.Popen(
+                [PY, "-m", "gcs.planner_entry", "node", "--fleet", fleet, "--uavs", uavs,
+                 "--scenario", path, "--name", name, "--zenoh-connect", ep, "--quiet"])
+        deadline = time.monotonic() + 60
+        while bus.nodes() != ["a", "b"] and time.monotonic() < deadline:
+            await asyncio.sleep(0.05)
+        assert bus.nodes() == ["a", "b"]
+        procs["sim"] = subprocess.Popen(
+            [PY, "-m", "sim", "--gcs", f"udp:127.0.0.1:{bridge.links.links[0].local_port}",
+             "--speedup", "10", "--scenario", path, "--airborne", "--airborne-alt", "20",
+             "--home=" + ",".join(map(repr, HOME))], stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL)
+        served = attach_bus(bridge, bus, remote=True, max_age=1.0, wait=0.03)
+        flight = asyncio.ensure_future(bridge.fly())
+        while (bridge.controller.log is None or bridge.controller.log.included.sum() < 5 * 20
+               ) and not flight.done():
+            await asyncio.sleep(0.02)
+        killed_t = bridge.clock.now() - bridge.t0
+        procs["b"].kill()
+        result = await asyncio.wait_for(flight, 60)
+        served.cancel()
+        return {"result": result, "bridge": bridge, "plans": plans, "sources": sources,
+                "events": events, "killed_t": killed_t,
+                "exact": list(bridge.controller.planner.exact_ticks)}
+    finally:
+        for p in procs.values():
+            p.terminate()
+        for p in procs.values():
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        watch.undeclare()
+        watch_ev.undeclare()
+        bus.close()
+        bridge.close()
+
+
+def test_bridge_plans_remotely_and_falls_back_when_a_node_dies(tmp_path):
+    path = tmp_path / "short.toml"
+    path.write_text(SHORT)
+    out = asyncio.run(_fly_remote(str(path)))
+    log, killed = out["result"].log, out["killed_t"]
+    assert log.meta["planner"] == "remote"
+    assert len(log.t) - 1 == 50 and all(r.landed for r in out["result"].reports.values())
+    # before the kill: setpoints from the nodes, identical to theirs on exact ticks
+    assert len([k for k in out["exact"] if k * 0.5 < killed]) >= 12, out["exact"]
+    fl = FlockConfig()
+    for k in out["exact"]:
+        for j, s in enumerate(log.sysids):
+            mine, _ = guard_setpoints(np.array([out["plans"][(k, s)]]), None, fl.v_max)
+            np.testing.assert_allclose(mine[0], log.v_target[k, j], rtol=0, atol=1e-9)
+    # after: UAVs 4-5 handed to the local planner within the age (1 s) + one tick
+    stale = [e for e in out["events"] if e["kind_of"] == "remote_stale"
+             and e["t"] >= killed - 0.01]
+    assert stale and "UAVs 4-5:" in stale[0]["text"], [e["text"] for e in out["events"]]
+    assert stale[0]["t"] - killed <= 1.0 + 0.5 + 0.1, (stale[0]["t"], killed)
+    for s in (4, 5):
+        late = [m["source"] for m in out["sources"][s] if m["t"] > stale[0]["t"] + 0.01]
+        assert late and set(late) == {"fallback"}, late
+    for s in (1, 2, 3):
+        late = [m["source"] for m in out["sources"][s] if m["t"] > stale[0]["t"] + 0.01]
+        assert late and set(late) <= {"remote", "late"}, late
+    assert np.isfinite(log.v_target[-1]).all()
