@@ -84,6 +84,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="autopilot the simulator imitates (--sitl)")
     src.add_argument("--sim-arg", action="append", default=[], metavar="ARG",
                      help="extra flock-sim argument (repeatable, e.g. --sim-arg=--kill=3@20)")
+    src.add_argument("--signing-key", metavar="FILE",
+                     help="MAVLink 2 signing key (32 raw bytes or 64 hex characters, mode "
+                     "600): every frame sent is signed (--sitl: the simulator checks it)")
     fl = p.add_argument_group("flight")
     fl.add_argument("--scenario", help="paper-5, paper-49, train or a TOML path (default: "
                     "paper-5 for 5 vehicles or fewer, else paper-49)")
@@ -351,6 +354,12 @@ async def _fly(args: argparse.Namespace) -> tuple[FlightResult, Bridge, dict]:
         expect_sysids=tuple(range(1, expect + 1)))
     control = ControlConfig(setpoint_rate=args.setpoint_rate, stale_after=args.stale_after,
                             extrapolate=not args.no_extrapolate)
+    signing = None
+    if args.signing_key:
+        from .signing import load_key
+        signing = load_key(args.signing_key)
+        if n is not None:
+            args.sim_arg = list(args.sim_arg) + [f"--signing-key={args.signing_key}"]
     recorder = None
     rec_path = None
     if not args.no_record:
@@ -367,6 +376,9 @@ async def _fly(args: argparse.Namespace) -> tuple[FlightResult, Bridge, dict]:
     bridge = Bridge(urls, scenario, planner, mission, control, sysid=args.sysid,
                     speedup=args.speedup, origin=origin, seed=args.seed, recorder=recorder,
                     table=table)
+    if signing is not None:
+        from .signing import enable_signing
+        enable_signing(bridge.links, signing)
     sitl = None
     await bridge.open()
     loop = asyncio.get_running_loop()

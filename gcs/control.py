@@ -14,7 +14,8 @@ Each tick k (mission time t_k = k ts, on the vehicles' clock, :mod:`gcs.clock`):
    COM_OF_LOSS_T = 1 s without one).
 
 The tick starts ``lead`` s before t_k, ``lead`` being the measured snapshot-to-last-send
-latency (so the setpoints reach the vehicles at t_k, not after it). Latency from the
+latency (so the setpoints reach the vehicles at t_k, not after it), after a short
+busy-wait that wakes the core (``ControlConfig.spin``). Latency from the
 snapshot to the last setpoint sent is measured every tick (wall seconds).
 """
 
@@ -44,9 +45,6 @@ __all__ = ["VELOCITY_MASK", "ControlConfig", "FlightLog", "guard_setpoints",
 
 M = mavlink2
 VELOCITY_MASK = 3527
-_SPIN = 0.002
-"""Wall s the loop spins before a tick: an idle core wakes slowly (at real time the
-tick latency's p99 drops from ~11 to ~6 ms here)."""
 """type_mask: position, acceleration, yaw and yaw rate ignored; velocity used."""
 
 
@@ -64,12 +62,18 @@ class ControlConfig:
     """Start each tick early by the measured latency."""
     max_lead: float = 0.1
     """Largest lead, s."""
+    spin: float = 0.02
+    """Wall s the loop busy-waits before each tick (at most 4 % of a tick): a core idle
+    for half a second is slow to wake, and at real time the planner's p99 measured here
+    was 6.9 ms after a plain sleep, 5.6 ms after a 5 ms spin, 3.2 ms after 20 ms."""
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.setpoint_rate) and 1.0 <= self.setpoint_rate <= 100.0):
             raise GcsConfigError("--setpoint-rate", self.setpoint_rate, "1 to 100 Hz")
         if not (math.isfinite(self.stale_after) and 0.05 <= self.stale_after <= 60.0):
             raise GcsConfigError("--stale-after", self.stale_after, "0.05 to 60 s")
+        if not (math.isfinite(self.spin) and 0.0 <= self.spin <= 0.1):
+            raise GcsConfigError("spin", self.spin, "0 to 0.1 s")
         if not (math.isfinite(self.max_lead) and 0.0 <= self.max_lead <= 1.0):
             raise GcsConfigError("max_lead", self.max_lead, "0 to 1 s")
 
@@ -285,7 +289,8 @@ class FlockController:
                 t_k = k * ts
                 at = t0 + t_k
                 lead = self.lead if self.cfg.lead else 0.0
-                await self.clock.until(at - lead - self.clock.speedup * _SPIN)
+                spin = min(self.cfg.spin, 0.04 * ts / self.clock.speedup)
+                await self.clock.until(at - lead - self.clock.speedup * spin)
                 while self.clock.now() < at - lead:  # wake the core before the tick
                     pass
                 if k < steps and self.clock.now() >= at + ts - lead:
