@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from .errors import SimError
 from .faults import FaultConfig, parse_kill
 from .physics import AirframeConfig
+from .signing import load_key
 from .simulator import SimConfig, Simulator, parse_udp_address
 
 __all__ = ["main", "build_parser", "config_from_args"]
@@ -78,6 +79,10 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--gps-noise", type=float, default=0.0, help="position noise std, m")
     f.add_argument("--kill", action="append", default=[], metavar="SYSID@SECONDS",
                    help="vehicle falls silent at that simulated time (repeatable)")
+    sg = p.add_argument_group("security")
+    sg.add_argument("--signing-key", metavar="FILE",
+                    help="MAVLink 2 signing key (32 raw bytes or 64 hex characters, mode "
+                    "600): only correctly signed, fresh frames are obeyed; telemetry is signed")
     p.add_argument("--stats", action="store_true", help="print a JSON summary on exit")
     return p
 
@@ -145,7 +150,8 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         tcp_base=args.tcp_base, udp_base=args.udp_base, udp_out_base=args.udp_out_base,
         bind_host=args.bind, speedup=args.speedup, airframe=airframe,
         ekf_delay=args.ekf_delay, duration=args.duration, faults=faults,
-        params=tuple(params))
+        params=tuple(params),
+        signing_key=load_key(args.signing_key) if args.signing_key else None)
 
 
 async def _serve(sim: Simulator) -> None:

@@ -28,6 +28,7 @@ from .link import Channel, SharedUdpLink, VehicleTcpServer, VehicleUdpLink, new_
 from .modes import profile_named
 from .params import ParamStore
 from .physics import GROUND, AirframeConfig, Fleet, contacts
+from .signing import KEY_BYTES, SigningGate, signing_time
 from .telemetry import StreamTable, Telemetry
 from .vehicle import Vehicle
 
@@ -109,6 +110,10 @@ class SimConfig:
     faults: FaultConfig = field(default_factory=FaultConfig)
     params: tuple[tuple[str, float], ...] = ()
     """Parameter overrides applied to every vehicle."""
+    signing_key: bytes | None = field(default=None, repr=False)
+    """MAVLink 2 signing key (32 bytes, :mod:`sim.signing`): with it only correctly
+    signed, fresh frames reach the vehicles and telemetry is signed; None: no signing.
+    Never shown in a repr."""
 
     def __post_init__(self) -> None:
         n = self.n
@@ -152,6 +157,9 @@ class SimConfig:
                 known = ", ".join(d.name for d in store.defs)
                 raise SimConfigError("--param", f"{name}={value:g}",
                                      f"a known parameter in range ({why}); known: {known}")
+        if self.signing_key is not None and (not isinstance(self.signing_key, bytes)
+                                             or len(self.signing_key) != KEY_BYTES):
+            raise SimConfigError("--signing-key", "(key)", f"{KEY_BYTES} bytes")
         for arr, name in ((self.positions, "positions"), (self.velocities, "velocities")):
             if arr is not None:
                 a = np.asarray(arr, dtype=float)
@@ -202,6 +210,9 @@ class Simulator:
         self.parsers: dict[tuple[int, Any], Any] = {}
         self.stats = {"received": 0, "bad_data": 0, "parse_errors": 0, "collisions": 0,
                       "lag_events": 0}
+        self.signing = SigningGate(cfg.signing_key) if cfg.signing_key is not None else None
+        """The signature check of every received frame (None: signing off); its
+        ``counters`` say what was accepted and rejected."""
         self._update_every = max(1, round(cfg.airframe.rate / cfg.autopilot_rate))
         self.wall_start = 0.0
         self.wall_elapsed = 0.0
@@ -241,6 +252,12 @@ class Simulator:
         phase = (vehicle.index * _GOLDEN) % 1.0
         streams = StreamTable(phase, self.telemetry.supported, self._clock)
         ch = Channel(vehicle, name, write, self.faults, streams)
+        if self.cfg.signing_key is not None:
+            sig = ch.mav.signing
+            sig.secret_key = self.cfg.signing_key
+            sig.sign_outgoing = True
+            sig.link_id = len(self.channels[vehicle.index]) & 0xFF
+            sig.timestamp = signing_time()
         self.channels[vehicle.index].append(ch)
         return ch
 
@@ -341,6 +358,8 @@ class Simulator:
         for msg in msgs:
             if msg.get_type() == "BAD_DATA":
                 self.stats["bad_data"] += 1
+                continue
+            if self.signing is not None and not self.signing.check(msg):
                 continue
             self.stats["received"] += 1
             self.dispatch(msg, channels)
@@ -478,5 +497,7 @@ class Simulator:
             "sent": self._sent_closed + sum(ch.sent for chans in self.channels for ch in chans),
             "dropped_by_faults": self.faults.dropped,
             "nonfinite_physics_steps": self.fleet.nonfinite_steps,
+            **({f"signing_{k}": v for k, v in self.signing.counters.items()}
+               if self.signing is not None else {}),
             **self.stats, **counters,
         }
