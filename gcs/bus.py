@@ -333,7 +333,7 @@ class FleetBus:
                       mode: Sequence[str] | None = None, armed: Sequence[bool] | None = None,
                       link_age: Sequence[float] | None = None, *, tick: int | None = None,
                       guidance: tuple[float, float] | None = None,
-                      scenario: str | None = None) -> dict:
+                      scenario: str | None = None, want_weights: bool = False) -> dict:
         """Put the fleet's state (``flock/F/state``, and one ``uav/<sysid>/state`` per
         vehicle unless ``per_uav_state`` is off). Returns the payload.
 
@@ -343,6 +343,7 @@ class FleetBus:
         out as null. ``tick``: the planner tick this snapshot is (planner nodes plan only
         from payloads with a tick; pass the exact arrays given to ``plan_tick``).
         ``guidance``: the operator's (heading rad, speed m/s) override in force, or None.
+        ``want_weights``: ask the nodes for their weight rows too (:class:`RemoteWeights`).
         """
         ids = [int(s) for s in sysids]
         n = len(ids)
@@ -356,6 +357,8 @@ class FleetBus:
                "guidance": None if guidance is None else
                {"heading": float(guidance[0]), "speed": float(guidance[1])},
                "scenario": scenario}
+        if want_weights:
+            msg["want_weights"] = True
         self._seq += 1
         self._t = float(t)
         data = schema.encode(msg)
@@ -691,7 +694,8 @@ class RemoteWeights:
         self.bus.publish_state(float(log.t[k]), ids, snap.positions, snap.velocities,
                                snap.yaw, [v.mode for v in fresh], [v.armed for v in fresh],
                                bridge.clock.now() - fleet.t_seen[[v.slot for v in fresh]],
-                               tick=k, scenario=getattr(bridge.scenario, "name", None))
+                               tick=k, scenario=getattr(bridge.scenario, "name", None),
+                               want_weights=True)
         deadline = time.monotonic() + self.wait
         while True:  # blocks the loop at most ``wait`` s (the round trip is ~5-10 ms)
             rows = self.bus.remote_weights(ids, max_age=self.max_age)

@@ -50,7 +50,7 @@ def _split(n: int, parts: int) -> list[str]:
 
 def bench(uavs: int = 49, rate: float = 10.0, duration: float = 20.0, nodes: int = 2,
           planner: str = "nn", scenario: str = "paper-49", idle: float = 3.0,
-          per_uav: bool = True) -> dict:
+          per_uav: bool = True, weights: bool = False) -> dict:
     """Run the benchmark (see the module docstring); returns the figures (ms, %)."""
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
@@ -91,7 +91,7 @@ def bench(uavs: int = 49, rate: float = 10.0, duration: float = 20.0, nodes: int
             with lock:
                 sent[seq] = time.perf_counter()
             bus.publish_state(t, ids, pos0 + vel0 * t, vel0, yaw, mode, armed, age, tick=k,
-                              scenario=sc.name)
+                              scenario=sc.name, want_weights=weights)
             seq += 1
 
         # warm up: until every node answers a whole tick (imports, compilation)
@@ -150,7 +150,8 @@ def bench(uavs: int = 49, rate: float = 10.0, duration: float = 20.0, nodes: int
             "rtt_max_ms": float(lat.max() * 1e3) if len(lat) else float("nan"),
             "cpu_idle_pct": 100 * idle_cpu, "cpu_busy_pct": 100 * busy_cpu,
             "cpu_added_pct": 100 * (busy_cpu - idle_cpu),
-            "publish_call_ms": float(np.median(in_calls) * 1e3), "per_uav_state": per_uav}
+            "publish_call_ms": float(np.median(in_calls) * 1e3), "per_uav_state": per_uav,
+            "weights": weights}
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -165,6 +166,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--scenario", default="paper-49")
     p.add_argument("--no-per-uav", action="store_true",
                    help="publish only flock/F/state (no per-UAV state keys)")
+    p.add_argument("--weights", action="store_true",
+                   help="ask the nodes for their weight rows too (attach_bus remote mode)")
     p.add_argument("--json", action="store_true", help="print the figures as one JSON line")
     args = p.parse_args(argv)
     if not (1 <= args.uavs <= 255 and 1 <= args.nodes <= args.uavs and args.rate > 0
@@ -173,7 +176,7 @@ def main(argv: Sequence[str] | None = None) -> None:
                          "--duration > 0\n")
         sys.exit(2)
     r = bench(args.uavs, args.rate, args.duration, args.nodes, args.planner, args.scenario,
-              per_uav=not args.no_per_uav)
+              per_uav=not args.no_per_uav, weights=args.weights)
     if args.json:
         print(json.dumps(r))
     else:

@@ -208,13 +208,15 @@ class PlannerNode:
                          self.rng, speed, yaw)
         self.obstacle = tick.obstacle
         v = tick.v_target[rows]
-        return {"v": schema.SCHEMA_VERSION, "kind": "plan", "t": msg["t"], "tick": msg["tick"],
+        out = {"v": schema.SCHEMA_VERSION, "kind": "plan", "t": msg["t"], "tick": msg["tick"],
                 "seq": msg["seq"], "sent": msg["sent"], "node": self.cfg.name,
                 "planner": self.planner.name, "sysid": [ids[i] for i in rows],
                 "v_target": [[float(a), float(b)] for a, b in v.tolist()],
-                "dcore": float(tick.dcore), "obstacle": int(tick.obstacle),
-                "columns": ids, "weights": tick.weights[rows].tolist(),
-                "compute": time.perf_counter() - started}
+                "dcore": float(tick.dcore), "obstacle": int(tick.obstacle)}
+        if msg.get("want_weights"):
+            out.update(columns=ids, weights=tick.weights[rows].tolist())
+        out["compute"] = time.perf_counter() - started
+        return out
 
     def run(self, duration: float | None = None, stop: threading.Event | None = None) -> None:
         """Plan until ``stop`` is set or ``duration`` wall s have passed."""

@@ -14,15 +14,17 @@ East):
 * ``fleet_state``: t, seq (publisher's counter), tick (planner tick number or null:
   telemetry only), sent (publisher's wall clock, s, for latency), sysid [int],
   pos [[n, e] | null], vel [[vn, ve] | null], yaw [rad | null], mode [str], armed [bool],
-  link_age [s | null], guidance (null or {heading rad, speed m/s}), scenario (str | null);
+  link_age [s | null], guidance (null or {heading rad, speed m/s}), scenario (str | null),
+  optional want_weights (bool: planner nodes add their weight rows to their plans);
 * ``uav_state``: one row of the above: t, sysid, pos, vel, yaw, mode, armed, link_age;
 * ``setpoint``: t, sysid, vel [vn, ve] m/s (as sent to the vehicle), source ("local",
   "remote", "hold", ...);
 * ``plan``: a planner node's setpoints for its UAVs: t and tick and seq of the
   ``fleet_state`` it planned from, sent (copied from it), node (name), planner, sysid [int],
   v_target [[vn, ve]] m/s, dcore rad, obstacle (index or -1), compute (s of planning);
-  optional columns [int] (the snapshot's sysids, in its row order) and weights (one row
-  W^i of len(columns) per sysid: the weights behind v_target);
+  columns [int] (the snapshot's sysids, in its row order) and weights (one row W^i of
+  len(columns) per sysid: the weights behind v_target), both only when asked
+  (``want_weights``);
 * ``event``: t, kind_of (event kind), sysid (0: the bridge), text, level;
 * ``command``: id (str, chosen by the sender), name (one of :data:`COMMAND_NAMES`),
   heading (rad) and speed (m/s) for ``set_velocity``;
@@ -38,6 +40,8 @@ import math
 import re
 from dataclasses import dataclass
 from typing import Any
+
+import numpy as np
 
 from .errors import GcsError
 
@@ -303,6 +307,8 @@ def _fleet_state(msg: dict) -> None:
                                   f"{expected}")
     _need(msg, "guidance", _guidance, "null or {heading rad, speed m/s > 0}")
     _need(msg, "scenario", lambda x: x is None or _str(x), "a scenario name or null")
+    if not isinstance(msg.get("want_weights", False), bool):
+        raise SchemaError("fleet_state.want_weights: expected true or false")
 
 
 def _uav_state(msg: dict) -> None:
@@ -343,10 +349,13 @@ def _plan(msg: dict) -> None:
     if cols is not None or w is not None:
         if not _list_of(_sysid)(cols):
             raise SchemaError(f"plan.columns = {_short(cols)}: expected the snapshot's sysids")
-        if not (isinstance(w, list) and len(w) == len(ids) and all(
-                isinstance(r, list) and len(r) == len(cols) and all(map(_is_number, r))
-                for r in w)):
-            raise SchemaError(f"plan.weights: expected {len(ids)} rows of {len(cols)} numbers")
+        try:
+            arr = np.array(w, dtype=float)
+        except (ValueError, TypeError):
+            arr = None
+        if arr is None or arr.shape != (len(ids), len(cols)) or not np.isfinite(arr).all():
+            raise SchemaError(f"plan.weights: expected {len(ids)} rows of {len(cols)} finite "
+                              "numbers")
 
 
 def _event(msg: dict) -> None:

@@ -202,3 +202,17 @@ def test_compose_setpoints():
     assert v.tolist() == [[1.0, 2.0], [3.0, 4.0]] and src == ["remote", "fallback"]
     v, src = compose_setpoints([1, 2], remote, None)
     assert v.tolist() == [[1.0, 2.0], [0.0, 0.0]] and src == ["remote", "hold"]
+
+
+def test_plan_weight_rows_validated():
+    plan = {"v": 1, "kind": "plan", "t": 0.5, "tick": 1, "seq": 2, "sent": 3.0, "node": "a",
+            "planner": "nn", "sysid": [1], "v_target": [[1.0, 2.0]], "dcore": 0.0,
+            "obstacle": -1, "compute": 0.001, "columns": [1, 2], "weights": [[1.0, 0.5]]}
+    assert schema.decode(schema.encode(plan), "plan")["weights"] == [[1.0, 0.5]]
+    for bad in ([[1.0]], [[1.0, "x"]], [[1.0, 0.5], [1.0, 0.5]], None):
+        with pytest.raises(SchemaError, match="plan.weights"):
+            schema.decode(schema.encode(dict(plan, weights=bad)), "plan")
+    with pytest.raises(SchemaError, match="plan.columns"):
+        schema.decode(schema.encode(dict(plan, columns=None)), "plan")
+    with pytest.raises(SchemaError, match="want_weights"):
+        schema.decode(schema.encode(fleet_state(want_weights=1)), "fleet_state")
