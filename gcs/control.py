@@ -33,12 +33,13 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from planner.config import FlockConfig
 from planner.dynamics import speed_yaw_of
-from planner.runner import guidance, plan_tick
+from planner.runner import guidance
 from planner.scenario import Scenario
 
 from .clock import Clock
 from .errors import GcsConfigError
 from .fleet import Fleet, Vehicle
+from .guard import GuardStats, plan_guarded, report_substitutions
 
 __all__ = ["VELOCITY_MASK", "ControlConfig", "FlightLog", "guard_setpoints",
            "velocity_setpoint", "FlockController"]
@@ -229,6 +230,8 @@ class FlockController:
         self.log: FlightLog | None = None
         self.stop = False
         """Set to end the flight at the next tick."""
+        self.guard_stats = GuardStats()
+        """Planner faults substituted (:mod:`gcs.guard`)."""
         self._stream: asyncio.Task | None = None
 
     # ------------------------------------------------------------------ sending
@@ -336,11 +339,13 @@ class FlockController:
                         self.on_tick(k, t_k, data)
                     break
                 planned = time.perf_counter()
-                tick = plan_tick(sc, t_k, pos, vel, obstacle, self.planner, fl, self.rng,
-                                 speed, yaw)
+                guarded = plan_guarded(sc, t_k, pos, vel, obstacle, self.planner, fl,
+                                       self.rng, speed, yaw, stats=self.guard_stats)
+                tick = guarded.tick
                 log.plan_latency[k] = time.perf_counter() - planned
                 obstacle = tick.obstacle
-                safe, changed = guard_setpoints(tick.v_target, vel, fl.v_max)
+                safe, changed = guard_setpoints(guarded.v_target, vel, fl.v_max)
+                report_substitutions(self.fleet, fresh, guarded.source, t_k, self.guard_stats)
                 for j, v in enumerate(fresh):
                     sp = safe[j]
                     self.targets[v.slot] = sp

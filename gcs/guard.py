@@ -1,0 +1,171 @@
+"""The planner guard (issue 7): a planner fault never reaches a vehicle.
+
+:func:`plan_guarded` wraps :func:`planner.runner.plan_tick` for one control tick. A row
+of v* is a *planner fault* when it is not finite or faster than ``GuardConfig.absurd``
+(default 100 m/s, far beyond V_max = 15 m/s: not a fast command but a broken planner);
+so is a planner that raises. Faulty rows are replaced, in this order of preference, by:
+
+1. ``"fixed"`` - the fixed-weight law (:class:`planner.weights.FixedWeights`, the
+   paper's control law with every weight at its nominal value) on the same snapshot,
+   if its row is itself finite and not absurd;
+2. ``"hold"`` - the vehicle's measured velocity (it keeps flying as it flies; 0 if that
+   is not finite either).
+
+Then :func:`gcs.control.guard_setpoints` (the existing guard, not duplicated here) makes
+every row finite with a speed in [0, v_max]: rows between v_max and ``absurd`` are scaled
+down keeping their direction, as before. Each substitution is counted per kind in
+:class:`GuardStats` and reported once per kind and vehicle as an event by the caller.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from planner.runner import plan_tick
+from planner.weights import FixedWeights
+
+from .errors import GcsConfigError
+
+__all__ = ["GuardConfig", "GuardStats", "GuardedTick", "plan_guarded", "faulty_rows",
+           "report_substitutions"]
+
+
+@dataclass(frozen=True)
+class GuardConfig:
+    """Settings of the planner guard."""
+
+    absurd: float = 100.0
+    """A v* row faster than this (m/s) is a planner fault (not merely scaled to v_max)."""
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.absurd, (int, float)) and math.isfinite(self.absurd)
+                and self.absurd > 0):
+            raise GcsConfigError("absurd", self.absurd, "a speed > 0 m/s")
+
+
+@dataclass
+class GuardStats:
+    """Counters of the planner guard over a flight."""
+
+    fixed: int = 0
+    """Setpoints replaced by the fixed-weight law."""
+    hold: int = 0
+    """Setpoints replaced by the vehicle's measured velocity (hold)."""
+    raised: int = 0
+    """Ticks in which the planner raised an exception."""
+    last_error: str = ""
+    """The last exception's type and message (one line)."""
+    reported: set = field(default_factory=set)
+    """(sysid, kind) already reported as an event."""
+
+
+@dataclass(frozen=True)
+class GuardedTick:
+    """One guarded tick."""
+
+    tick: Any
+    """The planner's :class:`planner.runner.Tick` (or the fixed law's, if the
+    planner raised)."""
+    v_target: np.ndarray
+    """(N, 2) m/s: v* with faulty rows substituted (before the speed clamp)."""
+    source: np.ndarray
+    """(N,) str: "planner", "fixed" or "hold" per row."""
+
+
+def faulty_rows(v: np.ndarray, absurd: float) -> np.ndarray:
+    """(N,) bool: rows of ``v`` (N, 2) that are not finite or faster than ``absurd``."""
+    v = np.asarray(v, dtype=float).reshape(-1, 2)
+    with np.errstate(over="ignore", invalid="ignore"):
+        speed = np.hypot(v[:, 0], v[:, 1])
+    return ~np.isfinite(v).all(axis=1) | ~(speed <= absurd)
+
+
+def plan_guarded(scenario: Any, t: float, pos: np.ndarray, vel: np.ndarray, obstacle: int,
+                 planner: Any, flock: Any, rng: np.random.Generator,
+                 speed: np.ndarray | None = None, yaw: np.ndarray | None = None,
+                 cfg: GuardConfig | None = None, stats: GuardStats | None = None,
+                 ) -> GuardedTick:
+    """:func:`planner.runner.plan_tick` with planner faults substituted (module
+    docstring). Never raises for a planner fault."""
+    cfg = cfg or GuardConfig()
+    n = len(pos)
+    fixed_tick = None
+
+    def fixed() -> Any:
+        nonlocal fixed_tick
+        if fixed_tick is None:
+            try:
+                with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+                    fixed_tick = plan_tick(scenario, t, pos, vel, obstacle, FixedWeights(),
+                                           flock, rng, speed, yaw)
+            except Exception:  # a snapshot even the fixed law cannot plan: hold
+                fixed_tick = False
+        return fixed_tick
+
+    try:
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            tick = plan_tick(scenario, t, pos, vel, obstacle, planner, flock, rng, speed, yaw)
+        v = np.array(tick.v_target, dtype=float).reshape(-1, 2)
+        if v.shape != (n, 2):
+            raise ValueError(f"v* of shape {v.shape} for {n} vehicles")
+    except Exception as exc:
+        if stats is not None:
+            stats.raised += 1
+            stats.last_error = f"{type(exc).__name__}: {exc}".splitlines()[0][:200]
+        tick = fixed() or None
+        v = np.full((n, 2), np.nan)
+    source = np.full(n, "planner", dtype=object)
+    bad = faulty_rows(v, cfg.absurd)
+    if bad.any():
+        ft = fixed()
+        if ft:
+            fv = np.array(ft.v_target, dtype=float).reshape(-1, 2)
+            ok = bad & ~faulty_rows(fv, cfg.absurd)
+            v[ok] = fv[ok]
+            source[ok] = "fixed"
+        rest = bad & (source == "planner")
+        if rest.any():
+            hold = np.array(vel, dtype=float).reshape(-1, 2)
+            hold = np.where(np.isfinite(hold).all(axis=1)[:, None], hold, 0.0)
+            v[rest] = hold[rest]
+            source[rest] = "hold"
+        if stats is not None:
+            stats.fixed += int((source == "fixed").sum())
+            stats.hold += int((source == "hold").sum())
+    if tick is None:  # neither the planner nor the fixed law gave a tick
+        tick = _HoldTick(n)
+    return GuardedTick(tick, v, source)
+
+
+class _HoldTick:
+    """A stand-in tick result (NaN diagnostics) when no law could plan."""
+
+    def __init__(self, n: int) -> None:
+        nan = np.full(n, np.nan)
+        self.v_target = np.zeros((n, 2))
+        self.delta = nan
+        self.dcore = math.nan
+        self.obstacle = -1
+        self.obj1 = nan
+        self.obj2 = nan
+        self.weights = np.full((n, n), np.nan)
+        self.efv = np.full((n, 2), np.nan)
+        self.c_delta = math.inf
+
+
+def report_substitutions(fleet: Any, vehicles: list, source: np.ndarray, t: float,
+                         stats: GuardStats) -> None:
+    """One warning event (log and recording) the first time each vehicle gets each kind
+    of substitute setpoint; the counts are in ``stats``."""
+    for v, src in zip(vehicles, source, strict=True):
+        if src == "planner" or (v.sysid, src) in stats.reported:
+            continue
+        stats.reported.add((v.sysid, src))
+        why = f" ({stats.last_error})" if stats.last_error else ""
+        law = "the fixed-weight law" if src == "fixed" else "hold (its measured velocity)"
+        fleet.event("planner-guard", v.sysid, f"vehicle {v.sysid}: planner output not "
+                    f"finite or out of range at t = {t:.1f} s{why}; sending {law}", "warning")

@@ -1,0 +1,149 @@
+"""The planner guard (issue 7): NaN, infinite, absurd v* or a planner that raises never
+reach a vehicle; the fixed-weight law (else hold) is sent instead, logged and counted."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from gcs.control import ControlConfig
+from gcs.guard import GuardStats, faulty_rows, plan_guarded
+from gcs.mission import Bridge, MissionConfig
+from planner.config import FlockConfig
+from planner.runner import plan_tick
+from planner.scenario import load_scenario
+from planner.weights import FixedWeights
+
+HOME = (-35.363261, 149.165230, 584.0)
+SHORT = """name = "short"
+t_max = 8.0
+ts = 0.5
+obstacles = [[400.0, 40.0, 5.0]]
+[start]
+kind = "fixed"
+positions = [[0.0, 0.0], [0.0, 10.0], [-10.0, 5.0]]
+velocities = [[10.0, 0.0]]
+[[phases]]
+mode = "track"
+dcore = { kind = "constant", deg = 0.0 }
+"""
+
+
+class Broken:
+    """A planner whose weights are NaN, infinite, huge, or that raises, by call count;
+    ``rows`` limits the damage to those UAVs' rows."""
+
+    name = "broken"
+
+    def __init__(self, kinds=("nan", "inf", "huge", "raise", "ok"), rows=None):
+        self.kinds = kinds
+        self.rows = rows
+        self.calls = 0
+
+    def weights(self, snapshot, cfg, rng):
+        kind = self.kinds[self.calls % len(self.kinds)]
+        self.calls += 1
+        w = FixedWeights().weights(snapshot, cfg, rng)
+        bad = {"nan": np.nan, "inf": np.inf, "huge": 1e300}.get(kind)
+        if kind == "raise":
+            raise FloatingPointError("injected planner failure")
+        if bad is not None:
+            rows = slice(None) if self.rows is None else self.rows
+            w[rows] = bad
+        return w
+
+
+@pytest.fixture()
+def state(tmp_path):
+    path = tmp_path / "short.toml"
+    path.write_text(SHORT)
+    sc = load_scenario(str(path))
+    pos = np.array([[0.0, 0.0], [0.0, 10.0], [-10.0, 5.0]])
+    vel = np.tile([10.0, 0.0], (3, 1))
+    return sc, pos, vel
+
+
+@pytest.mark.parametrize("kind", ["nan", "inf", "huge", "raise"])
+def test_faults_become_the_fixed_law(state, kind):
+    sc, pos, vel = state
+    fl, rng = FlockConfig(), np.random.default_rng(0)
+    stats = GuardStats()
+    g = plan_guarded(sc, 0.0, pos, vel, -1, Broken((kind,)), fl, rng, stats=stats)
+    want = plan_tick(sc, 0.0, pos, vel, -1, FixedWeights(), fl, np.random.default_rng(0))
+    assert list(g.source) == ["fixed"] * 3 and stats.fixed == 3 and stats.hold == 0
+    np.testing.assert_allclose(g.v_target, want.v_target)
+    assert not faulty_rows(g.v_target, 100.0).any()
+    assert (stats.raised == 1) == (kind == "raise")
+
+
+def test_only_the_faulty_row_is_replaced(state):
+    sc, pos, vel = state
+    fl = FlockConfig()
+    g = plan_guarded(sc, 0.0, pos, vel, -1, Broken(("nan",), rows=[1]), fl,
+                     np.random.default_rng(0))
+    assert list(g.source) == ["planner", "fixed", "planner"]
+
+
+def test_hold_when_even_the_fixed_law_fails(state, monkeypatch):
+    sc, pos, vel = state
+    import gcs.guard as guard
+
+    def boom(*a, **k):
+        raise RuntimeError("no law")
+    monkeypatch.setattr(guard, "plan_tick", boom)
+    stats = GuardStats()
+    g = plan_guarded(sc, 0.0, pos, vel, -1, Broken(), FlockConfig(),
+                     np.random.default_rng(0), stats=stats)
+    assert list(g.source) == ["hold"] * 3 and stats.hold == 3
+    np.testing.assert_allclose(g.v_target, vel)
+    vel_bad = vel.copy()
+    vel_bad[0] = np.nan
+    g = plan_guarded(sc, 0.0, pos, vel_bad, -1, Broken(), FlockConfig(),
+                     np.random.default_rng(0))
+    assert np.isfinite(g.v_target).all() and (g.v_target[0] == 0).all()
+
+
+async def _fly(path: str) -> tuple:
+    sc = load_scenario(path)
+    planner = Broken()
+    bridge = Bridge(["udpin:127.0.0.1:0"], sc, planner,
+                    MissionConfig(expect=3, airborne=True, on_exit="hold",
+                                  expect_sysids=(1, 2, 3)),
+                    ControlConfig(), speedup=10.0, origin=HOME[:2], flock=FlockConfig())
+    await bridge.open()
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "sim", "--gcs",
+         f"udp:127.0.0.1:{bridge.links.links[0].local_port}", "--speedup", "10",
+         "--scenario", path, "--airborne", "--home=" + ",".join(map(repr, HOME)), "--stats"],
+        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        result = await asyncio.wait_for(bridge.fly(), 60)
+    finally:
+        bridge.close()
+        sim.terminate()
+    out, _ = sim.communicate(timeout=10)
+    stats = json.loads([ln for ln in out.splitlines() if ln.startswith("{")][-1])
+    return result, bridge, stats, planner
+
+
+def test_a_broken_planner_never_reaches_a_vehicle(tmp_path):
+    path = tmp_path / "short.toml"
+    path.write_text(SHORT)
+    result, bridge, sim_stats, planner = asyncio.run(_fly(str(path)))
+    log, gs = result.log, bridge.controller.guard_stats
+    assert planner.calls >= 10
+    sent = log.v_target[np.isfinite(log.v_target).all(axis=2)]
+    assert len(sent) >= 3 * 14
+    assert np.isfinite(log.v_target).all()
+    assert (np.hypot(sent[:, 0], sent[:, 1]) <= 15.0).all()
+    assert gs.fixed >= 3 * 10 and gs.raised >= 2
+    texts = [e.text for e in result.events if e.kind == "planner-guard"]
+    assert len(texts) == 3 and all("fixed-weight law" in t for t in texts)
+    assert sim_stats["setpoints_nonfinite"] == 0 and sim_stats["setpoints"] > 100
+    print("planner guard:", {"fixed": gs.fixed, "hold": gs.hold, "raised": gs.raised,
+                             "ticks": int(log.executed().sum())})
