@@ -97,3 +97,44 @@ def test_any_message_sequence_keeps_the_autopilot_consistent(profile, seq):
         assert np.isfinite(arr).all()
     assert (f.speed <= f.airframe.flock.v_max + 1e-9).all() and (f.alt >= 0).all()
     assert f.nonfinite_steps == 0
+
+
+# ---------------------------------------------------------------------- raw bytes (issue 7)
+@st.composite
+def _datagrams(draw):
+    """Random bytes, or well-formed frames (any values) truncated, corrupted or in bursts."""
+    kind = draw(st.sampled_from(["random", "frame", "truncated", "corrupt", "burst"]))
+    if kind == "random":
+        return draw(st.binary(max_size=300))
+    frames = [f for f in (_wire(draw(messages))
+                          for _ in range(draw(st.integers(1, 5 if kind == "burst" else 1))))
+              if f is not None]
+    data = bytearray(b"".join(frames))
+    if kind == "truncated" and data:
+        data = data[: draw(st.integers(0, len(data) - 1))]
+    if kind == "corrupt" and data:
+        for _ in range(draw(st.integers(1, 4))):
+            data[draw(st.integers(0, len(data) - 1))] = draw(u8)
+    return bytes(data)
+
+
+@settings(max_examples=80, deadline=None)
+@given(signed=st.booleans(), data=st.lists(st.tuples(_datagrams(), st.integers(0, 3)),
+                                           min_size=1, max_size=20))
+def test_hostile_bytes_never_escape_the_simulator_receive_path(signed, data):
+    sim = Simulator(SimConfig(count=2, gcs=None, ekf_delay=0.2, airborne=True,
+                              signing_key=bytes(32) if signed else None))
+    v = sim.vehicles[0]
+    from sim.telemetry import StreamTable
+    sink = Sink(StreamTable(0.0, sim.telemetry.supported, sim._clock))
+    chan = type("C", (), {"vehicle": v, "send": sink.send, "streams": sink.streams})()
+    for k, (chunk, steps) in enumerate(data):
+        sim._parse("link", ("127.0.0.1", k % 3), chunk, {1: chan})
+        for _ in range(steps * 5):
+            sim.step()
+    f = sim.fleet
+    for arr in (f.pos, f.speed, f.yaw, f.alt, f.vz, f.v_cmd, f.pos_cmd, f.alt_cmd, f.vz_cmd):
+        assert np.isfinite(arr).all()
+    assert f.nonfinite_steps == 0
+    if signed:  # nothing unsigned or wrongly signed reached a vehicle
+        assert sim.stats["received"] == 0 and v.counters["commands"] == 0
