@@ -219,6 +219,9 @@ class Fleet:
         v.expected += 1 if v.last_seq < 0 else ((seq - v.last_seq) & 0xFF) or 1
         v.last_seq = seq
         v.rx += 1
+        # any message shows the link is up: on a lossy link (30 %) three 1 Hz HEARTBEATs
+        # in a row are often lost while positions still arrive at 10 Hz
+        self.t_seen[v.slot] = self.clock.now()
         handler = _HANDLERS.get(mid)
         if handler is not None:
             handler(self, v, msg)
