@@ -107,8 +107,10 @@ class Recorder:
         rec.log("min_distance", rr.SeriesLines(names=["min distance"]), static=True)
         rec.log("objectives/obj1", rr.SeriesLines(names=["sum obj1"]), static=True)
         rec.log("objectives/obj2", rr.SeriesLines(names=["sum obj2"]), static=True)
-        rec.log("events", rr.TextLog(f"scenario {scenario.name}: {len(sysids)} vehicles",
-                                     level="INFO"), static=False)
+        from types import SimpleNamespace
+        first = self._pending[0][0] if self._pending else 0.0
+        self.event(first, SimpleNamespace(text=f"scenario {scenario.name}: {len(sysids)} "
+                                          "vehicles", level="info"))
 
     def start(self, t0: float) -> None:
         """Mission t = 0 is clock time ``t0``: log the set-up events held so far, at

@@ -6,11 +6,11 @@ Bounds (docs/gcs.md, "Equivalence"):
 * against the offline loop *without* eq 2's snapping - the dynamics the simulator's ideal
   airframe integrates - the deviation comes from the link alone: setpoints applied at the
   simulator's 50 Hz physics steps (<= 20 ms late) and ~3 ms wall (30 ms simulated at 10x)
-  after the tick, positions quantised to 1e-7 deg (1.1 cm). Measured 1.07 m at 10x and
-  0.43 m at 1x over 100 s; bound 2.5 m;
+  after the tick, positions quantised to 1e-7 deg (1.1 cm). Measured 0.70-1.07 m at 10x
+  and 0.42-0.43 m at 1x over 100 s; bound 2.5 m;
 * against ``flock-planner run`` (with snapping) the simulator's missing snapping adds an
   along-track drift below V^l = 0.25 m/s per UAV, at most V^l T_max = 25 m over 100 s
-  (measured 20.5 m at 10x, 20.7 m at 1x); bound 25 m.
+  (measured 20.5-21.0 m at 10x, 20.7-20.8 m at 1x); bound 25 m.
 """
 
 from __future__ import annotations

@@ -180,6 +180,7 @@ def test_recording_contents(flight) -> None:
         if "mission_time" in names:
             rows[path] = rows.get(path, 0) + batch.num_rows
         if path == "/events" and "TextLog:text" in names:
+            assert "mission_time" in names  # every event is on the mission timeline
             import pyarrow as pa
             times = batch.column("mission_time").cast(pa.int64()).to_pylist()
             for t_ns, col in zip(times, batch.column("TextLog:text").to_pylist(), strict=True):
