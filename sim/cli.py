@@ -15,7 +15,7 @@ import sys
 from collections.abc import Sequence
 
 from .errors import SimError
-from .faults import FaultConfig, parse_kill
+from .faults import FaultConfig, parse_kill_revive
 from .physics import AirframeConfig
 from .signing import load_key
 from .simulator import SimConfig, Simulator, parse_udp_address
@@ -77,8 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--loss", type=float, default=0.0, help="packet loss probability")
     f.add_argument("--latency", type=float, default=0.0, help="one-way latency, sim ms")
     f.add_argument("--gps-noise", type=float, default=0.0, help="position noise std, m")
-    f.add_argument("--kill", action="append", default=[], metavar="SYSID@SECONDS",
-                   help="vehicle falls silent at that simulated time (repeatable)")
+    f.add_argument("--kill", action="append", default=[], metavar="SYSID@T[:T_BACK]",
+                   help="vehicle falls silent at simulated time T (and its link returns at "
+                   "T_BACK; repeatable)")
     sg = p.add_argument_group("security")
     sg.add_argument("--signing-key", metavar="FILE",
                     help="MAVLink 2 signing key (32 raw bytes or 64 hex characters, mode "
@@ -135,8 +136,10 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
     except SimConfigError as exc:
         flag = {"rate": "--rate", "body_radius": "--body-radius", "velocity_tau": "--tau"}
         raise SimConfigError(flag.get(exc.field, exc.field), exc.value, exc.expected) from None
+    kills = [parse_kill_revive(k) for k in args.kill]
     faults = FaultConfig(loss=args.loss, latency_ms=args.latency, gps_noise=args.gps_noise,
-                         kills=tuple(parse_kill(k) for k in args.kill), seed=args.seed)
+                         kills=tuple(k for k, _ in kills),
+                         revives=tuple(r for _, r in kills if r is not None), seed=args.seed)
     gcs = [a for a in (parse_udp_address(g) for g in (args.gcs or ["udp:127.0.0.1:14550"]))
            if a is not None]
     if not 0 <= args.gcs_bind <= 65535:

@@ -6,7 +6,9 @@
 * ``gps_noise``: standard deviation (m) of white noise on reported horizontal positions
   (GPS_RAW_INT, GLOBAL_POSITION_INT, LOCAL_POSITION_NED; the true state is not disturbed);
 * ``kills``: (sysid, t) pairs: vehicle ``sysid`` falls silent at simulated time ``t`` s
-  (it keeps flying its last command, sends and hears nothing).
+  (it keeps flying its last command, sends and hears nothing);
+* ``revives``: (sysid, t) pairs: vehicle ``sysid`` speaks and listens again from ``t`` s
+  (``--kill SYSID@T:T_BACK``: the link returns; the vehicle was flying all along).
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import numpy as np
 
 from .errors import SimConfigError
 
-__all__ = ["FaultConfig", "Faults", "parse_kill"]
+__all__ = ["FaultConfig", "Faults", "parse_kill", "parse_kill_revive"]
 
 
 @dataclass(frozen=True)
@@ -29,6 +31,9 @@ class FaultConfig:
     latency_ms: float = 0.0
     gps_noise: float = 0.0
     kills: tuple[tuple[int, float], ...] = ()
+    """(sysid, simulated s): the vehicle falls silent then."""
+    revives: tuple[tuple[int, float], ...] = ()
+    """(sysid, simulated s): its link returns then (after its kill)."""
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -41,6 +46,11 @@ class FaultConfig:
         for sysid, t in self.kills:
             if not (1 <= sysid <= 255 and math.isfinite(t) and t >= 0):
                 raise SimConfigError("--kill", f"{sysid}@{t}", "SYSID@SECONDS, sysid 1..255")
+        killed = dict(self.kills)
+        for sysid, t in self.revives:
+            if sysid not in killed or not (math.isfinite(t) and t > killed[sysid]):
+                raise SimConfigError("--kill", f"{sysid}@{killed.get(sysid)}:{t}",
+                                     "SYSID@T:T_BACK with T_BACK > T")
 
 
 def parse_kill(text: str) -> tuple[int, float]:
@@ -50,6 +60,18 @@ def parse_kill(text: str) -> tuple[int, float]:
         return int(sysid), float(t)
     except ValueError:
         raise SimConfigError("--kill", text, "SYSID@SECONDS, e.g. 3@20") from None
+
+
+def parse_kill_revive(text: str) -> tuple[tuple[int, float], tuple[int, float] | None]:
+    """``"SYSID@T"`` or ``"SYSID@T:T_BACK"`` -> ((sysid, T), (sysid, T_BACK) or None)."""
+    head, sep, back = text.partition(":")
+    kill = parse_kill(head) if sep else parse_kill(text)
+    if not sep:
+        return kill, None
+    try:
+        return kill, (kill[0], float(back))
+    except ValueError:
+        raise SimConfigError("--kill", text, "SYSID@T[:T_BACK], e.g. 3@20:30") from None
 
 
 class Faults:

@@ -200,6 +200,7 @@ class Simulator:
                 params=dict(cfg.params), encode=self.telemetry.encode))
         self.by_sysid = {v.sysid: v for v in self.vehicles}
         self._kills = sorted(((t, s) for s, t in cfg.faults.kills), reverse=True)
+        self._revives = sorted(((t, s) for s, t in cfg.faults.revives), reverse=True)
         self._touching = np.zeros((n, n), dtype=bool)
         self._touching_obst = np.zeros((n, len(self.obstacles)), dtype=bool)
         self.links: list[Any] = []
@@ -396,6 +397,11 @@ class Simulator:
             v = self.by_sysid.get(sysid)
             if v is not None:
                 v.silent = True
+        while self._revives and self._revives[-1][0] <= self.t:
+            _, sysid = self._revives.pop()
+            v = self.by_sysid.get(sysid)
+            if v is not None:
+                v.silent = False
         if self.steps % self._update_every == 0:
             for v in self.vehicles:
                 v.update()

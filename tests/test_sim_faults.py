@@ -186,3 +186,19 @@ def test_input_takes_effect_at_its_arrival_step_whatever_the_batching():
     expected = asyncio.run(main())
     first = next(s for s, ve in seen if ve == 7.0)
     assert first == expected  # in force from the first step starting after its arrival
+
+
+def test_kill_with_a_return_time_revives_the_link():
+    from sim.faults import parse_kill_revive
+    assert parse_kill_revive("3@20:30") == ((3, 20.0), (3, 30.0))
+    assert parse_kill_revive("3@20") == ((3, 20.0), None)
+    with pytest.raises(SimConfigError):
+        FaultConfig(kills=((2, 5.0),), revives=((2, 4.0),))
+    with pytest.raises(SimConfigError):
+        parse_kill_revive("3@20:soon")
+    sim = Simulator(SimConfig(count=2, gcs=None, faults=FaultConfig(kills=((2, 1.0),),
+                                                                     revives=((2, 2.0),))))
+    _run(sim, 1.5)
+    assert sim.vehicles[1].silent and not sim.vehicles[0].silent
+    _run(sim, 1.0)
+    assert not sim.vehicles[1].silent
