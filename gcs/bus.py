@@ -552,19 +552,23 @@ class FleetBus:
             return {int(s): (self._remote[int(s)].tick if int(s) in self._remote else None)
                     for s in sysids}
 
-    async def wait_remote(self, tick: int, sysids: Iterable[int], timeout: float) -> bool:
-        """Wait (asyncio, polling every ms) until every one of ``sysids`` has a remote
-        setpoint planned from ``tick``, at most ``timeout`` wall s; True if all came."""
+    async def wait_remote(self, tick: int, sysids: Iterable[int], timeout: float,
+                          max_age: float = DEFAULT_REMOTE_AGE) -> bool:
+        """Wait (asyncio, polling every ms), at most ``timeout`` wall s, until every one
+        of ``sysids`` whose node is alive (a plan younger than ``max_age`` clock s) has a
+        plan of ``tick`` or later; UAVs of dead nodes are not waited for. True if every
+        one of ``sysids`` has such a plan."""
         want = [int(s) for s in sysids]
         deadline = time.monotonic() + timeout
         while True:
+            now = self.clock()
             with self._lock:
-                done = all((r := self._remote.get(s)) is not None and r.tick is not None
-                           and r.tick >= tick for s in want)
-            if done:
-                return True
-            if time.monotonic() >= deadline:
-                return False
+                rs = [self._remote.get(s) for s in want]
+            have = [r is not None and r.tick is not None and r.tick >= tick for r in rs]
+            alive = [r is not None and now - r.received <= max_age for r in rs]
+            if all(h or not a for h, a in zip(have, alive, strict=True)) or \
+                    time.monotonic() >= deadline:
+                return all(have)
             await asyncio.sleep(0.001)
 
     def _on_node(self, sample: zenoh.Sample) -> None:

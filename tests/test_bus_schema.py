@@ -216,3 +216,21 @@ def test_plan_weight_rows_validated():
         schema.decode(schema.encode(dict(plan, columns=None)), "plan")
     with pytest.raises(SchemaError, match="want_weights"):
         schema.decode(schema.encode(fleet_state(want_weights=1)), "fleet_state")
+
+
+def test_wait_remote_skips_dead_nodes():
+    import asyncio
+
+    from gcs.bus import FleetBus, _Remote
+    from gcs.bus_bench import free_port
+
+    now = [100.0]
+    with FleetBus(BusConfig(fleet="w", listen=(f"tcp/127.0.0.1:{free_port()}",)),
+                  clock=lambda: now[0]) as bus:
+        bus._remote[1] = _Remote(np.zeros(2), 99.9, 7, 3.5, "a")   # alive, tick 7
+        bus._remote[2] = _Remote(np.zeros(2), 90.0, 3, 1.5, "b")   # dead (10 s old)
+        t0 = __import__("time").monotonic()
+        assert asyncio.run(bus.wait_remote(7, [1, 2], timeout=2.0)) is False
+        assert __import__("time").monotonic() - t0 < 0.5  # did not wait for UAV 2
+        assert asyncio.run(bus.wait_remote(7, [1], timeout=2.0)) is True
+        assert asyncio.run(bus.wait_remote(8, [1], timeout=0.05)) is False
