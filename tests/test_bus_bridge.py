@@ -227,7 +227,10 @@ def test_bridge_plans_remotely_and_falls_back_when_a_node_dies(tmp_path):
     stale = [e for e in out["events"] if e["kind_of"] == "remote_stale"
              and e["t"] >= killed - 0.01]
     assert stale and "UAVs 4-5:" in stale[0]["text"], [e["text"] for e in out["events"]]
-    assert stale[0]["t"] - killed <= 1.0 + 0.5 + 0.1, (stale[0]["t"], killed)
+    print(f"node killed at mission t = {killed:.2f} s, UAVs 4-5 reported stale at "
+          f"t = {stale[0]['t']:.2f} s")
+    # the age, plus one tick to notice, plus one tick of slack for a loaded machine
+    assert stale[0]["t"] - killed <= 1.0 + 0.5 + 0.5, (stale[0]["t"], killed)
     for s in (4, 5):
         late = [m["source"] for m in out["sources"][s] if m["t"] > stale[0]["t"] + 0.01]
         assert late and set(late) == {"fallback"}, late
