@@ -38,6 +38,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from planner.config import FlockConfig
 from planner.scenario import Scenario
 
+from . import resume
 from .clock import Clock
 from .commands import Outcome, command, mode_name, mode_params
 from .control import ControlConfig, FlightLog, FlockController
@@ -412,8 +413,16 @@ class Bridge:
             self.recorder.setup(self.scenario, [v.sysid for v in vehicles])
         flying: list[Vehicle] = []
         flight_log = None
+        state_file = resume.state_path([ep.url for ep in self.links.endpoints],
+                                       self.scenario.name, [v.sysid for v in vehicles])
         try:
-            if self.mission.airborne:
+            resumed = None if self.mission.airborne else \
+                resume.resume_t0(self, vehicles, state_file)
+            if resumed is not None:  # a restarted bridge: the fleet is already flying
+                flying = vehicles
+                await resume.take_over(self, vehicles)
+                self.t0 = resumed
+            elif self.mission.airborne:
                 flying = vehicles
                 offsets = sorted(v.boot_offset for v in vehicles if math.isfinite(v.boot_offset))
                 self.t0 = offsets[len(offsets) // 2] if offsets else self.clock.now()
@@ -431,7 +440,9 @@ class Bridge:
             steps = int(math.ceil(duration / self.scenario.ts - 1e-9))
             self.fleet.event("flock", 0, f"flocking {len(flying)} vehicles for {duration:g} s "
                              f"({steps} ticks of {self.scenario.ts:g} s)")
+            resume.save(state_file, self, flying, self.t0)
             flight_log = await self.controller.run(flying, self.t0, steps)
+            resume.clear(state_file)
         except asyncio.CancelledError:
             self.interrupted = True
             self.controller.stop_stream()

@@ -1,0 +1,146 @@
+"""Bridge loss and restart (issue 7): the bridge is killed mid-flight (SIGKILL); the
+vehicles hold at their setpoint timeout, then follow the GCS failsafe (RTL here); a
+bridge started again with the same arguments finds them armed and airborne and resumes
+the flight without arming or taking off again; the killed bridge's recording is still
+readable. Processes on 127.0.0.1, speedup 10, a short scenario in tmp_path."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+HOME = (-35.363261, 149.165230, 584.0)
+SHORT = """name = "short"
+t_max = 40.0
+ts = 0.5
+obstacles = [[900.0, 40.0, 5.0]]
+[start]
+kind = "fixed"
+positions = [[22.0, 108.0], [25.6, 114.5], [24.7, 117.0], [10.5, 113.9], [8.5, 120.7]]
+velocities = [[10.0, 0.0]]
+[[phases]]
+mode = "track"
+dcore = { kind = "constant", deg = 0.0 }
+"""
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def listen(port: int, seconds: float) -> list:
+    """Stand in for the dead bridge: receive (not answer) the fleet's telemetry."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", port))
+    sock.settimeout(0.1)
+    parser = M.MAVLink(None)
+    parser.robust_parsing = True
+    out = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        try:
+            data = sock.recv(65536)
+        except TimeoutError:
+            continue
+        out += [m for m in parser.parse_buffer(data) or () if m.get_type() != "BAD_DATA"]
+    sock.close()
+    return out
+
+
+def _start(tmp_path: Path, sim_flags: list[str], gcs_flags: list[str]):
+    scen = tmp_path / "short.toml"
+    scen.write_text(SHORT)
+    port = free_port()
+    env = dict(os.environ, FLOCKBRIDGE_STATE_DIR=str(tmp_path))
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "sim", "--home=" + ",".join(map(str, HOME)), "--scenario",
+         str(scen), "--gcs", f"udp:127.0.0.1:{port}", "--speedup", "10", "--ekf-delay", "0.5",
+         "--stats", *sim_flags], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    args = [sys.executable, "-m", "gcs", "--connect", f"udpin:127.0.0.1:{port}", "--expect",
+            "5", f"--origin={HOME[0]},{HOME[1]}", "--scenario", str(scen), "--speedup", "10",
+            "--alt", "5", "--planner", "fixed", "--json", "--quiet", *gcs_flags]
+    first = subprocess.Popen(args + ["--record", str(tmp_path / "first.rrd")], env=env,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 40
+    while not list(tmp_path.glob("flockbridge-*.json")) and time.monotonic() < deadline:
+        assert first.poll() is None, first.communicate()[1]
+        time.sleep(0.05)
+    assert list(tmp_path.glob("flockbridge-*.json")), "the first bridge never flocked"
+    return sim, first, args, env, port
+
+
+def _stop(*procs) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+    for p in procs:
+        try:
+            p.wait(10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+
+
+def test_bridge_killed_mid_flight_vehicles_hold_and_a_new_bridge_resumes(tmp_path):
+    sim, first, args, env, port = _start(tmp_path, [], [])
+    try:
+        time.sleep(1.0)                       # 10 s of flocking
+        first.send_signal(signal.SIGKILL)     # the bridge dies: no landing, no goodbye
+        first.wait(5)
+        heard = listen(port, 0.6)             # 6 vehicle seconds without a bridge
+        second = subprocess.run(args + ["--record", str(tmp_path / "second.rrd")], env=env,
+                                capture_output=True, text=True, timeout=90)
+    finally:
+        _stop(first, sim)
+    sim_out, _ = sim.communicate(timeout=10)
+    texts = [(m.get_srcSystem(), m.text) for m in heard if m.get_type() == "STATUSTEXT"]
+    for s in range(1, 6):  # every vehicle stopped at its setpoint timeout (GUID_TIMEOUT 3 s)
+        assert (s, "Guided: setpoint timeout, holding") in texts, texts
+    speeds = {m.get_srcSystem(): (m.vx ** 2 + m.vy ** 2) ** 0.5 / 100 for m in heard
+              if m.get_type() == "GLOBAL_POSITION_INT"}
+    assert len(speeds) == 5 and max(speeds.values()) < 1.0, speeds  # braked to a hold
+    # the new bridge resumed: nobody armed again or took off again, the flight completed
+    lines = [ln for ln in second.stdout.splitlines() if ln.startswith("{")]
+    assert second.returncode == 0 and lines, second.stderr
+    s = json.loads(lines[-1])
+    assert "resuming at t =" in second.stderr, second.stderr
+    assert s["flew"] == [1, 2, 3, 4, 5] and s["landed"] == [1, 2, 3, 4, 5]
+    assert set(s["arm_attempts"].values()) == {0}
+    assert s["mission_s"] == 40.0 and s["missed_ticks"] > 20  # ticks before the restart
+    assert s["min_distance_m"] > 2.0 and s["collisions"] == 0
+    stats = json.loads([ln for ln in sim_out.splitlines() if ln.startswith("{")][-1])
+    assert stats["collisions"] == 0
+    # the killed bridge's recording is readable
+    from rerun.chunk import RrdReader
+    chunks = list(RrdReader(str(tmp_path / "first.rrd")).stream().to_chunks())
+    paths = {str(c.entity_path) for c in chunks}
+    assert any("flock/uavs" in p for p in paths), sorted(paths)[:20]
+    print("restart:", {"missed_ticks": s["missed_ticks"], "min_distance_m":
+                       round(s["min_distance_m"], 2), "first_rrd_chunks": len(chunks)})
+
+
+def test_bridge_killed_the_gcs_failsafe_takes_the_vehicles_home(tmp_path):
+    sim, first, args, env, port = _start(
+        tmp_path, ["--param", "FS_GCS_ENABLE=1", "--param", "FS_GCS_TIMEOUT=2"], [])
+    try:
+        time.sleep(0.5)
+        first.send_signal(signal.SIGKILL)
+        first.wait(5)
+        heard = listen(port, 0.8)             # 8 vehicle seconds
+    finally:
+        _stop(first, sim)
+    texts = [(m.get_srcSystem(), m.text) for m in heard if m.get_type() == "STATUSTEXT"]
+    modes = {m.get_srcSystem(): m.custom_mode for m in heard if m.get_type() == "HEARTBEAT"}
+    armed = {m.get_srcSystem(): bool(m.base_mode & 128) for m in heard
+             if m.get_type() == "HEARTBEAT"}
+    assert modes == {s: 6 for s in range(1, 6)} and all(armed.values()), (modes, texts)
+    assert any("ailsafe" in t for _, t in texts), texts
