@@ -5,8 +5,10 @@ with the simulator's fault hooks (``--loss P``: each packet dropped with probabi
 each way; ``--latency MS``: one-way delay, simulated ms); the figures are the bridge's
 JSON summary: CTOHA, CTOYA (s, over the vehicles present at every tick), minimum
 inter-UAV distance and obstacle clearance (m), pairs below D_II = 2 m, collisions the
-simulator detected, link losses, and whether the flight completed (every vehicle flew,
-the flock phase ran to the scenario's t_max, every vehicle landed or held).
+simulator detected (bodies closer than 2 m, or touching an obstacle), link losses, and
+whether the flight completed (exit 0, every vehicle flew the flock phase to its end and
+landed). CTOHA, CTOYA and the distances are over the vehicles present at every tick
+(the bridge's summary): "-" when no vehicle was (each was left out of some tick).
 
 ```
 python -m gcs.reliability                                   # paper-5, the default levels
@@ -85,9 +87,10 @@ def fly_level(level: Level, scenario: str, count: int, speedup: float,
         out["error"] = (res.stderr.strip().splitlines() or ["(no output)"])[-1]
     from planner.scenario import load_scenario
     t_max = load_scenario(scenario).t_max
-    done = out.get("mission_s") is not None and out["mission_s"] >= t_max - 1e-6
-    out["completed"] = bool(res.returncode == 0 and done and out.get("flew")
-                            and len(out["flew"]) == count and not out.get("interrupted"))
+    out["t_max"] = t_max
+    out["completed"] = bool(res.returncode == 0 and out.get("flew")
+                            and len(out["flew"]) == count and not out.get("interrupted")
+                            and len(out.get("landed") or ()) == count)
     return out
 
 

@@ -1,0 +1,109 @@
+"""Degraded links and vehicle loss (issue 7): one degraded level flown quickly (30 % loss
+each way and 200 ms latency), and a vehicle that falls silent and comes back."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+from gcs.control import ControlConfig
+from gcs.mission import Bridge, MissionConfig
+from gcs.recording import Recorder
+from gcs.reliability import Level, fly_level, table
+from planner.config import FlockConfig
+from planner.scenario import load_scenario
+
+HOME = (-35.363261, 149.165230, 584.0)
+SHORT = """name = "short"
+t_max = {t_max}
+ts = 0.5
+obstacles = [[400.0, 40.0, 5.0]]
+[start]
+kind = "fixed"
+positions = [[22.0, 108.0], [25.6, 114.5], [24.7, 117.0], [10.5, 113.9], [8.5, 120.7]]
+velocities = [[10.0, 0.0]]
+[[phases]]
+end = 4.0
+mode = "avoid"
+[[phases]]
+mode = "track"
+dcore = {{ kind = "sine", amplitude_deg = -60.0, period = 8.0, t0 = 4.0 }}
+"""
+
+
+def test_a_degraded_level_completes_without_a_pair_below_2_m(tmp_path):
+    path = tmp_path / "short.toml"
+    path.write_text(SHORT.format(t_max=10.0))
+    s = fly_level(Level(0.3, 200.0), str(path), 5, 10.0, ["--planner", "fixed"], timeout=120)
+    assert s["completed"], s
+    assert s["sim"]["collisions"] == 0            # no bodies closer than 2 m, no obstacle
+    if s.get("min_distance_m") is not None:
+        assert s["min_distance_m"] > 2.0
+    assert s["link_quality_min"] < 0.9             # the loss was real
+    assert "30 % loss, 200 ms" in table([(Level(0.3, 200.0), s)])
+
+
+async def _fly_with_a_kill(path: str, rrd: str) -> tuple:
+    sc = load_scenario(path)
+    from dataclasses import replace
+
+    from planner.runner import run
+    from planner.weights import FixedWeights
+    # compile the kernels first: a JIT pause of 0.5 s wall is 5 vehicle s at speedup 10
+    run(replace(sc, t_max=8.0), FixedWeights(), FlockConfig(ts=sc.ts),
+        np.random.default_rng(0))
+    recorder = Recorder(rrd)
+    bridge = Bridge(["udpin:127.0.0.1:0"], sc, FixedWeights(),
+                    MissionConfig(expect=5, airborne=True, on_exit="hold",
+                                  expect_sysids=(1, 2, 3, 4, 5)),
+                    ControlConfig(), speedup=10.0, origin=HOME[:2], flock=FlockConfig(),
+                    recorder=recorder)
+    await bridge.open()
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "sim", "--gcs",
+         f"udp:127.0.0.1:{bridge.links.links[0].local_port}", "--speedup", "10",
+         "--scenario", path, "--airborne", "--home=" + ",".join(map(repr, HOME)),
+         "--kill", "3@4:9", "--stats"],
+        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        result = await asyncio.wait_for(bridge.fly(), 60)
+    finally:
+        bridge.close()
+        sim.terminate()
+    recorder.close(result.log)
+    out, _ = sim.communicate(timeout=10)
+    stats = json.loads([ln for ln in out.splitlines() if ln.startswith("{")][-1])
+    return result, bridge, stats
+
+
+def test_a_silent_vehicle_is_dropped_within_3_s_and_taken_back_when_it_returns(tmp_path):
+    path = tmp_path / "short.toml"
+    path.write_text(SHORT.format(t_max=16.0))
+    rrd = tmp_path / "kill.rrd"
+    result, bridge, stats = asyncio.run(_fly_with_a_kill(str(path), str(rrd)))
+    log = result.log
+    col = log.sysids.index(3)
+    out = [t for t, s, _ in log.stale_reports if s == 3]
+    assert out, log.stale_reports
+    assert 4.0 < out[0] <= 4.0 + 3.0                     # dropped within 3 s of the kill
+    assert all(4.0 < t < 9.0 + 3.0 for t in out)         # and only while it was silent
+    back = [k for k in range(len(log.t)) if log.t[k] > 9.0 and log.included[k, col]]
+    assert back and log.t[back[0]] <= 9.0 + 3.0          # taken back within 3 s of return
+    assert log.included[-1, col]
+    kinds = [(e.kind, e.sysid) for e in result.events]
+    assert ("lost", 3) in kinds and ("regained", 3) in kinds and ("fresh", 3) in kinds
+    # the others never came closer than 2 m, and nobody hit anything
+    pos = log.positions[log.executed()]
+    d = np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1)
+    d[:, np.arange(5), np.arange(5)] = np.inf
+    assert np.nanmin(d) > 2.0 and stats["collisions"] == 0
+    # the events are in the recording
+    from rerun.chunk import RrdReader
+    paths = {str(c.entity_path) for c in RrdReader(str(rrd)).stream().to_chunks()}
+    assert any("events" in p for p in paths), sorted(paths)
+    print("kill 3@4:9:", {"left_out_at": out[0], "back_at": float(log.t[back[0]]),
+                          "min_distance_m": round(float(np.nanmin(d)), 2)})
