@@ -1,0 +1,85 @@
+"""Data survives the bridge's end (issue 7): the recording of a flight stopped by Ctrl-C
+(SIGINT), SIGTERM or killed outright (SIGKILL, a crash) is readable by rerun and holds
+the flight up to (nearly) the moment it stopped. Processes on 127.0.0.1, speedup 10."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+import warnings
+
+import pytest
+
+SHORT = """name = "short"
+t_max = 60.0
+ts = 0.5
+obstacles = [[900.0, 40.0, 5.0]]
+[start]
+kind = "fixed"
+positions = [[22.0, 108.0], [25.6, 114.5], [24.7, 117.0], [10.5, 113.9], [8.5, 120.7]]
+velocities = [[10.0, 0.0]]
+[[phases]]
+mode = "track"
+dcore = { kind = "constant", deg = 0.0 }
+"""
+
+
+def recorded_mission_time(path: str, entity: str = "flock/uavs") -> tuple[float, int]:
+    """(latest mission time of ``entity`` in the file, s; chunks read)."""
+    from rerun.chunk import RrdReader
+    latest, n = -1.0, 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # a killed writer leaves no footer: a full scan
+        for chunk in RrdReader(path).stream().to_chunks():
+            n += 1
+            if entity not in str(chunk.entity_path):
+                continue
+            rb = chunk.to_record_batch()
+            if "mission_time" in rb.schema.names:
+                vals = [v for v in rb.column("mission_time").to_pylist() if v is not None]
+                if vals:
+                    latest = max(latest, max(v.total_seconds() for v in vals))
+    return latest, n
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
+def test_recording_survives_the_end_of_the_bridge(tmp_path, sig):
+    scen = tmp_path / "short.toml"
+    scen.write_text(SHORT)
+    rrd = tmp_path / "flight.rrd"
+    env = dict(os.environ, FLOCKBRIDGE_STATE_DIR=str(tmp_path))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "gcs", "--sitl", "5", "--scenario", str(scen), "--speedup", "10",
+         "--airborne", "--planner", "fixed", "--record", str(rrd), "--json", "--quiet"],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True)
+    try:
+        deadline = time.monotonic() + 40
+        while not list(tmp_path.glob("flockbridge-*.json")) and time.monotonic() < deadline:
+            assert proc.poll() is None, proc.communicate()[1]
+            time.sleep(0.05)
+        started = time.monotonic()
+        time.sleep(1.5)                                   # ~15 s of flocking
+        flown = (time.monotonic() - started) * 10.0
+        proc.send_signal(sig)
+        proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        if sig == signal.SIGKILL:  # its simulator child is left behind: stop it
+            import contextlib
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGTERM)
+    latest, chunks = recorded_mission_time(str(rrd))
+    if sig == signal.SIGKILL:
+        assert proc.returncode == -signal.SIGKILL
+        assert latest >= flown - 5.0, (latest, flown)     # at most ~0.5 s wall lost
+    else:
+        assert proc.returncode == 1                       # interrupted, landed, written
+        assert latest >= flown - 1.0, (latest, flown)
+    assert chunks > 10
+    print(f"{signal.Signals(sig).name}: recorded up to t = {latest:.1f} s of {flown:.1f} s "
+          f"flown ({chunks} chunks)")
