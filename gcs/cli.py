@@ -118,6 +118,8 @@ def build_parser() -> argparse.ArgumentParser:
     fl.add_argument("--no-extrapolate", action="store_true",
                     help="do not carry positions to the tick's instant")
     fl.add_argument("--seed", type=int, default=0, help="seed of the planner's generator")
+    fl.add_argument("--wall-clock", action="store_true",
+                    help="--sitl: do not follow the simulator's clock when it slips")
     out = p.add_argument_group("output")
     out.add_argument("--record", metavar="PATH", help="recording file (default "
                      "flights/<date-time>.rrd)")
@@ -252,7 +254,6 @@ class Sitl:
 # ---------------------------------------------------------------------- the flight
 def summary(result: FlightResult, bridge: Bridge) -> dict:
     """The figures printed after a flight."""
-    from planner.metrics import summarise
     reports = result.reports
     out: dict[str, Any] = {
         "scenario": bridge.scenario.name, "vehicles": len(reports),
@@ -269,30 +270,32 @@ def summary(result: FlightResult, bridge: Bridge) -> dict:
         "links": result.link_stats,
     }
     fl = result.log
-    if fl is not None and len(fl.t) > 1 and len(fl.survivors()):
-        run = fl.as_run()
-        out["survivors"] = [fl.sysids[j] for j in fl.survivors()]
-        m = summarise(run, bridge.flock)
+    if fl is not None and len(fl.t) > 1:
         lat = fl.latency[np.isfinite(fl.latency)]
-        d = bridge.flock.d_ii
-        from planner.metrics import pair_distance_series
-        pd = pair_distance_series(np.nan_to_num(run["positions"], nan=1e9))
         out.update({
             "ticks": int(len(fl.t) - 1), "mission_s": float(fl.t[-1]),
-            "ctoha_s": m.ctoha, "ctoya_s": m.ctoya, "min_distance_m": m.min_distance,
-            "min_clearance_m": m.min_clearance,
-            "collisions": int(np.triu(pd < d, 1).any(axis=0).sum()) if pd.size else 0,
             "setpoints_sent": int(fl.setpoints_sent), "setpoints_guarded": int(fl.guarded),
-            "planner_guard": {"fixed": bridge.controller.guard_stats.fixed,
-                              "hold": bridge.controller.guard_stats.hold,
-                              "raised": bridge.controller.guard_stats.raised},
             "missed_ticks": int(fl.missed_ticks),
             "stale_reports": len(fl.stale_reports),
+            "stale_sysids": sorted({s for _, s, _ in fl.stale_reports}),
             "latency_ms_median": float(np.median(lat) * 1e3) if lat.size else None,
             "latency_ms_p99": float(np.percentile(lat, 99) * 1e3) if lat.size else None,
             "wall_s": float(fl.wall_time),
             "bridge_cpu_percent": 100.0 * fl.cpu_time / fl.wall_time if fl.wall_time else None,
+            "survivors": [fl.sysids[j] for j in fl.survivors()],
+            "ctoha_s": None, "ctoya_s": None, "min_distance_m": None, "min_clearance_m": None,
+            "collisions": None,
         })
+        if len(fl.survivors()):
+            from planner.metrics import pair_distance_series, summarise
+            run = fl.as_run()
+            m = summarise(run, bridge.flock)
+            pd = pair_distance_series(run["positions"])
+            out.update({
+                "ctoha_s": m.ctoha, "ctoya_s": m.ctoya, "min_distance_m": m.min_distance,
+                "min_clearance_m": m.min_clearance,
+                "collisions": int(np.triu(pd < bridge.flock.d_ii, 1).any(axis=0).sum()),
+            })
     return out
 
 
@@ -311,8 +314,11 @@ def _print_summary(s: dict) -> None:
             f"  CTOYA                {f(s['ctoya_s'], ' s')}",
             f"  min inter-UAV dist   {f(s['min_distance_m'], ' m')}",
             f"  min obstacle clear.  {f(s['min_clearance_m'], ' m')}",
-            f"  collisions           {s['collisions']} pairs below D_II "
+            f"  collisions           {f(s['collisions'])} pairs below D_II "
             f"({s['collision_reports']} reported by vehicles)",
+            f"  metrics over         {len(s['survivors'])} vehicles present at every tick"
+            + (f"; left out at times: {', '.join(map(str, s['stale_sysids']))}"
+               if s['stale_sysids'] else ""),
             f"  setpoints sent       {s['setpoints_sent']} ({s['setpoints_guarded']} guarded)",
             f"  ticks                {s['ticks']} ({s['missed_ticks']} missed), tick latency "
             f"median {f(s['latency_ms_median'], ' ms')}, p99 {f(s['latency_ms_p99'], ' ms')}",
@@ -378,7 +384,7 @@ async def _fly(args: argparse.Namespace) -> tuple[FlightResult, Bridge, dict]:
         table = FleetTable()
     bridge = Bridge(urls, scenario, planner, mission, control, sysid=args.sysid,
                     speedup=args.speedup, origin=origin, seed=args.seed, recorder=recorder,
-                    table=table)
+                    table=table, follow_clock=n is not None and not args.wall_clock)
     if signing is not None:
         from .signing import enable_signing
         enable_signing(bridge.links, signing)
@@ -505,6 +511,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.exit(130)
     s = summary(result, bridge)
     s.update(extra)
+    s["clock_slip_s"] = bridge.clock.slip
     sim = getattr(bridge, "sim_stats", None)
     if sim:
         s["sim"] = {k: sim.get(k) for k in ("achieved_speedup", "cpu_percent", "sim_time_s",

@@ -24,6 +24,7 @@ from __future__ import annotations
 import asyncio
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -61,7 +62,7 @@ class ControlConfig:
     """Carry each position along its velocity to the tick's instant."""
     lead: bool = True
     """Start each tick early by the measured latency."""
-    max_lead: float = 0.1
+    max_lead: float = 0.05
     """Largest lead, s."""
     spin: float = 0.02
     """Wall s the loop busy-waits before each tick (at most 4 % of a tick): a core idle
@@ -233,6 +234,7 @@ class FlockController:
         self.guard_stats = GuardStats()
         """Planner faults substituted (:mod:`gcs.guard`)."""
         self._stream: asyncio.Task | None = None
+        self._recent: deque[float] = deque(maxlen=20)
 
     # ------------------------------------------------------------------ sending
     def _send(self, v: Vehicle, sp: np.ndarray) -> None:
@@ -352,9 +354,9 @@ class FlockController:
                     self._send(v, sp)
                 latency = time.perf_counter() - started
                 log.latency[k] = latency
-                if self.cfg.lead:
-                    self.lead = min(self.cfg.max_lead, 0.8 * self.lead
-                                    + 0.2 * latency * self.clock.speedup)
+                if self.cfg.lead:  # the median of the last 20: one slow tick moves nothing
+                    self._recent.append(latency * self.clock.speedup)
+                    self.lead = min(self.cfg.max_lead, float(np.median(self._recent)))
                 log.guarded += int(changed.sum())
                 log.delta[k, cols], log.dcore[k] = tick.delta, tick.dcore
                 log.obstacle[k] = obstacle

@@ -289,6 +289,8 @@ class Fleet:
         v.has_position = True
         v.home_amsl = msg.alt * 1e-3 - msg.relative_alt * 1e-3
         v.time_boot = msg.time_boot_ms * 1e-3
+        self.clock.observe(v.time_boot)
+        now = self.clock.now()
         v.boot_offset = min(v.boot_offset, now - v.time_boot)
 
     def _statustext(self, v: Vehicle, msg: Any) -> None:

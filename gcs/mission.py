@@ -159,8 +159,8 @@ class Bridge:
                  mission: MissionConfig, control: ControlConfig, *, sysid: int = 255,
                  speedup: float = 1.0, origin: tuple[float, float] | None = None,
                  seed: int = 0, flock: FlockConfig | None = None, recorder: Any = None,
-                 table: Any = None) -> None:
-        self.clock = Clock(speedup)
+                 table: Any = None, follow_clock: bool = False) -> None:
+        self.clock = Clock(speedup, follow=follow_clock)
         self.scenario = scenario
         self.mission = mission
         self.recorder = recorder

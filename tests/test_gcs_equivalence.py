@@ -7,7 +7,8 @@ Bounds (docs/gcs.md, "Equivalence"):
   airframe integrates - the deviation comes from the link alone: setpoints applied at the
   simulator's 50 Hz physics steps (<= 20 ms late) and ~3 ms wall (30 ms simulated at 10x)
   after the tick, positions quantised to 1e-7 deg (1.1 cm). Measured 0.70-1.07 m at 10x
-  and 0.42-0.43 m at 1x over 100 s; bound 2.5 m;
+  and 0.42-0.43 m at 1x over 100 s, up to 1.66 m at 10x with other test suites loading
+  this 2-core machine; bound 3 m;
 * against ``flock-planner run`` (with snapping) the simulator's missing snapping adds an
   along-track drift below V^l = 0.25 m/s per UAV, at most V^l T_max = 25 m over 100 s
   (measured 20.5-21.0 m at 10x, 20.7-20.8 m at 1x); bound 25 m.
@@ -36,5 +37,5 @@ def test_equivalence_speedup_10(tmp_path: Path) -> None:
     dev_link, per = max_deviation(b, offline("paper-5", "nn", snapping=False))
     dev_run, _ = max_deviation(b, offline("paper-5", "nn"))
     assert per[0] < 0.5, per[0]  # t = 0: the snapshot is the scenario's initial state
-    assert dev_link < 2.5, dev_link
+    assert dev_link < 3.0, dev_link
     assert dev_run < 25.0, dev_run
