@@ -298,7 +298,7 @@ class FlockController:
                 await self.clock.until(at - lead - self.clock.speedup * spin)
                 while self.clock.now() < at - lead:  # wake the core before the tick
                     pass
-                if k < steps and self.clock.now() >= at + ts - lead:
+                if 0 < k < steps and self.clock.now() >= at + ts - lead:
                     log.missed_ticks += 1  # the next tick is due already: run that one
                     continue
                 started = time.perf_counter()

@@ -54,14 +54,16 @@ log = logging.getLogger("gcs")
 STREAMS: dict[int, float] = {
     M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0,
     M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
-    M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
-    M.MAVLINK_MSG_ID_VFR_HUD: 1.0,
-    M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
-    M.MAVLINK_MSG_ID_ATTITUDE: 1.0,
+    M.MAVLINK_MSG_ID_SYS_STATUS: 0.5,
+    M.MAVLINK_MSG_ID_VFR_HUD: 0.0,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: 0.0,
+    M.MAVLINK_MSG_ID_ATTITUDE: 0.0,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 0.0,
     M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.0,
     M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 0.0,
 }
-"""Requested rates, Hz of vehicle time (0: off). GLOBAL_POSITION_INT is set by
+"""Requested rates, Hz of vehicle time (0: off; the bridge uses only positions, modes and
+landed state, and at 10x every message costs ten times). GLOBAL_POSITION_INT is set by
 ``position_rate``."""
 
 
@@ -247,8 +249,6 @@ class Bridge:
                          v.sysid, out.describe())
                 for stream, rate in ((M.MAV_DATA_STREAM_POSITION, self.mission.position_rate),
                                      (M.MAV_DATA_STREAM_EXTENDED_STATUS, 1.0),
-                                     (M.MAV_DATA_STREAM_EXTRA1, 1.0),
-                                     (M.MAV_DATA_STREAM_EXTRA2, 1.0),
                                      (M.MAV_DATA_STREAM_EXTRA3, 1.0)):
                     v.send(M.MAVLink_request_data_stream_message(
                         v.sysid, v.compid, stream, int(round(rate)), 1))
