@@ -342,6 +342,11 @@ def _print_summary(s: dict) -> None:
 
 async def _fly(args: argparse.Namespace) -> tuple[FlightResult, Bridge, dict]:
     n = args.sitl
+    from .paths import check_output_path
+    if args.record and not args.no_record:
+        check_output_path("--record", args.record)
+    if args.save_run:
+        check_output_path("--save-run", args.save_run, ".npz")
     scenario, planner = _load(args, n or args.expect)
     if n is not None and args.scenario and scenario.initial_positions is not None \
             and scenario.n != n:

@@ -9,12 +9,13 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import ipaddress
 import json
 import signal
 import sys
 from collections.abc import Sequence
 
-from .errors import SimError
+from .errors import LinkError, SimError
 from .faults import FaultConfig, parse_kill_revive
 from .physics import AirframeConfig
 from .signing import load_key
@@ -140,8 +141,15 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
     faults = FaultConfig(loss=args.loss, latency_ms=args.latency, gps_noise=args.gps_noise,
                          kills=tuple(k for k, _ in kills),
                          revives=tuple(r for _, r in kills if r is not None), seed=args.seed)
-    gcs = [a for a in (parse_udp_address(g) for g in (args.gcs or ["udp:127.0.0.1:14550"]))
-           if a is not None]
+    try:
+        gcs = [a for a in (parse_udp_address(g) for g in (args.gcs or ["udp:127.0.0.1:14550"]))
+               if a is not None]
+    except LinkError as exc:
+        raise SimConfigError("--gcs", exc.spec, exc.expected) from None
+    try:
+        ipaddress.ip_address(args.bind)
+    except ValueError:
+        raise SimConfigError("--bind", args.bind, "an IP address, e.g. 127.0.0.1") from None
     if not 0 <= args.gcs_bind <= 65535:
         raise SimConfigError("--gcs-bind", args.gcs_bind, "a port 0..65535")
     return SimConfig(
