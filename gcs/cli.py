@@ -90,7 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
     fl = p.add_argument_group("flight")
     fl.add_argument("--scenario", help="paper-5, paper-49, train or a TOML path (default: "
                     "paper-5 for 5 vehicles or fewer, else paper-49)")
-    fl.add_argument("--planner", choices=("nn", "mopso", "fixed"), default="nn")
+    fl.add_argument("--planner", choices=("nn", "mopso", "fixed", "remote"), default="nn",
+                    help="remote: planner nodes on the Zenoh bus, with --fallback-planner "
+                    "for any UAV whose plan is older than --remote-age")
     fl.add_argument("--model", help="network file for --planner nn (default: the shipped one)")
     fl.add_argument("--duration", type=_num(float, 0.1, 1e6),
                     help="flock-phase length, s (default: the scenario's t_max)")
@@ -131,6 +133,18 @@ def build_parser() -> argparse.ArgumentParser:
     out.add_argument("--quiet", action="store_true", help="no live table")
     out.add_argument("--log-level", default="warning",
                      choices=("debug", "info", "warning", "error"))
+    from .bus import add_bus_arguments
+
+    bus = p.add_argument_group("bus (Eclipse Zenoh, docs/bus.md)")
+    bus.add_argument("--zenoh", action="store_true", help="publish state, setpoints and "
+                     "events on the bus and accept operator commands (implied by "
+                     "--planner remote)")
+    bus.add_argument("--remote-age", type=_num(float, 0.05, 60), default=1.0,
+                     help="--planner remote: a node's plan older than this (vehicle s) "
+                     "falls back (default 1)")
+    bus.add_argument("--fallback-planner", choices=("nn", "mopso", "fixed"), default="nn",
+                     help="--planner remote: the local planner for UAVs without a fresh plan")
+    add_bus_arguments(bus)
     return p
 
 
@@ -144,14 +158,15 @@ def _load(args: argparse.Namespace, n: int | None) -> tuple[Any, Any]:
         scenario = load_scenario(name)
     except PlannerError as exc:
         raise PlannerLoadError("scenario", str(exc)) from None
+    local = args.fallback_planner if args.planner == "remote" else args.planner
     try:
-        planner = make_planner(args.planner, args)
+        planner = make_planner(local, args)
     except PlannerError as exc:
         raise PlannerLoadError(f"planner {args.planner}", str(exc)) from None
     except Exception as exc:  # a model file torch cannot read, etc.
         raise PlannerLoadError(f"planner {args.planner}",
                                f"{type(exc).__name__}: {exc}".splitlines()[0]) from None
-    _quiet_runtime(args.planner)
+    _quiet_runtime(local)
     _warm_up(scenario, planner, n or scenario.n)
     return scenario, planner
 
@@ -393,8 +408,19 @@ async def _fly(args: argparse.Namespace) -> tuple[FlightResult, Bridge, dict]:
     if signing is not None:
         from .signing import enable_signing
         enable_signing(bridge.links, signing)
+    bus = bus_task = None
+    if args.zenoh or args.planner == "remote":
+        from .bus import DEFAULT_ENDPOINT, FleetBus, bus_config_from_args
+
+        bus = FleetBus(bus_config_from_args(args, default_listen=(DEFAULT_ENDPOINT,)),
+                       clock=bridge.clock.now)
     sitl = None
     await bridge.open()
+    if bus is not None:
+        from .bus import attach_bus
+
+        bus_task = attach_bus(bridge, bus, remote=args.planner == "remote",
+                              max_age=args.remote_age)
     loop = asyncio.get_running_loop()
     try:
         if n is not None:
@@ -437,6 +463,10 @@ async def _fly(args: argparse.Namespace) -> tuple[FlightResult, Bridge, dict]:
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError):
                 loop.remove_signal_handler(sig)
+        if bus_task is not None:
+            bus_task.cancel()
+        if bus is not None:
+            bus.close()
         bridge.close()
         if sitl is not None:
             stats = sitl.stop()
@@ -495,6 +525,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if argv[:1] == ["review"]:
             sys.exit(_review(argv[1:]))
+        if argv[:1] == ["monitor"]:
+            from .monitor import main as monitor_main
+            monitor_main(argv[1:])
+            sys.exit(0)
         if argv[:1] == ["bench"]:
             from .bench import main as bench_main
             sys.exit(bench_main(argv[1:]))
@@ -516,6 +550,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.exit(130)
     s = summary(result, bridge)
     s.update(extra)
+    remote = getattr(bridge.controller, "planner", None)
+    if getattr(remote, "name", None) == "remote":  # --planner remote: how the plans came
+        s["remote_ticks_exact"] = len(remote.exact_ticks)
     s["clock_slip_s"] = bridge.clock.slip
     sim = getattr(bridge, "sim_stats", None)
     if sim:

@@ -1,0 +1,94 @@
+"""`gcs --zenoh` and `gcs --planner remote` as a user runs them: the bridge, the simulator,
+planner nodes and the monitor as separate processes on 127.0.0.1."""
+
+import json
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+SCENARIO = """t_max = {t_max}
+ts = 0.5
+obstacles = [[100.0, 110.0, 5.0]]
+[start]
+kind = "fixed"
+positions = [[22.0222, 107.9526], [25.5856, 114.5043], [24.6951, 116.9755],
+             [10.5040, 113.8653], [8.4631, 120.6620]]
+velocities = [[10.0, 0.0]]
+[[phases]]
+mode = "avoid"
+"""
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def spawn(*args):
+    return subprocess.Popen([sys.executable, "-m", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+@pytest.fixture
+def procs():
+    started = []
+    yield started
+    for p in started:
+        if p.poll() is None:
+            p.terminate()
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def test_remote_planner_nodes_fly_the_flock(tmp_path, procs):
+    scen = tmp_path / "s.toml"
+    scen.write_text(SCENARIO.format(t_max=10.0))
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    for uavs in ("1-3", "4-5"):
+        procs.append(spawn("gcs.planner_entry", "node", "--fleet", "rt", "--uavs", uavs,
+                           "--scenario", str(scen), "--zenoh-connect", ep, "--quiet"))
+    bridge = spawn("gcs", "--sitl", "5", "--speedup", "5", "--scenario", str(scen),
+                   "--planner", "remote", "--fleet", "rt", "--zenoh-listen", ep,
+                   "--no-record", "--json", "--quiet")
+    procs.append(bridge)
+    out, err = bridge.communicate(timeout=180)
+    assert bridge.returncode == 0, err[-2000:]
+    s = json.loads(out.strip().splitlines()[-1])
+    assert s["landed"] == [1, 2, 3, 4, 5]
+    assert s["remote_ticks_exact"] >= s["ticks"] - 3  # the nodes planned (nearly) every tick
+    assert s["min_distance_m"] > 2.0
+
+
+def test_monitor_sees_the_fleet_and_land_all_lands_it(tmp_path, procs):
+    scen = tmp_path / "s.toml"
+    scen.write_text(SCENARIO.format(t_max=600.0))
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    bridge = spawn("gcs", "--sitl", "5", "--speedup", "5", "--scenario", str(scen),
+                   "--planner", "fixed", "--zenoh", "--fleet", "lm", "--zenoh-listen", ep,
+                   "--no-record", "--json", "--quiet")
+    procs.append(bridge)
+    deadline = time.monotonic() + 90
+    table = ""
+    while time.monotonic() < deadline:
+        mon = subprocess.run([sys.executable, "-m", "gcs", "monitor", "--fleet", "lm",
+                              "--zenoh-connect", ep, "--once", "--timeout", "2"],
+                             capture_output=True, text=True, timeout=60)
+        table = mon.stdout
+        if mon.returncode == 0 and all(f" {i} " in table for i in range(1, 6)):
+            break
+        time.sleep(1)
+    assert all(f" {i} " in table for i in range(1, 6)), table
+    send = subprocess.run([sys.executable, "-m", "gcs", "monitor", "--fleet", "lm",
+                           "--zenoh-connect", ep, "--send", "land_all", "--timeout", "10"],
+                          capture_output=True, text=True, timeout=60)
+    assert send.returncode == 0, send.stdout + send.stderr
+    out, err = bridge.communicate(timeout=180)
+    assert bridge.returncode == 0, err[-2000:]
+    s = json.loads(out.strip().splitlines()[-1])
+    assert s["landed"] == [1, 2, 3, 4, 5] and s["mission_s"] < 600
