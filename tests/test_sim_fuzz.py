@@ -4,6 +4,7 @@ autopilot consistent: no exception, one COMMAND_ACK per command, a finite state.
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 from hypothesis import given, settings
@@ -118,7 +119,7 @@ def _datagrams(draw):
     return bytes(data)
 
 
-@settings(max_examples=80, deadline=None)
+@settings(max_examples=int(os.environ.get("FUZZ_EXAMPLES") or 80), deadline=None)
 @given(signed=st.booleans(), data=st.lists(st.tuples(_datagrams(), st.integers(0, 3)),
                                            min_size=1, max_size=20))
 def test_hostile_bytes_never_escape_the_simulator_receive_path(signed, data):
