@@ -40,7 +40,12 @@ GCS_TEXT = {
     "--save-run": ["{dir}", "{model}/x.npz", "run.txt"],
     "--signing-key": ["{key}", "{short_key}", "{missing}"],
     "--sim-arg": [],  # needs --sitl: test_sim_arg_reaches_the_simulator_...
+    "--fleet": ["a/b*", ""],
+    "--zenoh-connect": ["abc", "tcp/127.0.0.1:99999"],
+    "--zenoh-listen": ["abc"],
+    "--zenoh-config": ["{missing}", "{bad_toml}"],
 }
+ZENOH = ("--fleet", "--zenoh-connect", "--zenoh-listen", "--zenoh-config")
 SIM_TEXT = {
     "--scenario": ["nope", "{bad_toml}", "{wrong_toml}", "{missing}"],
     "--home": ["abc", "1,2", "95,0,0"],
@@ -130,6 +135,8 @@ def test_a_wrong_value_gets_one_line_naming_it_and_status_2(tool, prefix, flag, 
             base += ["--planner", "nn"]
         if flag == "--connect":
             base = base[2:]
+        if flag in ZENOH:
+            base.append("--zenoh")
     elif tool == "sim":
         base = ["--count", "1", "--gcs", "none", "--duration", "0.01"]
         if flag == "--scenario":
