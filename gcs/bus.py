@@ -737,8 +737,10 @@ def attach_bus(bridge, bus: FleetBus, rate: float = 10.0, *, remote: bool = Fals
     same tick, and the setpoints as sent go to ``flock/F/uav/<sysid>/setpoint``. A task
     at ``rate`` Hz (vehicle clock) puts the whole fleet's telemetry and serves commands:
     ``land_all``, ``rtl``, ``hold`` end the flock phase with that exit (the bridge's
-    ``on_exit``); ``set_velocity`` and ``resume`` are refused with a reason (they need the
-    controller wiring of docs/bus.md). Returns the task (cancel it when done).
+    ``on_exit``); ``set_velocity`` changes the controller's V^e and makes every "track"
+    phase fly the commanded heading from the next tick (:func:`gcs.node.apply_guidance`,
+    recorded as a fleet event); ``resume`` is refused with a reason (the flock phase
+    cannot be re-entered yet). Returns the task (cancel it when done).
 
     ``remote``: plan on the bus: the controller's planner is wrapped in
     :class:`RemoteWeights` (the original becomes the fallback), the tick snapshot is put
@@ -793,9 +795,23 @@ def attach_bus(bridge, bus: FleetBus, rate: float = 10.0, *, remote: bool = Fals
                 if cmd.name in exits and ctl.log is not None and not ctl.stop:
                     bridge.mission = _replace(bridge.mission, on_exit=exits[cmd.name])
                     ctl.stop = True
+                    fleet.event("command", 0, f"operator {cmd.name}: flock phase ends, "
+                                f"{exits[cmd.name]} every vehicle")
                     bus.ack(cmd, True, f"flock phase ends: {exits[cmd.name]} every vehicle")
                 elif cmd.name in exits:
                     bus.ack(cmd, False, "not flocking (no flock phase to end)")
+                elif isinstance(cmd, schema.SetVelocity) and ctl.log is not None \
+                        and not ctl.stop:
+                    ok, why = check_command(cmd, ctl.flock.v_min, ctl.flock.v_max)
+                    if ok:
+                        from .node import apply_guidance
+
+                        ctl.scenario, ctl.flock = apply_guidance(
+                            ctl.scenario, ctl.flock, cmd.heading_rad, cmd.speed_mps)
+                        why = (f"flock heading {math.degrees(cmd.heading_rad):.1f} deg, "
+                               f"speed {cmd.speed_mps:.2f} m/s from the next tick")
+                        fleet.event("command", 0, f"operator set_velocity: {why}")
+                    bus.ack(cmd, ok, why)
                 else:
                     bus.ack(cmd, False, f"{cmd.name} is not wired into this bridge yet "
                             "(docs/bus.md, bridge wiring step 5)")

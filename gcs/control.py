@@ -291,6 +291,7 @@ class FlockController:
         reported: set[int] = set()
         try:
             for k in range(steps + 1):
+                sc, fl = self.scenario, self.flock  # an operator may change them (gcs.bus)
                 t_k = k * ts
                 at = t0 + t_k
                 lead = self.lead if self.cfg.lead else 0.0

@@ -92,3 +92,62 @@ def test_monitor_sees_the_fleet_and_land_all_lands_it(tmp_path, procs):
     assert bridge.returncode == 0, err[-2000:]
     s = json.loads(out.strip().splitlines()[-1])
     assert s["landed"] == [1, 2, 3, 4, 5] and s["mission_s"] < 600
+
+
+TRACK = """t_max = 40.0
+ts = 0.5
+[start]
+kind = "fixed"
+positions = [[22.0222, 107.9526], [25.5856, 114.5043], [24.6951, 116.9755],
+             [10.5040, 113.8653], [8.4631, 120.6620]]
+velocities = [[10.0, 0.0]]
+[[phases]]
+mode = "track"
+dcore = { kind = "constant", deg = 0.0 }
+"""
+
+
+def test_heading_command_turns_the_flock(tmp_path, procs):
+    import numpy as np
+
+    scen = tmp_path / "track.toml"
+    scen.write_text(TRACK)
+    run_file = tmp_path / "run.npz"
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    bridge = spawn("gcs", "--sitl", "5", "--speedup", "4", "--scenario", str(scen),
+                   "--planner", "fixed", "--zenoh", "--fleet", "hd", "--zenoh-listen", ep,
+                   "--no-record", "--json", "--quiet", "--airborne", "--save-run",
+                   str(run_file))
+    procs.append(bridge)
+    time.sleep(3)  # the flock phase starts at once (--airborne)
+    send = subprocess.run([sys.executable, "-m", "gcs", "monitor", "--fleet", "hd",
+                           "--zenoh-connect", ep, "--send", "set_velocity", "--heading", "90",
+                           "--speed", "10", "--timeout", "10"],
+                          capture_output=True, text=True, timeout=60)
+    assert send.returncode == 0, send.stdout + send.stderr
+    out, err = bridge.communicate(timeout=180)
+    assert bridge.returncode == 0, err[-2000:]
+    with np.load(run_file) as run:
+        yaw, t = run["yaw"], run["t"]
+    early = yaw[t < 2.0]
+    late = yaw[t > t[-1] - 5.0]
+    assert np.all(np.abs(early) < 0.3)  # flying north before the command
+    assert np.all(np.abs(late - np.pi / 2) < 0.1)  # east after it
+
+
+def test_bad_speed_command_refused(tmp_path, procs):
+    scen = tmp_path / "track.toml"
+    scen.write_text(TRACK)
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    bridge = spawn("gcs", "--sitl", "5", "--speedup", "4", "--scenario", str(scen),
+                   "--planner", "fixed", "--zenoh", "--fleet", "bs", "--zenoh-listen", ep,
+                   "--no-record", "--json", "--quiet", "--airborne")
+    procs.append(bridge)
+    time.sleep(3)
+    send = subprocess.run([sys.executable, "-m", "gcs", "monitor", "--fleet", "bs",
+                           "--zenoh-connect", ep, "--send", "set_velocity", "--heading", "90",
+                           "--speed", "40", "--timeout", "10"],
+                          capture_output=True, text=True, timeout=60)
+    assert send.returncode != 0 and "40" in send.stdout + send.stderr
+    out, err = bridge.communicate(timeout=180)
+    assert bridge.returncode == 0, err[-2000:]
