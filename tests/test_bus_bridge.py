@@ -118,8 +118,8 @@ def test_bridge_on_the_bus(tmp_path):
     result, log = out["result"], out["result"].log
     # the monitor saw the real fleet mid-flight
     assert "5 vehicles" in out["monitor"] and "GUIDED" in out["monitor"], out["monitor"]
-    # live heading is not wired by attach_bus: refused with the reason
-    assert "refused" in out["refuse"] and "not wired" in out["refuse"]
+    # a live heading is applied by attach_bus from the next tick, and acknowledged
+    assert "accepted" in out["refuse"] and "heading 90.0 deg" in out["refuse"]
     # land_all ends the flock phase early and lands every vehicle
     assert out["land_code"] == 0 and "accepted" in out["land"], out["land"]
     assert out["bridge"].mission.on_exit == "land"
