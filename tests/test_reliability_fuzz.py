@@ -36,6 +36,9 @@ class FakeClock:
     def now(self) -> float:
         return self.t
 
+    def observe(self, vehicle_time: float) -> None:  # gcs.clock.Clock's hook
+        assert math.isfinite(vehicle_time)
+
 
 f32 = st.one_of(st.floats(width=32), st.sampled_from([math.nan, math.inf, -math.inf, 3e38]))
 i32 = st.integers(-2**31, 2**31 - 1)
