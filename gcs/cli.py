@@ -554,6 +554,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if getattr(remote, "name", None) == "remote":  # --planner remote: how the plans came
         s["remote_ticks_exact"] = len(remote.exact_ticks)
     s["clock_slip_s"] = bridge.clock.slip
+    gate = getattr(bridge.links, "signature_check", None)
+    if gate is not None:
+        s["signing"] = dict(gate.counters)
     sim = getattr(bridge, "sim_stats", None)
     if sim:
         s["sim"] = {k: sim.get(k) for k in ("achieved_speedup", "cpu_percent", "sim_time_s",

@@ -12,26 +12,39 @@ Key file (:func:`load_key`): exactly 32 raw bytes, or 64 hexadecimal characters
 readable or writable by group or others is refused. The key is never logged, printed or
 recorded: errors name the file, not its content.
 
-Telemetry received is not verified here (the parsers decode signed and unsigned frames
-alike); the vehicles are what must refuse unsigned commands.
+Received frames are verified too (:class:`SignatureCheck`, one per bridge, across links
+and addresses): only frames signed with the key and newer than the last one of their
+stream (link id, sysid, compid; a new stream at most 60 s behind the wall clock) reach
+the fleet, so nobody can feed the planner forged positions or redirect a vehicle's
+setpoints to another address by speaking in its name. Rejected frames are counted by kind
+(``unsigned``, ``bad_signature``, ``replayed``). ``verify=False`` turns this off (vehicles
+that do not sign their telemetry).
 """
 
 from __future__ import annotations
 
+import hashlib
+import logging
 import os
+import struct
 import time
 from dataclasses import dataclass, field
 from typing import Any
 
 from .errors import GcsError
 
-__all__ = ["KEY_BYTES", "SIGNING_EPOCH", "SigningKeyError", "SigningConfig", "load_key",
-           "parse_key", "signing_time", "enable_signing"]
+__all__ = ["KEY_BYTES", "SIGNING_EPOCH", "STALE_LIMIT", "SigningKeyError", "SigningConfig",
+           "SignatureCheck", "load_key", "parse_key", "signing_time", "enable_signing"]
+
+log = logging.getLogger("gcs")
 
 KEY_BYTES = 32
 """Length of a MAVLink 2 signing key, bytes."""
 SIGNING_EPOCH = 1420070400.0
 """2015-01-01T00:00:00Z, Unix s: the origin of MAVLink signing timestamps."""
+STALE_LIMIT = 60.0
+"""A new stream more than this far (s) behind the wall clock is a replay."""
+_TS = struct.Struct("<IH")
 
 
 class SigningKeyError(GcsError, ValueError):
@@ -93,18 +106,75 @@ def load_key(path: str | os.PathLike) -> SigningConfig:
     return SigningConfig(parse_key(data, name), name)
 
 
-def enable_signing(links: Any, cfg: SigningConfig) -> None:
-    """Sign every frame sent on every link of ``links`` (a :class:`gcs.link.LinkManager`).
+class SignatureCheck:
+    """Accepts only correctly signed, fresh frames (see the module docstring).
+
+    ``counters``: ``accepted``, ``unsigned``, ``bad_signature``, ``replayed``."""
+
+    def __init__(self, key: bytes) -> None:
+        self._key = bytes(key)
+        self.streams: dict[tuple[int, int, int], int] = {}
+        """(link id, sysid, compid) -> last accepted timestamp (10 us units)."""
+        self.counters = {"accepted": 0, "unsigned": 0, "bad_signature": 0, "replayed": 0}
+
+    def __repr__(self) -> str:  # never show the key
+        return f"SignatureCheck({self.counters})"
+
+    def check(self, msg: Any) -> bool:
+        """True if ``msg`` (a decoded pymavlink message) is signed with the key and fresh;
+        the signature is checked before the stream's timestamp is recorded."""
+        buf = bytes(msg.get_msgbuf())
+        hdr = msg.get_header()
+        if not (hdr.incompat_flags & 0x01) or len(buf) < 25 or buf[0] != 0xFD:
+            return self._reject("unsigned")
+        if hashlib.sha256(self._key + buf[:-6]).digest()[:6] != buf[-6:]:
+            return self._reject("bad_signature")
+        lo, hi = _TS.unpack(buf[-12:-6])
+        stamp = lo | (hi << 32)
+        key = (buf[-13], hdr.srcSystem, hdr.srcComponent)
+        last = self.streams.get(key)
+        if (stamp <= last) if last is not None else \
+                stamp + int(STALE_LIMIT * 100_000) < signing_time():
+            return self._reject("replayed")
+        self.streams[key] = stamp
+        self.counters["accepted"] += 1
+        return True
+
+    def _reject(self, kind: str) -> bool:
+        self.counters[kind] += 1
+        if self.counters[kind] == 1:
+            log.warning("signing: dropped a received frame (%s); counting further ones",
+                        kind.replace("_", " "))
+        return False
+
+
+def enable_signing(links: Any, cfg: SigningConfig, verify: bool = True
+                   ) -> SignatureCheck | None:
+    """Sign every frame sent on every link of ``links`` (a :class:`gcs.link.LinkManager`)
+    and, with ``verify``, drop every received frame that is not signed with the key and
+    fresh; returns the :class:`SignatureCheck` (None without ``verify``).
 
     Each link's encoder gets the key, ``sign_outgoing``, link id = its index, and an
     ``encode`` that first brings the timestamp up to the wall clock (never back)."""
+    gate = SignatureCheck(cfg.key) if verify else None
     for k, link in enumerate(links.links):
+        if gate is not None:
+            link.on_message = _verified(link.on_message, gate)
         sig = link.mav.signing
         sig.secret_key = cfg.key
         sig.sign_outgoing = True
         sig.link_id = k & 0xFF
         sig.timestamp = signing_time()
         link.encode = _timestamped(link)
+    links.signature_check = gate
+    return gate
+
+
+def _verified(on_message: Any, gate: SignatureCheck) -> Any:
+    def on_signed_message(link: Any, addr: Any, msg: Any) -> None:
+        if gate.check(msg):
+            on_message(link, addr, msg)
+    return on_signed_message
 
 
 def _timestamped(link: Any) -> Any:

@@ -405,6 +405,12 @@ class Simulator:
         if self.steps % self._update_every == 0:
             for v in self.vehicles:
                 v.update()
+            if self.signing is not None:  # signing timestamps follow the wall clock
+                stamp = signing_time()
+                for chans in self.channels:
+                    for ch in chans:
+                        if ch.mav.signing.timestamp < stamp:
+                            ch.mav.signing.timestamp = stamp
         self._check_collisions()
         now = self.t
         tel = self.telemetry

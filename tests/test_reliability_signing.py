@@ -174,6 +174,7 @@ ATTACKER = r'''
 import socket, sys, time
 from pymavlink.dialects.v20 import ardupilotmega as M
 port, capture, seconds, n = int(sys.argv[1]), sys.argv[2], float(sys.argv[3]), int(sys.argv[4])
+bridge_port = int(sys.argv[5])
 frames = [bytes.fromhex(x) for x in open(capture).read().split()]
 sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 sock.bind(("127.0.0.1", 0))
@@ -190,10 +191,22 @@ def evil(t):
             M.MAVLink_command_long_message(t, 1, 400, 0, 1, 21196, 0, 0, 0, 0, 0),  # arm
             M.MAVLink_set_position_target_local_ned_message(                         # inject
                 0, t, 1, 1, 3527, 0, 0, 0, -10.0, 0, 0, 0, 0, 0, 0, 0)]
-sent = {"unsigned": 0, "wrong_key": 0, "replayed": 0}
+sent = {"unsigned": 0, "wrong_key": 0, "replayed": 0, "spoofed": 0}
 end = time.time() + seconds
 unsigned, wrong = mav(None), mav(bytes(32))
+def spoof(t):  # telemetry in vehicle t's name, to the bridge: far away, flying South
+    m1 = M.MAVLink(None, srcSystem=t, srcComponent=1)
+    m2 = M.MAVLink(None, srcSystem=t, srcComponent=1)
+    m2.signing.secret_key = bytes(32); m2.signing.sign_outgoing = True
+    m2.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+    msgs = [M.MAVLink_heartbeat_message(2, 3, 89, 4, 4, 3),
+            M.MAVLink_global_position_int_message(0, -353600000, 1491600000, 600000, 20000,
+                                                  -1000, 0, 0, 0)]
+    return [x.pack(m) for x in msgs for m in (m1, m2)]
 while time.time() < end:
+    for t in range(1, n + 1):
+        for f in spoof(t):
+            sock.sendto(f, ("127.0.0.1", bridge_port)); sent["spoofed"] += 1
     for t in range(1, n + 1):
         for msg in evil(t):
             sock.sendto(msg.pack(unsigned), ("127.0.0.1", port)); sent["unsigned"] += 1
@@ -289,7 +302,8 @@ def test_attacker_on_loopback_cannot_command_a_signed_fleet(tmp_path):
         capture.write_text("\n".join(f.hex() for f in relay.captured[-200:]))
         a0 = time.monotonic()
         attack = subprocess.run([sys.executable, "-c", ATTACKER, str(sim_port), str(capture),
-                                 "2.5", "3"], capture_output=True, text=True, timeout=30)
+                                 "2.5", "3", str(bridge_port)], capture_output=True,
+                                text=True, timeout=30)
         a1 = time.monotonic()
         sent = eval(attack.stdout.strip().splitlines()[-1])  # noqa: S307 (our own child)
         out, err = bridge.communicate(timeout=60)
@@ -317,6 +331,11 @@ def test_attacker_on_loopback_cannot_command_a_signed_fleet(tmp_path):
     assert stats["signing_bad_signature"] >= sent["wrong_key"] * 0.99
     assert stats["signing_replayed"] >= sent["replayed"] * 0.99
     assert stats["signing_accepted"] > 100
+    # the bridge dropped every spoofed telemetry frame (unsigned or wrong key)
+    rej = summary["signing"]
+    assert rej["unsigned"] + rej["bad_signature"] >= sent["spoofed"] * 0.99
+    assert rej["accepted"] > 1000 and summary["link_losses"] == 0
     assert KEY.hex() not in out + err + sim_out
     print("signing attack:", sent, {k: v for k, v in stats.items() if k.startswith("signing")},
+          "bridge", rej,
           f"min distance {summary['min_distance_m']:.2f} m")
