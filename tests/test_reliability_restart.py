@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 HOME = (-35.363261, 149.165230, 584.0)
@@ -90,8 +91,15 @@ def _stop(*procs) -> None:
             p.kill()
 
 
-def test_bridge_killed_mid_flight_vehicles_hold_and_a_new_bridge_resumes(tmp_path):
-    sim, first, args, env, port = _start(tmp_path, [], [])
+@pytest.mark.parametrize("signed", [False, True], ids=["unsigned", "signed"])
+def test_bridge_killed_mid_flight_vehicles_hold_and_a_new_bridge_resumes(tmp_path, signed):
+    flags = []
+    if signed:  # the new bridge's signing stream must be newer than the dead one's
+        key = tmp_path / "key"
+        key.write_bytes(bytes(range(32)))
+        key.chmod(0o600)
+        flags = ["--signing-key", str(key)]
+    sim, first, args, env, port = _start(tmp_path, flags, flags)
     try:
         time.sleep(1.0)                       # 10 s of flocking
         first.send_signal(signal.SIGKILL)     # the bridge dies: no landing, no goodbye
@@ -119,6 +127,9 @@ def test_bridge_killed_mid_flight_vehicles_hold_and_a_new_bridge_resumes(tmp_pat
     assert s["min_distance_m"] > 2.0 and s["collisions"] == 0
     stats = json.loads([ln for ln in sim_out.splitlines() if ln.startswith("{")][-1])
     assert stats["collisions"] == 0
+    if signed:
+        assert stats["signing_accepted"] > 1000 and stats["signing_replayed"] == 0
+        assert s["signing"]["accepted"] > 1000
     # the killed bridge's recording is readable
     from rerun.chunk import RrdReader
     chunks = list(RrdReader(str(tmp_path / "first.rrd")).stream().to_chunks())
