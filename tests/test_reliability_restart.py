@@ -91,15 +91,18 @@ def _stop(*procs) -> None:
             p.kill()
 
 
-@pytest.mark.parametrize("signed", [False, True], ids=["unsigned", "signed"])
-def test_bridge_killed_mid_flight_vehicles_hold_and_a_new_bridge_resumes(tmp_path, signed):
+@pytest.mark.parametrize("signed,px4", [(False, False), (True, False), (False, True)],
+                         ids=["unsigned", "signed", "px4"])
+def test_bridge_killed_mid_flight_vehicles_hold_and_a_new_bridge_resumes(tmp_path, signed,
+                                                                         px4):
     flags = []
     if signed:  # the new bridge's signing stream must be newer than the dead one's
         key = tmp_path / "key"
         key.write_bytes(bytes(range(32)))
         key.chmod(0o600)
         flags = ["--signing-key", str(key)]
-    sim, first, args, env, port = _start(tmp_path, flags, flags)
+    sim, first, args, env, port = _start(
+        tmp_path, flags + (["--autopilot", "px4"] if px4 else []), flags)
     try:
         time.sleep(1.0)                       # 10 s of flocking
         first.send_signal(signal.SIGKILL)     # the bridge dies: no landing, no goodbye
@@ -111,8 +114,9 @@ def test_bridge_killed_mid_flight_vehicles_hold_and_a_new_bridge_resumes(tmp_pat
         _stop(first, sim)
     sim_out, _ = sim.communicate(timeout=10)
     texts = [(m.get_srcSystem(), m.text) for m in heard if m.get_type() == "STATUSTEXT"]
-    for s in range(1, 6):  # every vehicle stopped at its setpoint timeout (GUID_TIMEOUT 3 s)
-        assert (s, "Guided: setpoint timeout, holding") in texts, texts
+    stop = "Failsafe: offboard lost, holding" if px4 else "Guided: setpoint timeout, holding"
+    for s in range(1, 6):  # every vehicle stopped at its setpoint timeout (GUID_TIMEOUT 3 s,
+        assert (s, stop) in texts, texts  # PX4 COM_OF_LOSS_T 1 s)
     speeds = {m.get_srcSystem(): (m.vx ** 2 + m.vy ** 2) ** 0.5 / 100 for m in heard
               if m.get_type() == "GLOBAL_POSITION_INT"}
     assert len(speeds) == 5 and max(speeds.values()) < 1.0, speeds  # braked to a hold
