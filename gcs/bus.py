@@ -699,7 +699,8 @@ class RemoteWeights:
                                snap.yaw, [v.mode for v in fresh], [v.armed for v in fresh],
                                bridge.clock.now() - fleet.t_seen[[v.slot for v in fresh]],
                                tick=k, scenario=getattr(bridge.scenario, "name", None),
-                               want_weights=True)
+                               want_weights=True,
+                               guidance=getattr(bridge.controller, "guidance", None))
         deadline = time.monotonic() + self.wait
         while True:  # blocks the loop at most ``wait`` s (the round trip is ~5-10 ms)
             rows = self.bus.remote_weights(ids, max_age=self.max_age)
@@ -769,19 +770,27 @@ def attach_bus(bridge, bus: FleetBus, rate: float = 10.0, *, remote: bool = Fals
             bus.publish_state(t, ids, data["positions"], vel, data["yaw"],
                               [v.mode for v in fresh], [v.armed for v in fresh],
                               bridge.clock.now() - fleet.t_seen[[v.slot for v in fresh]],
-                              tick=k, scenario=scenario)
+                              tick=k, scenario=scenario, guidance=getattr(ctl, "guidance", None))
         if not data.get("final") and "v_target" in data:
             src = "local"
             if remote_planner is not None and remote_planner.last_tick == k and \
                     len(remote_planner.last_sources) == len(ids):
                 src = remote_planner.last_sources
             bus.publish_setpoints(t, ids, data["v_target"], src)
+        if pending:  # an operator's set_velocity takes effect between two ticks
+            from .node import apply_guidance
+
+            heading, speed = pending.pop()
+            pending.clear()
+            ctl.scenario, ctl.flock = apply_guidance(ctl.scenario, ctl.flock, heading, speed)
+            ctl.guidance = (heading, speed)  # published with every later tick, for the nodes
 
     remote_planner = None
     if remote:
         remote_planner = RemoteWeights(bus, bridge, ctl.planner, max_age, wait)
         ctl.planner = remote_planner
 
+    pending: list[tuple[float, float]] = []
     fleet.on_event, ctl.on_tick = on_event, on_tick
     exits = {"land_all": "land", "rtl": "rtl", "hold": "hold"}
 
@@ -804,10 +813,7 @@ def attach_bus(bridge, bus: FleetBus, rate: float = 10.0, *, remote: bool = Fals
                         and not ctl.stop:
                     ok, why = check_command(cmd, ctl.flock.v_min, ctl.flock.v_max)
                     if ok:
-                        from .node import apply_guidance
-
-                        ctl.scenario, ctl.flock = apply_guidance(
-                            ctl.scenario, ctl.flock, cmd.heading_rad, cmd.speed_mps)
+                        pending.append((cmd.heading_rad, cmd.speed_mps))  # see on_tick
                         why = (f"flock heading {math.degrees(cmd.heading_rad):.1f} deg, "
                                f"speed {cmd.speed_mps:.2f} m/s from the next tick")
                         fleet.event("command", 0, f"operator set_velocity: {why}")

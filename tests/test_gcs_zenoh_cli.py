@@ -84,9 +84,13 @@ def test_monitor_sees_the_fleet_and_land_all_lands_it(tmp_path, procs):
             break
         time.sleep(1)
     assert all(f" {i} " in table for i in range(1, 6)), table
-    send = subprocess.run([sys.executable, "-m", "gcs", "monitor", "--fleet", "lm",
-                           "--zenoh-connect", ep, "--send", "land_all", "--timeout", "10"],
-                          capture_output=True, text=True, timeout=60)
+    for _ in range(60):  # refused ("not flocking") until the takeoff is over
+        send = subprocess.run([sys.executable, "-m", "gcs", "monitor", "--fleet", "lm",
+                               "--zenoh-connect", ep, "--send", "land_all", "--timeout", "10"],
+                              capture_output=True, text=True, timeout=60)
+        if send.returncode == 0 or "not flocking" not in send.stdout:
+            break
+        time.sleep(0.5)
     assert send.returncode == 0, send.stdout + send.stderr
     out, err = bridge.communicate(timeout=180)
     assert bridge.returncode == 0, err[-2000:]
