@@ -134,6 +134,10 @@ def test_bridge_killed_mid_flight_vehicles_hold_and_a_new_bridge_resumes(tmp_pat
     if signed:
         assert stats["signing_accepted"] > 1000 and stats["signing_replayed"] == 0
         assert s["signing"]["accepted"] > 1000
+        for name in ("first.rrd", "second.rrd"):  # the key is in no recording
+            data = (tmp_path / name).read_bytes()
+            assert bytes(range(32)) not in data and bytes(range(32)).hex().encode() not in data
+        assert bytes(range(32)).hex() not in second.stdout + second.stderr
     # the killed bridge's recording is readable
     from rerun.chunk import RrdReader
     chunks = list(RrdReader(str(tmp_path / "first.rrd")).stream().to_chunks())
