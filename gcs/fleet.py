@@ -2,8 +2,8 @@
 
 A vehicle is keyed by (link name, sysid, compid). It is discovered by its first
 HEARTBEAT (ground stations and components without an autopilot are ignored) and marked
-lost after ``lost_after`` vehicle seconds without one (3 s default); a later HEARTBEAT
-brings it back. Positions come from GLOBAL_POSITION_INT and are converted to metres
+lost after ``lost_after`` vehicle seconds without any message from it (3 s default); a
+later HEARTBEAT brings it back. Positions come from GLOBAL_POSITION_INT and are converted to metres
 North/East of one *fleet origin* with a flat-earth approximation (each autopilot's
 LOCAL_POSITION_NED has its own origin, so it cannot be mixed across vehicles).
 
@@ -311,15 +311,14 @@ class Fleet:
 
     # ------------------------------------------------------------------ timers
     def check_lost(self) -> list[Vehicle]:
-        """Mark vehicles without a HEARTBEAT for ``lost_after`` s lost; returns the newly
-        lost ones."""
+        """Mark vehicles not heard for ``lost_after`` s lost; returns the newly lost ones."""
         now = self.clock.now()
         out = []
         for v in self.by_slot:
             if not v.lost and now - self.t_seen[v.slot] > self.lost_after:
                 v.lost = True
                 out.append(v)
-                self.event("lost", v.sysid, f"vehicle {v.sysid} lost (no HEARTBEAT for "
+                self.event("lost", v.sysid, f"vehicle {v.sysid} lost (nothing heard for "
                            f"{self.lost_after:g} s)", "warning")
         return out
 

@@ -68,6 +68,7 @@ class Recorder:
         import rerun as rr
         self.rr = rr
         self.path = Path(path) if path is not None else None
+        self.view = view
         stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%S%f")
         self.rec = rr.RecordingStream(app_id, recording_id=f"flight-{stamp}")
         bp = blueprint()
@@ -180,7 +181,12 @@ class Recorder:
             if strips:
                 rec.set_time("mission_time", duration=float(log.t[-1]))
                 rec.log("flock/trajectories", rr.LineStrips2D(strips, radii=0.3))
-        rec.flush()
+        # a viewer that never came up (--view without a display) must not hang the exit
+        try:
+            rec.flush(timeout_sec=10.0 if self.view else 1e38)
+        except RuntimeError as exc:  # flush timed out: the file sink has what it got
+            import logging
+            logging.getLogger("gcs").warning("recording: %s (viewer not reachable?)", exc)
         rec.disconnect()
 
 
