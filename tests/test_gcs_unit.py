@@ -105,3 +105,33 @@ def test_flight_log_survivors_ignore_missed_ticks() -> None:
     assert log.survivors().tolist() == [0, 2]
     run = log.as_run()
     assert run["t"].tolist() == [0.0, 0.5, 1.5, 2.0] and run["positions"].shape == (4, 2, 2)
+
+
+def test_fleet_table_fits_49_vehicles() -> None:
+    from types import SimpleNamespace
+
+    from pymavlink.dialects.v20 import ardupilotmega as M
+    from rich.console import Console
+
+    from gcs.clock import Clock
+    from gcs.fleet import Fleet
+    from gcs.table import FleetTable
+
+    clock = Clock()
+    fleet = Fleet(clock, origin=(-35.0, 149.0), mode_name=mode_name)
+    link = SimpleNamespace(name="udpin:127.0.0.1:0")
+    hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                     M.MAV_MODE_FLAG_SAFETY_ARMED, 4, M.MAV_STATE_ACTIVE, 3)
+    parser = M.MAVLink(None)
+    for sysid in range(1, 50):
+        enc = M.MAVLink(None, srcSystem=sysid, srcComponent=1)
+        msg = parser.parse_buffer(hb.pack(enc))[0]
+        fleet.handle(link, ("127.0.0.1", 1), msg)
+    bridge = SimpleNamespace(fleet=fleet, clock=clock, controller=SimpleNamespace(sent=0))
+    console = Console(width=160, record=True, file=open("/dev/null", "w"))  # noqa: SIM115
+    console.print(FleetTable(console).render(bridge, 12.5))
+    text = console.export_text()
+    lines = text.splitlines()
+    assert len(lines) <= 28, len(lines)  # two side-by-side tables, one screen
+    assert "GUIDED" in text and "mission t =   12.5 s" in text
+    assert all(f" {s} " in text for s in (1, 25, 26, 49))
