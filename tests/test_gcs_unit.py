@@ -128,7 +128,8 @@ def test_fleet_table_fits_49_vehicles() -> None:
         msg = parser.parse_buffer(hb.pack(enc))[0]
         fleet.handle(link, ("127.0.0.1", 1), msg)
     bridge = SimpleNamespace(fleet=fleet, clock=clock, controller=SimpleNamespace(sent=0))
-    console = Console(width=160, record=True, file=open("/dev/null", "w"))  # noqa: SIM115
+    import io
+    console = Console(width=160, record=True, file=io.StringIO())
     console.print(FleetTable(console).render(bridge, 12.5))
     text = console.export_text()
     lines = text.splitlines()
