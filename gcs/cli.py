@@ -290,6 +290,10 @@ def summary(result: FlightResult, bridge: Bridge) -> dict:
         out.update({
             "ticks": int(len(fl.t) - 1), "mission_s": float(fl.t[-1]),
             "setpoints_sent": int(fl.setpoints_sent), "setpoints_guarded": int(fl.guarded),
+            "planner_guard": {"fixed": bridge.controller.guard_stats.fixed,
+                              "hold": bridge.controller.guard_stats.hold,
+                              "raised": bridge.controller.guard_stats.raised,
+                              "cleared": bridge.controller.guard_stats.cleared},
             "missed_ticks": int(fl.missed_ticks),
             "stale_reports": len(fl.stale_reports),
             "stale_sysids": sorted({s for _, s, _ in fl.stale_reports}),

@@ -40,7 +40,7 @@ from planner.scenario import Scenario
 from .clock import Clock
 from .errors import GcsConfigError
 from .fleet import Fleet, Vehicle
-from .guard import GuardStats, plan_guarded, report_substitutions
+from .guard import GuardStats, keep_clear, plan_guarded, predicted_holds, report_substitutions
 
 __all__ = ["VELOCITY_MASK", "ControlConfig", "FlightLog", "guard_setpoints",
            "velocity_setpoint", "FlockController"]
@@ -349,6 +349,8 @@ class FlockController:
                 obstacle = tick.obstacle
                 safe, changed = guard_setpoints(guarded.v_target, vel, fl.v_max)
                 report_substitutions(self.fleet, fresh, guarded.source, t_k, self.guard_stats)
+                safe, cleared = keep_clear(safe, pos, predicted_holds(self.fleet, stale, at))
+                self.guard_stats.cleared += int(cleared.sum())
                 for j, v in enumerate(fresh):
                     sp = safe[j]
                     self.targets[v.slot] = sp

@@ -31,7 +31,8 @@ from planner.weights import FixedWeights
 from .errors import GcsConfigError
 
 __all__ = ["GuardConfig", "GuardStats", "GuardedTick", "plan_guarded", "faulty_rows",
-           "report_substitutions"]
+           "report_substitutions", "predicted_holds", "keep_clear", "SETPOINT_TIMEOUT",
+           "BRAKE_DECEL"]
 
 
 @dataclass(frozen=True)
@@ -57,6 +58,8 @@ class GuardStats:
     """Setpoints replaced by the vehicle's measured velocity (hold)."""
     raised: int = 0
     """Ticks in which the planner raised an exception."""
+    cleared: int = 0
+    """Setpoints turned away from a silent vehicle's predicted position."""
     last_error: str = ""
     """The last exception's type and message (one line)."""
     reported: set = field(default_factory=set)
@@ -169,3 +172,80 @@ def report_substitutions(fleet: Any, vehicles: list, source: np.ndarray, t: floa
         law = "the fixed-weight law" if src == "fixed" else "hold (its measured velocity)"
         fleet.event("planner-guard", v.sysid, f"vehicle {v.sysid}: planner output not "
                     f"finite or out of range at t = {t:.1f} s{why}; sending {law}", "warning")
+
+
+# ---------------------------------------------------------------------- silent vehicles
+SETPOINT_TIMEOUT = {"ardupilot": 3.0, "px4": 1.0}
+"""Default setpoint timeouts (GUID_TIMEOUT, COM_OF_LOSS_T), s: a silent vehicle flies its
+last setpoint that long, then brakes and holds."""
+BRAKE_DECEL = 5.0
+"""Assumed braking deceleration of a vehicle that stops to hold, m/s^2."""
+
+
+def predicted_holds(fleet: Any, stale: list, now: float) -> np.ndarray:
+    """(K, 2) m: where the stale vehicles (with a position) are now, if they do what an
+    autopilot does without setpoints: the last velocity until the setpoint timeout after
+    the last position heard, then a straight stop at ``BRAKE_DECEL``."""
+    out = []
+    for v in stale:
+        if not v.has_position:
+            continue
+        s = v.slot
+        p, vel = fleet.pos[s], fleet.vel[s]
+        if not (np.isfinite(p).all() and np.isfinite(vel).all()):
+            continue
+        age = max(0.0, now - float(fleet.t_pos[s]))
+        timeout = SETPOINT_TIMEOUT.get(v.autopilot, 3.0)
+        speed = float(np.hypot(vel[0], vel[1]))
+        if age <= timeout:
+            out.append(p + vel * age)
+            continue
+        t_b = min(age - timeout, speed / BRAKE_DECEL)  # braking time so far
+        travelled = speed * timeout + speed * t_b - 0.5 * BRAKE_DECEL * t_b ** 2
+        out.append(p + (vel / speed * travelled if speed > 1e-6 else 0.0))
+    return np.asarray(out, dtype=float).reshape(-1, 2)
+
+
+def keep_clear(v: np.ndarray, pos: np.ndarray, others: np.ndarray, radius: float = 5.0,
+               horizon: float = 20.0) -> tuple[np.ndarray, np.ndarray]:
+    """Turn setpoints away from points the planner does not see (silent vehicles).
+
+    For each vehicle i (``pos`` (N, 2) m, setpoint ``v`` (N, 2) m/s) and each point g of
+    ``others`` (K, 2) m closer than ``horizon`` m: if v*_i points into the cone of
+    half-angle asin(``radius`` / d) around the direction to g (it would pass closer than
+    ``radius``), it is rotated, speed kept, to the cone's edge on the side away from the
+    rest of the flock's centre (a velocity obstacle for a point that holds still; not
+    into the neighbours); inside ``radius`` it points straight away.
+    Returns (v (N, 2), changed (N,) bool)."""
+    v = np.array(v, dtype=float, copy=True).reshape(-1, 2)
+    changed = np.zeros(len(v), dtype=bool)
+    if not len(others) or not len(v):
+        return v, changed
+    for i in range(len(v)):
+        for g in others:
+            r = g - pos[i]
+            d = float(np.hypot(r[0], r[1]))
+            speed = float(np.hypot(v[i, 0], v[i, 1]))
+            if d >= horizon or speed < 1e-9:
+                continue
+            if d <= radius:
+                v[i] = -r / d * speed if d > 1e-9 else v[i]
+                changed[i] = True
+                continue
+            u = r / d
+            cos_a = float(v[i] @ u) / speed
+            half = math.asin(radius / d)
+            if cos_a <= math.cos(half):
+                continue  # passes clear (or moves away)
+            # the cone edge that leads away from the rest of the flock (not into it)
+            away = pos[i] - (pos.sum(axis=0) - pos[i]) / max(len(pos) - 1, 1)
+            best = None
+            for side in (1.0, -1.0):
+                c, s = math.cos(half * side), math.sin(half * side)
+                cand = speed * np.array([c * u[0] - s * u[1], s * u[0] + c * u[1]])
+                score = float(cand @ away) if len(pos) > 1 else float(cand @ v[i])
+                if best is None or score > best[0]:
+                    best = (score, cand)
+            v[i] = best[1]
+            changed[i] = True
+    return v, changed

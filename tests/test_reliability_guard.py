@@ -147,3 +147,38 @@ def test_a_broken_planner_never_reaches_a_vehicle(tmp_path):
     assert sim_stats["setpoints_nonfinite"] == 0 and sim_stats["setpoints"] > 100
     print("planner guard:", {"fixed": gs.fixed, "hold": gs.hold, "raised": gs.raised,
                              "ticks": int(log.executed().sum())})
+
+
+# ---------------------------------------------------------------------- silent vehicles
+def test_keep_clear_turns_a_setpoint_away_from_a_held_vehicle():
+    from gcs.guard import keep_clear
+    pos = np.array([[0.0, 0.0], [0.0, 10.0]])
+    v = np.array([[10.0, 0.0], [10.0, 0.0]])
+    held = np.array([[12.0, 0.5]])          # 12 m ahead of vehicle 0, nearly on its path
+    out, changed = keep_clear(v, pos, held, radius=5.0)
+    assert list(changed) == [True, False]
+    np.testing.assert_allclose(np.hypot(*out[0]), 10.0)          # speed kept
+    r = held[0] - pos[0]
+    ang = np.arccos(out[0] @ r / (10.0 * np.hypot(*r)))
+    assert ang >= np.arcsin(5.0 / np.hypot(*r)) - 1e-9            # passes >= 5 m away
+    assert out[0, 1] < 0                     # away from the neighbour (East of it)
+    np.testing.assert_allclose(out[1], v[1])
+    same, none = keep_clear(v, pos, np.zeros((0, 2)))
+    assert not none.any() and (same == v).all()
+    inside, _ = keep_clear(v[:1], pos[:1], np.array([[1.0, 0.0]]))
+    assert inside[0, 0] < 0                  # inside the radius: straight away
+
+
+def test_predicted_hold_of_a_silent_vehicle():
+    from gcs.guard import predicted_holds
+
+    class V:
+        has_position, slot, autopilot = True, 0, "ardupilot"
+
+    class F:
+        pos = np.array([[0.0, 0.0]])
+        vel = np.array([[10.0, 0.0]])
+        t_pos = np.array([100.0])
+    np.testing.assert_allclose(predicted_holds(F, [V()], 101.0), [[10.0, 0.0]])
+    # 3 s at 10 m/s, then braking at 5 m/s^2 for 2 s (10 m): holds 40 m on
+    np.testing.assert_allclose(predicted_holds(F, [V()], 120.0), [[40.0, 0.0]])
