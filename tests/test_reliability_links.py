@@ -107,3 +107,43 @@ def test_a_silent_vehicle_is_dropped_within_3_s_and_taken_back_when_it_returns(t
     assert any("events" in p for p in paths), sorted(paths)
     print("kill 3@4:9:", {"left_out_at": out[0], "back_at": float(log.t[back[0]]),
                           "min_distance_m": round(float(np.nanmin(d)), 2)})
+
+
+async def _fly_paper5_kill(kill: str) -> tuple:
+    from planner.cli import make_planner
+    sc = load_scenario("paper-5")
+    planner = make_planner("nn")
+    from dataclasses import replace
+
+    from planner.runner import run
+    run(replace(sc, t_max=8.0), planner, FlockConfig(ts=sc.ts), np.random.default_rng(0))
+    bridge = Bridge(["udpin:127.0.0.1:0"], sc, planner,
+                    MissionConfig(expect=5, airborne=True, on_exit="hold", duration=40.0,
+                                  expect_sysids=(1, 2, 3, 4, 5)),
+                    ControlConfig(), speedup=10.0, origin=HOME[:2], flock=FlockConfig())
+    await bridge.open()
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "sim", "--gcs",
+         f"udp:127.0.0.1:{bridge.links.links[0].local_port}", "--speedup", "10",
+         "--scenario", "paper-5", "--airborne", "--home=" + ",".join(map(repr, HOME)),
+         "--kill", kill, "--stats"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+        text=True)
+    try:
+        result = await asyncio.wait_for(bridge.fly(), 60)
+    finally:
+        bridge.close()
+        sim.terminate()
+    out, _ = sim.communicate(timeout=10)
+    return result, bridge, json.loads([ln for ln in out.splitlines() if ln.startswith("{")][-1])
+
+
+def test_the_flock_steers_clear_of_a_silent_vehicle(monkeypatch):
+    """paper-5, vehicle 3 silent from t = 30 s: it holds where its setpoint expired and
+    vehicle 5, behind it, used to fly into it (2 contacts per run); the bridge now turns
+    setpoints away from its predicted hold point (gcs.guard.keep_clear)."""
+    result, bridge, stats = asyncio.run(_fly_paper5_kill("3@30"))
+    assert stats["collisions"] == 0, stats["collisions"]
+    assert bridge.controller.guard_stats.cleared > 0
+    assert not [e for e in result.events if "Collision" in e.text]
+    print("silent vehicle 3@30:", {"cleared": bridge.controller.guard_stats.cleared,
+                                   "sim_collisions": stats["collisions"]})
