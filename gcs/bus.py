@@ -801,14 +801,13 @@ def attach_bus(bridge, bus: FleetBus, rate: float = 10.0, *, remote: bool = Fals
             bus.publish_state(now - t0 if t0 is not None else now,
                               **fleet_telemetry(fleet, fleet.by_slot, now), scenario=scenario)
             for cmd in bus.commands():
+                ok, why = False, f"{cmd.name} is not wired into this bridge yet (docs/bus.md)"
                 if cmd.name in exits and ctl.log is not None and not ctl.stop:
                     bridge.mission = _replace(bridge.mission, on_exit=exits[cmd.name])
                     ctl.stop = True
-                    fleet.event("command", 0, f"operator {cmd.name}: flock phase ends, "
-                                f"{exits[cmd.name]} every vehicle")
-                    bus.ack(cmd, True, f"flock phase ends: {exits[cmd.name]} every vehicle")
+                    ok, why = True, f"flock phase ends: {exits[cmd.name]} every vehicle"
                 elif cmd.name in exits:
-                    bus.ack(cmd, False, "not flocking (no flock phase to end)")
+                    why = "not flocking (no flock phase to end)"
                 elif isinstance(cmd, schema.SetVelocity) and ctl.log is not None \
                         and not ctl.stop:
                     ok, why = check_command(cmd, ctl.flock.v_min, ctl.flock.v_max)
@@ -816,11 +815,11 @@ def attach_bus(bridge, bus: FleetBus, rate: float = 10.0, *, remote: bool = Fals
                         pending.append((cmd.heading_rad, cmd.speed_mps))  # see on_tick
                         why = (f"flock heading {math.degrees(cmd.heading_rad):.1f} deg, "
                                f"speed {cmd.speed_mps:.2f} m/s from the next tick")
-                        fleet.event("command", 0, f"operator set_velocity: {why}")
-                    bus.ack(cmd, ok, why)
-                else:
-                    bus.ack(cmd, False, f"{cmd.name} is not wired into this bridge yet "
-                            "(docs/bus.md, bridge wiring step 5)")
+                # every command, accepted or refused, is a fleet event: recorded, on the bus
+                fleet.event("command", 0, f"operator {cmd.name} "
+                            f"{'accepted' if ok else 'refused'}: {why}",
+                            "info" if ok else "warning")
+                bus.ack(cmd, ok, why)
             await bridge.clock.sleep(1.0 / rate)
 
     return asyncio.ensure_future(serve())
