@@ -116,11 +116,11 @@ def test_heading_command_turns_the_flock(tmp_path, procs):
 
     scen = tmp_path / "track.toml"
     scen.write_text(TRACK)
-    run_file = tmp_path / "run.npz"
+    run_file, rec = tmp_path / "run.npz", tmp_path / "flight.rrd"
     ep = f"tcp/127.0.0.1:{free_port()}"
     bridge = spawn("gcs", "--sitl", "5", "--speedup", "4", "--scenario", str(scen),
                    "--planner", "fixed", "--zenoh", "--fleet", "hd", "--zenoh-listen", ep,
-                   "--no-record", "--json", "--quiet", "--airborne", "--save-run",
+                   "--record", str(rec), "--json", "--quiet", "--airborne", "--save-run",
                    str(run_file))
     procs.append(bridge)
     time.sleep(3)  # the flock phase starts at once (--airborne)
@@ -137,6 +137,20 @@ def test_heading_command_turns_the_flock(tmp_path, procs):
     late = yaw[t > t[-1] - 5.0]
     assert np.all(np.abs(early) < 0.3)  # flying north before the command
     assert np.all(np.abs(late - np.pi / 2) < 0.1)  # east after it
+    assert any("operator set_velocity accepted" in t for t in event_texts(rec))
+
+
+def event_texts(path) -> list[str]:
+    """The TextLog texts of ``/events`` in a recording, read back with rerun's reader."""
+    from rerun.chunk import RrdReader
+
+    texts = []
+    for chunk in RrdReader(str(path)).stream().to_chunks():
+        batch = chunk.to_record_batch()
+        if str(chunk.entity_path) == "/events" and "TextLog:text" in batch.schema.names:
+            for col in batch.column("TextLog:text").to_pylist():
+                texts += [str(t) for t in (col if isinstance(col, list) else [col])]
+    return texts
 
 
 def test_bad_speed_command_refused(tmp_path, procs):
