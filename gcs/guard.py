@@ -1,19 +1,23 @@
 """The planner guard (issue 7): a planner fault never reaches a vehicle.
 
 :func:`plan_guarded` wraps :func:`planner.runner.plan_tick` for one control tick. A row
-of v* is a *planner fault* when it is not finite or faster than ``GuardConfig.absurd``
-(default 100 m/s, far beyond V_max = 15 m/s: not a fast command but a broken planner);
-so is a planner that raises. Faulty rows are replaced, in this order of preference, by:
+of v* is a *planner fault* when it is not finite, or when the UAV's row of weights is not
+finite or outside [0, ``GuardConfig.max_weight``] (default 10, ten times the paper's
+bound of 1.1: the way a broken planner makes v* huge); so is a planner that raises. A
+huge but finite v* from sane weights is *not* a fault: it is the collision term u_c
+(C_c = 1e5) pushing two UAVs apart, and keeping its direction matters (a first version
+that held those rows instead doubled paper-49's contacts). Faulty rows are replaced, in
+this order of preference, by:
 
 1. ``"fixed"`` - the fixed-weight law (:class:`planner.weights.FixedWeights`, the
    paper's control law with every weight at its nominal value) on the same snapshot,
-   if its row is itself finite and not absurd;
+   if its row is finite;
 2. ``"hold"`` - the vehicle's measured velocity (it keeps flying as it flies; 0 if that
    is not finite either).
 
 Then :func:`gcs.control.guard_setpoints` (the existing guard, not duplicated here) makes
-every row finite with a speed in [0, v_max]: rows between v_max and ``absurd`` are scaled
-down keeping their direction, as before. Each substitution is counted per kind in
+every row finite with a speed in [0, v_max]: longer rows are scaled down keeping their
+direction, as before. Each substitution is counted per kind in
 :class:`GuardStats` and reported once per kind and vehicle as an event by the caller.
 """
 
@@ -39,13 +43,13 @@ __all__ = ["GuardConfig", "GuardStats", "GuardedTick", "plan_guarded", "faulty_r
 class GuardConfig:
     """Settings of the planner guard."""
 
-    absurd: float = 100.0
-    """A v* row faster than this (m/s) is a planner fault (not merely scaled to v_max)."""
+    max_weight: float = 10.0
+    """A weight above this (or below 0, or not finite) is a planner fault."""
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.absurd, (int, float)) and math.isfinite(self.absurd)
-                and self.absurd > 0):
-            raise GcsConfigError("absurd", self.absurd, "a speed > 0 m/s")
+        if not (isinstance(self.max_weight, (int, float)) and math.isfinite(self.max_weight)
+                and self.max_weight > 0):
+            raise GcsConfigError("max_weight", self.max_weight, "a number > 0")
 
 
 @dataclass
@@ -79,12 +83,20 @@ class GuardedTick:
     """(N,) str: "planner", "fixed" or "hold" per row."""
 
 
-def faulty_rows(v: np.ndarray, absurd: float) -> np.ndarray:
-    """(N,) bool: rows of ``v`` (N, 2) that are not finite or faster than ``absurd``."""
+def faulty_rows(v: np.ndarray, weights: np.ndarray | None = None,
+                max_weight: float = 10.0) -> np.ndarray:
+    """(N,) bool: rows of ``v`` (N, 2) that are not finite, or whose row of ``weights``
+    (N, N) is not finite or outside [0, ``max_weight``]."""
     v = np.asarray(v, dtype=float).reshape(-1, 2)
-    with np.errstate(over="ignore", invalid="ignore"):
-        speed = np.hypot(v[:, 0], v[:, 1])
-    return ~np.isfinite(v).all(axis=1) | ~(speed <= absurd)
+    bad = ~np.isfinite(v).all(axis=1)
+    if weights is not None:
+        w = np.asarray(weights, dtype=float)
+        if w.shape == (len(v), len(v)):
+            with np.errstate(invalid="ignore"):
+                bad |= ~((w >= 0.0) & (w <= max_weight)).all(axis=1)
+        else:
+            bad[:] = True
+    return bad
 
 
 def plan_guarded(scenario: Any, t: float, pos: np.ndarray, vel: np.ndarray, obstacle: int,
@@ -122,12 +134,13 @@ def plan_guarded(scenario: Any, t: float, pos: np.ndarray, vel: np.ndarray, obst
         tick = fixed() or None
         v = np.full((n, 2), np.nan)
     source = np.full(n, "planner", dtype=object)
-    bad = faulty_rows(v, cfg.absurd)
+    bad = faulty_rows(v, getattr(tick, "weights", None) if tick is not None else None,
+                      cfg.max_weight)
     if bad.any():
         ft = fixed()
         if ft:
             fv = np.array(ft.v_target, dtype=float).reshape(-1, 2)
-            ok = bad & ~faulty_rows(fv, cfg.absurd)
+            ok = bad & ~faulty_rows(fv)
             v[ok] = fv[ok]
             source[ok] = "fixed"
         rest = bad & (source == "planner")

@@ -1,5 +1,6 @@
-"""The planner guard (issue 7): NaN, infinite, absurd v* or a planner that raises never
-reach a vehicle; the fixed-weight law (else hold) is sent instead, logged and counted."""
+"""The planner guard (issue 7): NaN, infinite or absurd weights or v*, or a raising planner,
+never reach a vehicle; the fixed-weight law (else hold) is sent instead, logged and
+counted."""
 
 from __future__ import annotations
 
@@ -77,7 +78,7 @@ def test_faults_become_the_fixed_law(state, kind):
     want = plan_tick(sc, 0.0, pos, vel, -1, FixedWeights(), fl, np.random.default_rng(0))
     assert list(g.source) == ["fixed"] * 3 and stats.fixed == 3 and stats.hold == 0
     np.testing.assert_allclose(g.v_target, want.v_target)
-    assert not faulty_rows(g.v_target, 100.0).any()
+    assert not faulty_rows(g.v_target).any()
     assert (stats.raised == 1) == (kind == "raise")
 
 
@@ -182,3 +183,15 @@ def test_predicted_hold_of_a_silent_vehicle():
     np.testing.assert_allclose(predicted_holds(F, [V()], 101.0), [[10.0, 0.0]])
     # 3 s at 10 m/s, then braking at 5 m/s^2 for 2 s (10 m): holds 40 m on
     np.testing.assert_allclose(predicted_holds(F, [V()], 120.0), [[40.0, 0.0]])
+
+
+def test_a_large_collision_push_is_not_a_fault(state):
+    """Two UAVs 0.1 m apart: u_c makes v* huge but finite with sane weights; the row keeps
+    its direction (scaled later by guard_setpoints), it is not replaced."""
+    sc, pos, vel = state
+    pos = pos.copy()
+    pos[1] = pos[0] + [0.0, 0.1]
+    g = plan_guarded(sc, 0.0, pos, vel, -1, FixedWeights(), FlockConfig(),
+                     np.random.default_rng(0))
+    assert list(g.source) == ["planner"] * 3
+    assert np.hypot(*g.v_target[1]) > 100.0 and g.v_target[1, 1] > 0  # pushed East
