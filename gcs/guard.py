@@ -6,8 +6,8 @@ finite or outside [0, ``GuardConfig.max_weight``] (default 10, ten times the pap
 bound of 1.1: the way a broken planner makes v* huge); so is a planner that raises. A
 huge but finite v* from sane weights is *not* a fault: it is the collision term u_c
 (C_c = 1e5) pushing two UAVs apart, and keeping its direction matters (a first version
-that held those rows instead doubled paper-49's contacts). Faulty rows are replaced, in
-this order of preference, by:
+that held those rows took that push away from 58-541 setpoints per paper-49 flight).
+Faulty rows are replaced, in this order of preference, by:
 
 1. ``"fixed"`` - the fixed-weight law (:class:`planner.weights.FixedWeights`, the
    paper's control law with every weight at its nominal value) on the same snapshot,
