@@ -112,6 +112,12 @@ def test_hold_when_even_the_fixed_law_fails(state, monkeypatch):
 async def _fly(path: str) -> tuple:
     sc = load_scenario(path)
     planner = Broken()
+    from dataclasses import replace
+
+    from planner.runner import run
+    # compile the kernels first: a JIT pause of 0.5 s wall is 5 vehicle s at speedup 10
+    run(replace(sc, t_max=4.0), FixedWeights(), FlockConfig(ts=sc.ts),
+        np.random.default_rng(0))
     bridge = Bridge(["udpin:127.0.0.1:0"], sc, planner,
                     MissionConfig(expect=3, airborne=True, on_exit="hold",
                                   expect_sysids=(1, 2, 3)),
