@@ -56,6 +56,38 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _out_file(text: str) -> str:
+    """An output file path: not a directory, in a directory that exists."""
+    from pathlib import Path
+
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"expected a file to write, {text!r} is a directory")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise argparse.ArgumentTypeError(f"expected a file in an existing directory, got "
+                                         f"{text!r}")
+    return text
+
+
+def _out_report(text: str) -> str:
+    """A report path: not a directory (missing parent directories are created)."""
+    from pathlib import Path
+
+    if Path(text).is_dir():
+        raise argparse.ArgumentTypeError(f"expected a file to write, {text!r} is a directory")
+    return text
+
+
+def _check_model(args: argparse.Namespace) -> None:
+    """A ``--model`` given is loaded up front, whichever planner runs: a bad file is a
+    one-line error before any flight, not a surprise after one."""
+    if getattr(args, "model", None):
+        from .network import load_model
+
+        load_model(args.model)
+
+
 def _weight(text: str) -> float:
     try:
         value = float(text)
@@ -125,6 +157,7 @@ def _metrics_lines(scen: str, planner: str, m: Metrics) -> list[str]:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    _check_model(args)
     scen = _scenario(args)
     planner = make_planner(args.planner, args)
     cfg = FlockConfig(ts=scen.ts)
@@ -159,6 +192,8 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from .bench import bench
 
+    _check_model(args)
+
     return bench(args)
 
 
@@ -172,7 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--scenario", default="paper-5", help="packaged name or TOML path")
     r.add_argument("--planner", default="mopso", choices=("fixed", "mopso", "nn"))
     r.add_argument("--seed", type=int, default=0, help="seed of numpy's default_rng")
-    r.add_argument("--out", help="write the time series to this .npz")
+    r.add_argument("--out", type=_out_file, help="write the time series to this .npz")
     r.add_argument("--duration", type=_positive_float, help="override T_max, s")
     r.add_argument("--ts", type=_positive_float, help="override the sampling time, s")
     r.add_argument("--particles", type=_positive_int, default=20, help="MOPSO N_P")

@@ -97,12 +97,12 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 def add_commands(sub, parser_class) -> None:
     """Register datagen, train and reproduce on ``sub`` (argparse subparsers)."""
-    from .cli import _positive_int
+    from .cli import _out_file, _out_report, _positive_int
 
     d = sub.add_parser("datagen", help="MOPSO training data (eq 16) over all cores")
     d.add_argument("--runs", type=_positive_int, default=100)
     d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--out", required=True, help="data set to write (.npz)")
+    d.add_argument("--out", required=True, type=_out_file, help="data set to write (.npz)")
     d.add_argument("--resume", action="store_true", help="continue an interrupted run")
     d.add_argument("--workers", type=_positive_int, help="processes (default: cores)")
     d.add_argument("--particles", type=_positive_int, default=20)
@@ -112,7 +112,7 @@ def add_commands(sub, parser_class) -> None:
 
     t = sub.add_parser("train", help="train the weight network (SCG, or Adam)")
     t.add_argument("data", help="data set from datagen (.npz)")
-    t.add_argument("--out", required=True, help="model file to write (.pt)")
+    t.add_argument("--out", required=True, type=_out_file, help="model file to write (.pt)")
     t.add_argument("--optimizer", choices=("scg", "adam"), default="scg")
     t.add_argument("--max-epochs", type=_positive_int, default=1000)
     t.add_argument("--seed", type=int, default=0)
@@ -124,7 +124,8 @@ def add_commands(sub, parser_class) -> None:
     r = sub.add_parser("reproduce", help="the paper's Tables 2-3 and Figs 3-6")
     r.add_argument("--model", help="network (default: the shipped one)")
     r.add_argument("--perm-model", help="permutation-augmented network to compare")
-    r.add_argument("--out", default="docs/results.md", help="report to write")
+    r.add_argument("--out", default="docs/results.md", type=_out_report,
+                   help="report to write")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--scenario", nargs="+", default=["paper-5", "paper-49"])
     r.add_argument("--quiet", action="store_true")

@@ -61,10 +61,8 @@ PLANNER_TEXT = {
     "--perm-model": ["{model}"],
     "--out": ["{dir}"],
 }
-# flock-planner flags that do not (yet) refuse a bad value: planner/ is the lead's code;
-# reported in docs/reliability.md rather than changed here
-PLANNER_KNOWN = {("run", "--out"), ("run", "--model"), ("bench", "--model"),
-                 ("datagen", "--out"), ("reproduce", "--out"), ("train", "--out")}
+# flock-planner flags that do not (yet) refuse a bad value (none left)
+PLANNER_KNOWN: set[tuple[str, str]] = set()
 
 
 def _flags(parser: argparse.ArgumentParser, prefix: tuple = ()):
