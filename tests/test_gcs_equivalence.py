@@ -12,6 +12,11 @@ Bounds (docs/gcs.md, "Equivalence"):
 * against ``flock-planner run`` (with snapping) the simulator's missing snapping adds an
   along-track drift below V^l = 0.25 m/s per UAV, at most V^l T_max = 25 m over 100 s
   (measured 20.5-21.0 m at 10x, 20.7-20.8 m at 1x); bound 25 m.
+
+The test flies at 4x, not 10x: a wall-clock stall of the bridge or the simulator (a busy
+machine) is multiplied by the speedup in simulated time, and at 10x one CI run on a loaded
+machine measured 5.2 m; at 4x the same stall costs 2.5 times less. The 1x and 10x figures
+are measured by ``python -m gcs.equivalence --speedup 1 10`` (docs/gcs.md).
 """
 
 from __future__ import annotations
@@ -24,12 +29,12 @@ import pytest
 from gcs.equivalence import fly, max_deviation, offline
 
 
-def test_equivalence_speedup_10(tmp_path: Path) -> None:
+def test_equivalence_speedup_4(tmp_path: Path) -> None:
     from planner.pipeline_cli import default_model_path
     if not Path(default_model_path()).exists():
         pytest.skip("the shipped network is missing")
     out = tmp_path / "bridge.npz"
-    s = fly("paper-5", "nn", 10.0, out)
+    s = fly("paper-5", "nn", 4.0, out)
     assert s["flew"] == [1, 2, 3, 4, 5] and s["missed_ticks"] == 0
     from planner.metrics import load_run
     b = load_run(out)
