@@ -48,6 +48,7 @@ import zenoh
 
 from . import schema
 from .errors import GcsError
+from .fleet import sysid_ranges
 from .schema import Command, SchemaError
 
 __all__ = ["BusError", "BusConfig", "FleetKeys", "FleetBus", "open_session",
@@ -827,18 +828,7 @@ def attach_bus(bridge, bus: FleetBus, rate: float = 10.0, *, remote: bool = Fals
 
 def _ranges(ids: Sequence[int]) -> str:
     """"1-3,7" of [1, 2, 3, 7]."""
-    out, start, prev = [], None, None
-    for s in ids:
-        if start is None:
-            start = prev = s
-        elif s == prev + 1:
-            prev = s
-        else:
-            out.append(f"{start}-{prev}" if prev != start else f"{start}")
-            start = prev = s
-    if start is not None:
-        out.append(f"{start}-{prev}" if prev != start else f"{start}")
-    return ",".join(out)
+    return sysid_ranges(ids, sep=",")
 
 
 # ---------------------------------------------------------------------------- operators

@@ -29,7 +29,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from .clock import Clock
 
-__all__ = ["FlatEarth", "Vehicle", "Fleet", "Event", "EARTH_RADIUS", "autopilot_name"]
+__all__ = ["FlatEarth", "Vehicle", "Fleet", "Event", "EARTH_RADIUS", "autopilot_name",
+           "sysid_ranges"]
 
 M = mavlink2
 EARTH_RADIUS = 6_378_137.0
@@ -357,3 +358,19 @@ _HANDLERS: dict[int, Callable[[Fleet, Vehicle, Any], None]] = {
     M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: Fleet._extended_sys_state,
     M.MAVLINK_MSG_ID_COMMAND_ACK: Fleet._command_ack,
 }
+
+
+def sysid_ranges(ids, sep: str = ", ") -> str:
+    """"1-5, 7" from sysids [1, 2, 3, 4, 5, 7] (any order; ``sep`` between the runs)."""
+    out, start, prev = [], None, None
+    for i in sorted(ids):
+        if start is None:
+            start = prev = i
+        elif i == prev + 1:
+            prev = i
+        else:
+            out.append(f"{start}-{prev}" if prev != start else f"{start}")
+            start = prev = i
+    if start is not None:
+        out.append(f"{start}-{prev}" if prev != start else f"{start}")
+    return sep.join(out)

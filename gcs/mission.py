@@ -43,7 +43,7 @@ from .clock import Clock
 from .commands import Outcome, command, mode_name, mode_params
 from .control import ControlConfig, FlightLog, FlockController
 from .errors import GcsConfigError, VehiclesMissingError
-from .fleet import Event, Fleet, Vehicle
+from .fleet import Event, Fleet, Vehicle, sysid_ranges
 from .link import LinkManager
 
 __all__ = ["MissionConfig", "VehicleReport", "FlightResult", "Bridge", "STREAMS"]
@@ -408,7 +408,7 @@ class Bridge:
         """The whole sequence (links must be open)."""
         vehicles = await self.discover()
         self.fleet.event("discovered-all", 0, f"{len(vehicles)} vehicles: sysids "
-                         f"{_ranges([v.sysid for v in vehicles])}")
+                         f"{sysid_ranges(v.sysid for v in vehicles)}")
         if self.recorder is not None:
             self.recorder.setup(self.scenario, [v.sysid for v in vehicles])
         flying: list[Vehicle] = []
@@ -461,17 +461,3 @@ class Bridge:
                             self.links.stats(), self.interrupted)
 
 
-def _ranges(ids: list[int]) -> str:
-    """"1-5, 7" from [1, 2, 3, 4, 5, 7]."""
-    out, start, prev = [], None, None
-    for i in sorted(ids):
-        if start is None:
-            start = prev = i
-        elif i == prev + 1:
-            prev = i
-        else:
-            out.append(f"{start}-{prev}" if prev != start else f"{start}")
-            start = prev = i
-    if start is not None:
-        out.append(f"{start}-{prev}" if prev != start else f"{start}")
-    return ", ".join(out)
