@@ -22,6 +22,7 @@ import numpy as np
 from . import __version__
 from .config import FlockConfig, MopsoConfig
 from .errors import PlannerError
+from .files import atomic_write
 from .nn import encode_inputs
 from .runner import run
 from .scenario import load_scenario
@@ -54,10 +55,8 @@ def parts_dir(out: str | os.PathLike[str]) -> Path:
 def _work(args: tuple) -> tuple[int, str]:
     scenario, seed, runs, index, mopso, folder = args
     x, y = generate_run(scenario, seed, runs, index, mopso)
-    path = Path(folder) / f"run-{index:05d}.npz"
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, inputs=x, labels=y)
-    os.replace(tmp, path)
+    path = atomic_write(Path(folder) / f"run-{index:05d}.npz",
+                        lambda tmp: np.savez(tmp, inputs=x, labels=y), ".tmp.npz")
     return index, str(path)
 
 

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -39,6 +38,7 @@ import numpy as np
 import torch
 
 from .errors import PlannerError
+from .files import atomic_write
 
 __all__ = [
     "FORMAT",
@@ -420,17 +420,7 @@ def save_model(path: str | os.PathLike[str], model: WeightModel) -> Path:
         "norm_range": [model.x_norm.ymin, model.x_norm.ymax],
         "metadata": meta,
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            torch.save(blob, fh)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return atomic_write(path, lambda tmp: torch.save(blob, tmp))
 
 
 def _to_plain(value: Any, where: str, source: str) -> Any:

@@ -23,7 +23,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 import time
 import zipfile
 from collections.abc import Callable, Mapping
@@ -35,6 +34,7 @@ import numpy as np
 import torch
 
 from .errors import PlannerError
+from .files import atomic_write
 from .network import MinMax, WeightModel, layers_from_module, versions
 from .scg import SCG
 
@@ -197,18 +197,8 @@ def save_dataset(
     """Write a data set that :func:`load_dataset` reads (atomically: temp file + rename)."""
     x, y, _ = _check_arrays(inputs, labels, os.fspath(path))
     text = json.dumps(dict(provenance), sort_keys=True)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp.npz", dir=path.parent)
-    os.close(fd)
-    try:
-        np.savez(tmp, inputs=x, labels=y, provenance=np.array(text))
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return atomic_write(path, lambda tmp: np.savez(tmp, inputs=x, labels=y,
+                                                   provenance=np.array(text)), ".tmp.npz")
 
 
 def split_indices(
