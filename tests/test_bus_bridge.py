@@ -13,6 +13,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from flight_files import HOME, short_scenario
 
 from gcs.bus import BusConfig, FleetBus, attach_bus
 from gcs.bus_bench import free_port
@@ -23,25 +24,7 @@ from planner.config import FlockConfig
 from planner.runner import run
 from planner.scenario import load_scenario
 
-HOME = (-35.363261, 149.165230, 584.0)
 PY = sys.executable
-SHORT = """name = "short"
-t_max = 60.0
-ts = 0.5
-obstacles = [[400.0, 40.0, 5.0]]
-[start]
-kind = "fixed"
-positions = [[22.0, 108.0], [25.6, 114.5], [24.7, 117.0], [10.5, 113.9], [8.5, 120.7]]
-velocities = [[10.0, 0.0]]
-[[phases]]
-end = 4.0
-mode = "avoid"
-[[phases]]
-mode = "track"
-dcore = { kind = "sine", amplitude_deg = -60.0, period = 8.0, t0 = 4.0 }
-"""
-
-
 async def _fly(path: str, tmp: Path) -> dict:
     sc = load_scenario(path)
     planner = make_planner("nn")
@@ -113,7 +96,7 @@ async def _fly(path: str, tmp: Path) -> dict:
 
 def test_bridge_on_the_bus(tmp_path):
     path = tmp_path / "short.toml"
-    path.write_text(SHORT)
+    path.write_text(short_scenario(60.0))
     out = asyncio.run(_fly(str(path), tmp_path))
     result, log = out["result"], out["result"].log
     # the monitor saw the real fleet mid-flight
@@ -211,7 +194,7 @@ async def _fly_remote(path: str) -> dict:
 
 def test_bridge_plans_remotely_and_falls_back_when_a_node_dies(tmp_path):
     path = tmp_path / "short.toml"
-    path.write_text(SHORT)
+    path.write_text(short_scenario(60.0))
     out = asyncio.run(_fly_remote(str(path)))
     log, killed = out["result"].log, out["killed_t"]
     assert log.meta["planner"] == "remote"

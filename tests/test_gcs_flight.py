@@ -14,28 +14,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-HOME = (-35.363261, 149.165230, 584.0)
-SHORT = """name = "short"
-t_max = {t_max}
-ts = 0.5
-obstacles = [[300.0, 40.0, 5.0]]
-[start]
-kind = "fixed"
-positions = [[22.0, 108.0], [25.6, 114.5], [24.7, 117.0], [10.5, 113.9], [8.5, 120.7]]
-velocities = [[10.0, 0.0]]
-[[phases]]
-end = 4.0
-mode = "avoid"
-[[phases]]
-mode = "track"
-dcore = {{ kind = "sine", amplitude_deg = -60.0, period = 8.0, t0 = 4.0 }}
-"""
+from flight_files import HOME, short_scenario
 
 
 def scenario(tmp_path: Path, t_max: float = 8.0) -> str:
     path = tmp_path / f"short{t_max:g}.toml"
-    path.write_text(SHORT.format(t_max=t_max))
+    path.write_text(short_scenario(t_max, 300.0))
     return str(path)
 
 

@@ -12,19 +12,7 @@ import time
 import warnings
 
 import pytest
-
-SHORT = """name = "short"
-t_max = 60.0
-ts = 0.5
-obstacles = [[900.0, 40.0, 5.0]]
-[start]
-kind = "fixed"
-positions = [[22.0, 108.0], [25.6, 114.5], [24.7, 117.0], [10.5, 113.9], [8.5, 120.7]]
-velocities = [[10.0, 0.0]]
-[[phases]]
-mode = "track"
-dcore = { kind = "constant", deg = 0.0 }
-"""
+from flight_files import short_scenario
 
 
 def recorded_mission_time(path: str, entity: str = "flock/uavs") -> tuple[float, int]:
@@ -48,7 +36,7 @@ def recorded_mission_time(path: str, entity: str = "flock/uavs") -> tuple[float,
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
 def test_recording_survives_the_end_of_the_bridge(tmp_path, sig):
     scen = tmp_path / "short.toml"
-    scen.write_text(SHORT)
+    scen.write_text(short_scenario(60.0, 900.0, sine=False))
     rrd = tmp_path / "flight.rrd"
     env = dict(os.environ, FLOCKBRIDGE_STATE_DIR=str(tmp_path))
     proc = subprocess.Popen(

@@ -9,6 +9,7 @@ import subprocess
 import sys
 
 import numpy as np
+from flight_files import HOME, short_scenario
 
 from gcs.control import ControlConfig
 from gcs.mission import Bridge, MissionConfig
@@ -17,27 +18,10 @@ from gcs.reliability import Level, fly_level, table
 from planner.config import FlockConfig
 from planner.scenario import load_scenario
 
-HOME = (-35.363261, 149.165230, 584.0)
-SHORT = """name = "short"
-t_max = {t_max}
-ts = 0.5
-obstacles = [[400.0, 40.0, 5.0]]
-[start]
-kind = "fixed"
-positions = [[22.0, 108.0], [25.6, 114.5], [24.7, 117.0], [10.5, 113.9], [8.5, 120.7]]
-velocities = [[10.0, 0.0]]
-[[phases]]
-end = 4.0
-mode = "avoid"
-[[phases]]
-mode = "track"
-dcore = {{ kind = "sine", amplitude_deg = -60.0, period = 8.0, t0 = 4.0 }}
-"""
-
 
 def test_a_degraded_level_completes_without_a_pair_below_2_m(tmp_path):
     path = tmp_path / "short.toml"
-    path.write_text(SHORT.format(t_max=10.0))
+    path.write_text(short_scenario(10.0))
     s = fly_level(Level(0.3, 200.0), str(path), 5, 10.0, ["--planner", "fixed"], timeout=120)
     assert s["completed"], s
     assert s["sim"]["collisions"] == 0            # no bodies closer than 2 m, no obstacle
@@ -82,7 +66,7 @@ async def _fly_with_a_kill(path: str, rrd: str) -> tuple:
 
 def test_a_silent_vehicle_is_dropped_within_3_s_and_taken_back_when_it_returns(tmp_path):
     path = tmp_path / "short.toml"
-    path.write_text(SHORT.format(t_max=16.0))
+    path.write_text(short_scenario(16.0))
     rrd = tmp_path / "kill.rrd"
     result, bridge, stats = asyncio.run(_fly_with_a_kill(str(path), str(rrd)))
     log = result.log

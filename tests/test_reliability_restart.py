@@ -16,21 +16,8 @@ import time
 from pathlib import Path
 
 import pytest
+from flight_files import HOME, short_scenario
 from pymavlink.dialects.v20 import ardupilotmega as M
-
-HOME = (-35.363261, 149.165230, 584.0)
-SHORT = """name = "short"
-t_max = 40.0
-ts = 0.5
-obstacles = [[900.0, 40.0, 5.0]]
-[start]
-kind = "fixed"
-positions = [[22.0, 108.0], [25.6, 114.5], [24.7, 117.0], [10.5, 113.9], [8.5, 120.7]]
-velocities = [[10.0, 0.0]]
-[[phases]]
-mode = "track"
-dcore = { kind = "constant", deg = 0.0 }
-"""
 
 
 def free_port() -> int:
@@ -60,7 +47,7 @@ def listen(port: int, seconds: float) -> list:
 
 def _start(tmp_path: Path, sim_flags: list[str], gcs_flags: list[str]):
     scen = tmp_path / "short.toml"
-    scen.write_text(SHORT)
+    scen.write_text(short_scenario(40.0, 900.0, sine=False))
     port = free_port()
     env = dict(os.environ, FLOCKBRIDGE_STATE_DIR=str(tmp_path))
     sim = subprocess.Popen(
