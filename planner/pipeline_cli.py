@@ -4,6 +4,7 @@ reproduce. Registered by :mod:`planner.cli`; only that module exits."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 from importlib import resources
 from pathlib import Path
 
@@ -74,15 +75,14 @@ def cmd_train(args: argparse.Namespace) -> int:
     def progress(stats) -> None:
         if update is not None:
             update(stats.epoch, args.max_epochs)
+        if args.log_epochs:
+            print(f"epoch {stats.epoch} train {stats.train_mse:.6g} val {stats.val_mse:.6g} "
+                  f"best val {stats.best_val_mse:.6g} fails {stats.val_fail}", flush=True)
 
-    if bar is not None:
-        with bar:
-            model, report = train(x, y, seed=args.seed, optimizer=args.optimizer,
-                                  max_epochs=args.max_epochs, provenance=prov,
-                                  progress=progress)
-    else:
+    hook = progress if (update is not None or args.log_epochs) else None
+    with bar if bar is not None else contextlib.nullcontext():
         model, report = train(x, y, seed=args.seed, optimizer=args.optimizer,
-                              max_epochs=args.max_epochs, provenance=prov)
+                              max_epochs=args.max_epochs, provenance=prov, progress=hook)
     save_model(args.out, model)
     print(report.summary())
     print(f"model written to {args.out}")
@@ -118,6 +118,8 @@ def add_commands(sub, parser_class) -> None:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--augment-permutations", type=int, default=0, metavar="COPIES",
                    help="add COPIES reordered copies of each sample (order-invariance)")
+    t.add_argument("--log-epochs", action="store_true",
+                   help="print one line per epoch on stdout (for logs, where no bar shows)")
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=cmd_train)
 

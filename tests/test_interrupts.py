@@ -23,8 +23,14 @@ def test_training_interrupted_keeps_best_weights(tmp_path):
     save_dataset(tmp_path / "d.npz", x, y, {"synthetic": True})
     model = tmp_path / "m.pt"
     p = start("train", str(tmp_path / "d.npz"), "--out", str(model), "--max-epochs",
-              "100000", "--quiet")
-    time.sleep(8)
+              "100000", "--quiet", "--log-epochs")
+    # Interrupt only once training has begun (imports alone take seconds on a loaded machine).
+    lines = []
+    for line in p.stdout:
+        lines.append(line)
+        if line.startswith("epoch 3 "):
+            break
+    assert lines and lines[-1].startswith("epoch 3 "), (lines, p.stderr.read())
     p.send_signal(signal.SIGINT)
     out, err = p.communicate(timeout=120)
     assert p.returncode == 0, err
