@@ -738,11 +738,12 @@ def attach_bus(bridge, bus: FleetBus, rate: float = 10.0, *, remote: bool = Fals
     the tick, velocities, yaw) is put with ``tick`` set, so shadow planner nodes plan the
     same tick, and the setpoints as sent go to ``flock/F/uav/<sysid>/setpoint``. A task
     at ``rate`` Hz (vehicle clock) puts the whole fleet's telemetry and serves commands:
-    ``land_all``, ``rtl``, ``hold`` end the flock phase with that exit (the bridge's
-    ``on_exit``); ``set_velocity`` changes the controller's V^e and makes every "track"
-    phase fly the commanded heading from the next tick (:func:`gcs.node.apply_guidance`,
-    recorded as a fleet event); ``resume`` is refused with a reason (the flock phase
-    cannot be re-entered yet). Returns the task (cancel it when done).
+    ``land_all``, ``rtl`` end the flock phase with that exit (the bridge's ``on_exit``);
+    ``hold`` pauses it (:meth:`gcs.control.FlockController.hold`: zero velocity to every
+    vehicle, the mission clock stopped) and ``resume`` continues it; ``set_velocity``
+    changes the controller's V^e and makes every "track" phase fly the commanded heading
+    from the next tick (:func:`gcs.node.apply_guidance`). Every command is acked and
+    recorded as a fleet event. Returns the task (cancel it when done).
 
     ``remote``: plan on the bus: the controller's planner is wrapped in
     :class:`RemoteWeights` (the original becomes the fallback), the tick snapshot is put
@@ -778,7 +779,11 @@ def attach_bus(bridge, bus: FleetBus, rate: float = 10.0, *, remote: bool = Fals
                     len(remote_planner.last_sources) == len(ids):
                 src = remote_planner.last_sources
             bus.publish_setpoints(t, ids, data["v_target"], src)
-        if pending:  # an operator's set_velocity takes effect between two ticks
+        apply_pending()
+
+    def apply_pending() -> None:
+        """An operator's set_velocity takes effect between two ticks (or in a hold)."""
+        if pending:
             from .node import apply_guidance
 
             heading, speed = pending.pop()
@@ -793,7 +798,7 @@ def attach_bus(bridge, bus: FleetBus, rate: float = 10.0, *, remote: bool = Fals
 
     pending: list[tuple[float, float]] = []
     fleet.on_event, ctl.on_tick = on_event, on_tick
-    exits = {"land_all": "land", "rtl": "rtl", "hold": "hold"}
+    exits = {"land_all": "land", "rtl": "rtl"}
 
     async def serve() -> None:
         while True:
@@ -809,6 +814,12 @@ def attach_bus(bridge, bus: FleetBus, rate: float = 10.0, *, remote: bool = Fals
                     ok, why = True, f"flock phase ends: {exits[cmd.name]} every vehicle"
                 elif cmd.name in exits:
                     why = "not flocking (no flock phase to end)"
+                elif cmd.name in ("hold", "resume"):
+                    refused = ctl.hold() if cmd.name == "hold" else ctl.resume()
+                    ok = refused is None
+                    why = refused or ("every vehicle holds position (zero velocity), the "
+                                      "mission clock stops" if cmd.name == "hold" else
+                                      "flocking continues from the held mission time")
                 elif isinstance(cmd, schema.SetVelocity) and ctl.log is not None \
                         and not ctl.stop:
                     ok, why = check_command(cmd, ctl.flock.v_min, ctl.flock.v_max)
@@ -816,6 +827,8 @@ def attach_bus(bridge, bus: FleetBus, rate: float = 10.0, *, remote: bool = Fals
                         pending.append((cmd.heading_rad, cmd.speed_mps))  # see on_tick
                         why = (f"flock heading {math.degrees(cmd.heading_rad):.1f} deg, "
                                f"speed {cmd.speed_mps:.2f} m/s from the next tick")
+                        if ctl.paused:
+                            apply_pending()
                 # every command, accepted or refused, is a fleet event: recorded, on the bus
                 fleet.event("command", 0, f"operator {cmd.name} "
                             f"{'accepted' if ok else 'refused'}: {why}",

@@ -25,7 +25,7 @@ import asyncio
 import math
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -153,6 +153,8 @@ class FlightLog:
     """Setpoints the guard had to replace or scale."""
     missed_ticks: int = 0
     """Ticks skipped because the loop was more than one ts late."""
+    holds: list = field(default_factory=list)
+    """(mission t, vehicle s held) for every operator hold: the mission clock stops."""
     stale_reports: list = field(default_factory=list)
     """(mission t, sysid, reason) for every vehicle left out of a tick."""
     wall_time: float = 0.0
@@ -231,6 +233,19 @@ class FlockController:
         self.log: FlightLog | None = None
         self.stop = False
         """Set to end the flight at the next tick."""
+        self.paused = False
+        """Set by :meth:`hold`: every participant is sent zero velocity and the mission
+        clock stops until :meth:`resume`."""
+        self.running = False
+        """True while :meth:`run` flies the flock phase."""
+        self.t0: float | None = None
+        """Clock time of mission time 0 (moved on by each hold's length)."""
+        self.on_retime: Callable[[float], None] | None = None
+        """``hook(t0)`` when a hold has moved mission time 0 (the resume state file)."""
+        self.set_modes: Callable[[list[Vehicle], str], Awaitable[list[Vehicle]]] | None = None
+        """``await hook(vehicles, role)`` puts them in the role's mode ("hold", "guided")
+        and returns those that refused (:meth:`gcs.mission.Bridge.set_modes`). Without
+        it a hold streams zero velocity."""
         self.guard_stats = GuardStats()
         """Planner faults substituted (:mod:`gcs.guard`)."""
         self._stream: asyncio.Task | None = None
@@ -262,9 +277,14 @@ class FlockController:
             self.targets[v.slot] = np.zeros(2)
         self.start_stream(vehicles)
 
+    @property
+    def streaming(self) -> bool:
+        """True while the resends run."""
+        return self._stream is not None and not self._stream.done()
+
     def start_stream(self, vehicles: list[Vehicle]) -> None:
         """Start resending ``targets`` to ``vehicles`` at the setpoint rate."""
-        if self._stream is None or self._stream.done():
+        if not self.streaming:
             self._stream = asyncio.ensure_future(self._resend(vehicles))
 
     def stop_stream(self) -> None:
@@ -274,6 +294,62 @@ class FlockController:
             self._stream = None
         self.targets.clear()
 
+    # ------------------------------------------------------------------ hold, resume
+    def hold(self) -> str | None:
+        """Pause the flock phase at the next tick: zero velocity to every participant,
+        mission clock stopped. Returns None, or why it cannot (not flocking, ending,
+        already holding)."""
+        if not self.running:
+            return "not flocking"
+        if self.stop:
+            return "the flock phase is ending"
+        if self.paused:
+            return "already holding"
+        self.paused = True
+        return None
+
+    def resume(self) -> str | None:
+        """End a hold: flocking continues from the held mission time. Returns None, or
+        why it cannot."""
+        if not self.paused:
+            return "not holding"
+        if self.stop:
+            return "the flock phase is ending"
+        self.paused = False
+        return None
+
+    async def _hold(self, participants: list[Vehicle], t_k: float) -> float:
+        """Every participant to its hold mode (the autopilot brakes and holds: LOITER,
+        AUTO.LOITER) until resumed or stopped, then back to its guided mode; a vehicle
+        that refuses the hold mode (or with no ``set_modes``) is streamed zero velocity.
+        Returns the clock s held (the mission clock stood still)."""
+        start = self.clock.now()
+        held = [v for v in participants if not v.lost]
+        for v in held:
+            self.targets.pop(v.slot, None)
+        refused = held if self.set_modes is None else await self.set_modes(held, "hold")
+        for v in refused:
+            self.targets[v.slot] = np.zeros(2)
+            self._send(v, self.targets[v.slot])
+        self.fleet.event("hold", 0, f"holding at t = {t_k:.1f} s: {len(held) - len(refused)} "
+                         f"vehicles in their hold mode, {len(refused)} streamed zero "
+                         "velocity; mission clock stopped")
+        while self.paused and not self.stop:
+            await self.clock.sleep(min(0.1, self.scenario.ts))
+            self.fleet.check_lost()
+        if not self.stop and self.set_modes is not None:
+            back = [v for v in held if not v.lost]
+            for v in back:  # what a vehicle flies until the first tick's setpoint
+                self.targets[v.slot] = np.zeros(2)
+            await self.set_modes(back, "guided")
+        took = self.clock.now() - start
+        if self.log is not None:
+            self.log.holds.append((t_k, took))
+        if not self.stop:
+            self.fleet.event("resume", 0, f"resuming at t = {t_k:.1f} s after {took:.1f} s "
+                             "held")
+        return took
+
     # ------------------------------------------------------------------ ticks
     async def run(self, participants: list[Vehicle], t0: float, steps: int) -> FlightLog:
         """Fly ``steps`` ticks with mission time 0 at clock time ``t0``."""
@@ -282,6 +358,7 @@ class FlockController:
         log.meta = {"scenario": sc.name, "planner": getattr(self.planner, "name", "?"),
                     "ts": ts, "speedup": self.clock.speedup, "n": len(participants)}
         self.log = log
+        self.t0, self.paused, self.running = t0, False, True
         col = {v.slot: j for j, v in enumerate(participants)}
         obstacle = -1
         wall0 = time.perf_counter()
@@ -299,6 +376,14 @@ class FlockController:
                 await self.clock.until(at - lead - self.clock.speedup * spin)
                 while self.clock.now() < at - lead:  # wake the core before the tick
                     pass
+                if self.paused and not self.stop:  # an operator's hold: time stands still
+                    t0 += await self._hold(participants, t_k)
+                    at, self.t0 = t0 + t_k, t0
+                    sc, fl = self.scenario, self.flock  # changed while held, maybe
+                    if self.on_retime is not None:
+                        self.on_retime(t0)
+                if self.stop:
+                    break
                 if 0 < k < steps and self.clock.now() >= at + ts - lead:
                     log.missed_ticks += 1  # the next tick is due already: run that one
                     continue
@@ -373,6 +458,7 @@ class FlockController:
                 if self.stop:
                     break
         finally:
+            self.running = self.paused = False
             log.setpoints_sent = self.sent
             log.wall_time = time.perf_counter() - wall0
             log.cpu_time = time.process_time() - cpu0

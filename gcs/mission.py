@@ -366,6 +366,32 @@ class Bridge:
                     await self._finish_one(v, "land")
         return ok
 
+    async def set_modes(self, vehicles: list[Vehicle], role: str) -> list[Vehicle]:
+        """The mode of ``role`` ("guided", "hold", ...) on every vehicle not in it yet,
+        concurrently; PX4's OFFBOARD only after a second of setpoints (zero velocity to a
+        vehicle not being sent one). Returns the vehicles that refused (each an event)."""
+        ctl = self.controller
+        todo = [(v, *mode_params(v.autopilot, role)) for v in vehicles]
+        todo = [(v, name, params) for v, name, params in todo if v.mode != name]
+        px4 = [v for v, _, _ in todo if role == "guided" and v.autopilot == "px4"]
+        own_stream = bool(px4) and not ctl.streaming
+        if px4:  # OFFBOARD engages only with a setpoint stream running
+            for v in px4:
+                ctl.targets.setdefault(v.slot, np.zeros(2))
+            ctl.start_stream(px4)  # a stream running already (mid-flight) covers them
+            await self.clock.sleep(1.0)
+        outs = await asyncio.gather(*(self._command(v, M.MAV_CMD_DO_SET_MODE, *params)
+                                      for v, _, params in todo))
+        refused = []
+        for (v, name, _), out in zip(todo, outs, strict=True):
+            if not out.ok:
+                refused.append(v)
+                self.fleet.event("refused", v.sysid, f"vehicle {v.sysid}: mode {name} "
+                                 f"refused: {out.describe()}", "error")
+        if own_stream:
+            ctl.stop_stream()
+        return refused
+
     # ------------------------------------------------------------------ 5. land
     async def _finish_one(self, v: Vehicle, how: str) -> None:
         if how == "land":
@@ -441,6 +467,12 @@ class Bridge:
             self.fleet.event("flock", 0, f"flocking {len(flying)} vehicles for {duration:g} s "
                              f"({steps} ticks of {self.scenario.ts:g} s)")
             resume.save(state_file, self, flying, self.t0)
+
+            def retimed(t0: float) -> None:  # an operator's hold stopped the mission clock
+                self.t0 = t0
+                resume.save(state_file, self, flying, t0)
+
+            self.controller.on_retime, self.controller.set_modes = retimed, self.set_modes
             flight_log = await self.controller.run(flying, self.t0, steps)
             resume.clear(state_file)
         except asyncio.CancelledError:

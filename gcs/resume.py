@@ -148,25 +148,4 @@ def resume_t0(bridge: Any, vehicles: list, path: Path) -> float | None:
 
 async def take_over(bridge: Any, vehicles: list) -> None:
     """Put every vehicle back in its guided mode (after a timeout or a failsafe)."""
-    import asyncio
-
-    from pymavlink.dialects.v20 import ardupilotmega as M
-
-    from .commands import mode_params
-    todo = []
-    for v in vehicles:
-        name, params = mode_params(v.autopilot, "guided")
-        if v.mode != name:
-            todo.append((v, params))
-    px4 = [v for v, _ in todo if v.autopilot == "px4"]
-    if px4:  # OFFBOARD engages only with a setpoint stream running
-        bridge.controller.hold_stream(px4)
-        await bridge.clock.sleep(1.0)
-    outs = await asyncio.gather(*(bridge._command(v, M.MAV_CMD_DO_SET_MODE, *params)
-                                  for v, params in todo))
-    for (v, _), out in zip(todo, outs, strict=True):
-        if not out.ok:
-            bridge.fleet.event("refused", v.sysid, f"vehicle {v.sysid}: guided mode refused "
-                               f"on resume: {out.describe()}", "error")
-    if px4:
-        bridge.controller.stop_stream()
+    await bridge.set_modes(vehicles, "guided")

@@ -13,6 +13,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 from flight_files import HOME, short_scenario
 
 from gcs.bus import BusConfig, FleetBus, attach_bus
@@ -25,7 +26,7 @@ from planner.runner import run
 from planner.scenario import load_scenario
 
 PY = sys.executable
-async def _fly(path: str, tmp: Path) -> dict:
+async def _fly(path: str, tmp: Path, autopilot: str = "ardupilot") -> dict:
     sc = load_scenario(path)
     planner = make_planner("nn")
     # compile every kernel of both phases first: a JIT pause of 0.5 s wall is 5 vehicle
@@ -58,8 +59,8 @@ async def _fly(path: str, tmp: Path) -> dict:
         procs.append(subprocess.Popen(
             [PY, "-m", "sim", "--gcs", f"udp:127.0.0.1:{bridge.links.links[0].local_port}",
              "--speedup", "10", "--scenario", path, "--airborne", "--airborne-alt", "20",
-             "--home=" + ",".join(map(repr, HOME))], stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL))
+             "--autopilot", autopilot, "--home=" + ",".join(map(repr, HOME))],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         served = attach_bus(bridge, bus)
         flight = asyncio.ensure_future(bridge.fly())
         base = [PY, "-m", "gcs.monitor", "--fleet", fleet, "--zenoh-connect", ep]
@@ -73,6 +74,33 @@ async def _fly(path: str, tmp: Path) -> dict:
             *base, "--send", "set_velocity", "--heading", "90", "--speed", "10",
             stdout=asyncio.subprocess.PIPE)
         refuse_out = (await refuse.communicate())[0].decode()
+        ctl, fl = bridge.controller, bridge.fleet
+        slots = [v.slot for v in fl.by_slot]
+
+        async def send(*what: str) -> tuple[int, str]:
+            p = await asyncio.create_subprocess_exec(*base, "--send", *what,
+                                                     stdout=asyncio.subprocess.PIPE)
+            o = (await p.communicate())[0].decode()
+            return p.returncode, o
+
+        hold = await send("hold")
+        again = await send("hold")  # already holding: refused with the reason
+        held_at = bridge.clock.now()
+        while bridge.clock.now() < held_at + 8.0:  # 8 vehicle s of hold
+            await asyncio.sleep(0.05)
+        ticks_held = int(ctl.log.executed().sum())
+        t0_held = bridge.t0
+        while bridge.clock.now() < held_at + 12.0:
+            await asyncio.sleep(0.05)
+        speed_held = float(np.hypot(*fl.vel[slots].T).max())
+        frozen = int(ctl.log.executed().sum()) == ticks_held
+        turn = await send("set_velocity", "--heading", "45", "--speed", "10")
+        resumed = await send("resume")
+        while ctl.running and int(ctl.log.executed().sum()) < ticks_held + 30:
+            await asyncio.sleep(0.05)
+        ticks_after = int(ctl.log.executed().sum())
+        speed_after = float(np.hypot(*fl.vel[slots].T).min())
+        not_holding = await send("resume")
         land = await asyncio.create_subprocess_exec(*base, "--send", "land_all",
                                                     stdout=asyncio.subprocess.PIPE)
         land_out = (await land.communicate())[0].decode()
@@ -80,6 +108,10 @@ async def _fly(path: str, tmp: Path) -> dict:
         served.cancel()
         return {"result": result, "plans": plans, "monitor": mon_out, "refuse": refuse_out,
                 "land": land_out, "land_code": land.returncode, "bridge": bridge,
+                "hold": hold, "hold_again": again, "speed_held": speed_held,
+                "frozen": frozen, "turn": turn, "resumed": resumed,
+                "ticks": (ticks_held, ticks_after), "speed_after": speed_after,
+                "not_holding": not_holding, "t0_moved": bridge.t0 - t0_held,
                 "status": bus.status_payload(), "events": list(events)}
     finally:
         for p in procs:
@@ -94,15 +126,28 @@ async def _fly(path: str, tmp: Path) -> dict:
         bridge.close()
 
 
-def test_bridge_on_the_bus(tmp_path):
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_bridge_on_the_bus(tmp_path, autopilot):
     path = tmp_path / "short.toml"
     path.write_text(short_scenario(60.0))
-    out = asyncio.run(_fly(str(path), tmp_path))
+    out = asyncio.run(_fly(str(path), tmp_path, autopilot))
     result, log = out["result"], out["result"].log
     # the monitor saw the real fleet mid-flight
-    assert "5 vehicles" in out["monitor"] and "GUIDED" in out["monitor"], out["monitor"]
+    guided = {"ardupilot": "GUIDED", "px4": "OFFBOARD"}[autopilot]
+    assert "5 vehicles" in out["monitor"] and guided in out["monitor"], out["monitor"]
     # a live heading is applied by attach_bus from the next tick, and acknowledged
     assert "accepted" in out["refuse"] and "heading 90.0 deg" in out["refuse"]
+    # hold pauses the flock phase: every vehicle stops, the mission clock stands still
+    assert out["hold"][0] == 0 and "accepted" in out["hold"][1], out["hold"]
+    assert out["hold_again"][0] == 1 and "already holding" in out["hold_again"][1]
+    assert out["frozen"] and out["speed_held"] < 0.5, out["speed_held"]
+    assert out["turn"][0] == 0, out["turn"]  # a heading set while held applies on resume
+    # resume continues from the held mission time: the clock origin moved by the hold
+    assert out["resumed"][0] == 0 and "accepted" in out["resumed"][1], out["resumed"]
+    assert out["ticks"][1] >= out["ticks"][0] + 30 and out["speed_after"] > 3.0
+    assert out["t0_moved"] >= 12.0
+    assert out["not_holding"][0] == 1 and "not holding" in out["not_holding"][1]
+    assert any(h[1] >= 12.0 for h in log.holds), log.holds
     # land_all ends the flock phase early and lands every vehicle
     assert out["land_code"] == 0 and "accepted" in out["land"], out["land"]
     assert out["bridge"].mission.on_exit == "land"
