@@ -489,8 +489,9 @@ class FleetBus:
         now = self.clock()
         v = np.asarray(msg["v_target"], dtype=float).reshape(-1, 2)
         cols = tuple(msg["columns"]) if msg.get("columns") is not None else None
-        w = np.asarray(msg["weights"], dtype=float) if cols is not None else \
-            [None] * len(v)
+        w = schema.plan_weights(msg)
+        if w is None:
+            w = [None] * len(v)
         with self._lock:
             for sid, row, wrow in zip(msg["sysid"], v, w, strict=True):
                 self._remote[sid] = _Remote(row, now, msg["tick"], msg["t"], msg["node"],

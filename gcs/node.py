@@ -214,7 +214,13 @@ class PlannerNode:
                 "v_target": [[float(a), float(b)] for a, b in v.tolist()],
                 "dcore": float(tick.dcore), "obstacle": int(tick.obstacle)}
         if msg.get("want_weights"):
-            out.update(columns=ids, weights=tick.weights[rows].tolist())
+            w = tick.weights[rows]
+            i, j = np.nonzero(w)
+            if 3 * len(i) < w.size:  # sparse (an nn planner's k per row): triplets
+                out.update(columns=ids, weights_nz=[[int(a), int(b), float(c)] for a, b, c
+                                                    in zip(i, j, w[i, j], strict=True)])
+            else:
+                out.update(columns=ids, weights=w.tolist())
         out["compute"] = time.perf_counter() - started
         return out
 

@@ -22,9 +22,9 @@ East):
 * ``plan``: a planner node's setpoints for its UAVs: t and tick and seq of the
   ``fleet_state`` it planned from, sent (copied from it), node (name), planner, sysid [int],
   v_target [[vn, ve]] m/s, dcore rad, obstacle (index or -1), compute (s of planning);
-  columns [int] (the snapshot's sysids, in its row order) and weights (one row W^i of
-  len(columns) per sysid: the weights behind v_target), both only when asked
-  (``want_weights``);
+  columns [int] (the snapshot's sysids, in its row order) and the weights behind
+  v_target, only when asked (``want_weights``): weights (one row W^i of len(columns) per
+  sysid) or weights_nz ([[row, column, w], ...] of the entries that are not 0);
 * ``event``: t, kind_of (event kind), sysid (0: the bridge), text, level;
 * ``command``: id (str, chosen by the sender), name (one of :data:`COMMAND_NAMES`),
   heading (rad) and speed (m/s) for ``set_velocity``;
@@ -47,7 +47,7 @@ from .errors import GcsError
 
 __all__ = ["SCHEMA_VERSION", "SchemaError", "COMMAND_NAMES", "SetVelocity", "Hold", "Resume",
            "LandAll", "RTL", "Command", "encode", "decode", "command_payload",
-           "command_from_payload", "finite_or_none"]
+           "command_from_payload", "finite_or_none", "plan_weights"]
 
 SCHEMA_VERSION = 1
 """The ``"v"`` of every payload this module writes and the only one it accepts."""
@@ -344,18 +344,47 @@ def _plan(msg: dict) -> None:
     _need(msg, "dcore", _is_number, "rad")
     _need(msg, "obstacle", lambda x: isinstance(x, int) and not isinstance(x, bool), "an int")
     _need(msg, "compute", _is_number, "s")
-    cols = msg.get("columns")
-    w = msg.get("weights")
-    if cols is not None or w is not None:
-        if not _list_of(_sysid)(cols):
-            raise SchemaError(f"plan.columns = {_short(cols)}: expected the snapshot's sysids")
+    plan_weights(msg)
+
+
+def plan_weights(msg: dict) -> np.ndarray | None:
+    """The (len(sysid), len(columns)) weight rows of a ``plan``, from ``weights`` (dense
+    rows) or ``weights_nz`` ([[row, column, w], ...], the entries that are not 0: an nn
+    planner's rows have k of them), or None when the plan carries none. Raises
+    :class:`SchemaError` on a malformed one."""
+    cols, w, nz = msg.get("columns"), msg.get("weights"), msg.get("weights_nz")
+    if cols is None and w is None and nz is None:
+        return None
+    if not _list_of(_sysid)(cols):
+        raise SchemaError(f"plan.columns = {_short(cols)}: expected the snapshot's sysids")
+    shape = (len(msg["sysid"]), len(cols))
+    if (w is None) == (nz is None):
+        raise SchemaError("plan.weights, plan.weights_nz: expected one of them with columns")
+    if w is not None:
         try:
             arr = np.array(w, dtype=float)
         except (ValueError, TypeError):
             arr = None
-        if arr is None or arr.shape != (len(ids), len(cols)) or not np.isfinite(arr).all():
-            raise SchemaError(f"plan.weights: expected {len(ids)} rows of {len(cols)} finite "
+        if arr is None or arr.shape != shape or not np.isfinite(arr).all():
+            raise SchemaError(f"plan.weights: expected {shape[0]} rows of {shape[1]} finite "
                               "numbers")
+        return arr
+    try:
+        trip = np.array(nz, dtype=float).reshape(-1, 3)
+    except (ValueError, TypeError):
+        trip = None
+    ok = trip is not None and len(trip) == (len(nz) if isinstance(nz, list) else -1) \
+        and np.isfinite(trip).all()
+    if ok:
+        i, j = trip[:, 0], trip[:, 1]
+        ok = bool(np.all((i == np.round(i)) & (j == np.round(j)) & (i >= 0) & (j >= 0)
+                         & (i < shape[0]) & (j < shape[1])))
+    if not ok:
+        raise SchemaError(f"plan.weights_nz: expected [row < {shape[0]}, column < {shape[1]}, "
+                          "finite w] triplets")
+    arr = np.zeros(shape)
+    arr[trip[:, 0].astype(np.intp), trip[:, 1].astype(np.intp)] = trip[:, 2]
+    return arr
 
 
 def _event(msg: dict) -> None:

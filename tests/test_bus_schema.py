@@ -214,6 +214,18 @@ def test_plan_weight_rows_validated():
             schema.decode(schema.encode(dict(plan, weights=bad)), "plan")
     with pytest.raises(SchemaError, match="plan.columns"):
         schema.decode(schema.encode(dict(plan, columns=None)), "plan")
+    # sparse rows (an nn planner's k entries per row) give the same dense rows
+    sparse = dict(plan, weights=None, weights_nz=[[0, 0, 1.0], [0, 1, 0.5]])
+    del sparse["weights"]
+    assert schema.plan_weights(schema.decode(schema.encode(sparse), "plan")).tolist() == \
+        [[1.0, 0.5]]
+    assert schema.plan_weights(dict(sparse, weights_nz=[])).tolist() == [[0.0, 0.0]]
+    for bad in ([[1, 0, 1.0]], [[0, 2, 1.0]], [[0, 0.5, 1.0]], [[0, 0]], [[0, 0, "x"]],
+                [[-1, 0, 1.0]], "x", 3):
+        with pytest.raises(SchemaError, match="plan.weights_nz"):
+            schema.decode(schema.encode(dict(sparse, weights_nz=bad)), "plan")
+    with pytest.raises(SchemaError, match="one of them"):
+        schema.decode(schema.encode(dict(plan, weights_nz=[[0, 0, 1.0]])), "plan")
     with pytest.raises(SchemaError, match="want_weights"):
         schema.decode(schema.encode(fleet_state(want_weights=1)), "fleet_state")
 
