@@ -94,6 +94,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="remote: planner nodes on the Zenoh bus, with --fallback-planner "
                     "for any UAV whose plan is older than --remote-age")
     fl.add_argument("--model", help="network file for --planner nn (default: the shipped one)")
+    fl.add_argument("--no-separation", action="store_true",
+                    help="MODEL.md's literal control law, without the separation term that "
+                    "keeps pairs apart (docs/model.md)")
     fl.add_argument("--duration", type=_num(float, 0.1, 1e6),
                     help="flock-phase length, s (default: the scenario's t_max)")
     fl.add_argument("--speedup", type=_num(float, 0.01, 1000), default=1.0,
@@ -199,6 +202,13 @@ def _warm_up(scenario: Any, planner: Any, n: int) -> None:
     except Exception as exc:
         raise PlannerLoadError(f"planner {getattr(planner, 'name', '?')}",
                                f"fails on a test state: {type(exc).__name__}: {exc}") from None
+
+
+def _flock_config(args: argparse.Namespace) -> Any:
+    """The model's constants: the defaults, or MODEL.md's literal law (--no-separation)."""
+    from planner.config import FlockConfig
+
+    return FlockConfig(c_s=0.0) if args.no_separation else FlockConfig()
 
 
 def _origin(text: str | None) -> tuple[float, float] | None:
@@ -408,7 +418,8 @@ async def _fly(args: argparse.Namespace) -> tuple[FlightResult, Bridge, dict]:
         table = FleetTable()
     bridge = Bridge(urls, scenario, planner, mission, control, sysid=args.sysid,
                     speedup=args.speedup, origin=origin, seed=args.seed, recorder=recorder,
-                    table=table, follow_clock=n is not None and not args.wall_clock)
+                    table=table, follow_clock=n is not None and not args.wall_clock,
+                    flock=_flock_config(args))
     if signing is not None:
         from .signing import enable_signing
         enable_signing(bridge.links, signing)

@@ -160,7 +160,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     _check_model(args)
     scen = _scenario(args)
     planner = make_planner(args.planner, args)
-    cfg = FlockConfig(ts=scen.ts)
+    cfg = FlockConfig(ts=scen.ts, **({"c_s": 0.0} if args.no_separation else {}))
     bar, update = _progress(f"{scen.name} {planner.name}", args.quiet)
     if bar is not None:
         with bar:
@@ -215,6 +215,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--self-weight", type=_weight, default=1.0, help="fixed planner W_ii")
     r.add_argument("--other-weight", type=_weight, default=1.0, help="fixed planner W_ij")
     r.add_argument("--model", help="network file for --planner nn (default: shipped)")
+    r.add_argument("--no-separation", action="store_true",
+                   help="MODEL.md's literal control law: no separation term (docs/model.md)")
     r.add_argument("--json", action="store_true", help="print the metrics as one JSON line")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_run)

@@ -40,6 +40,12 @@ class FlockConfig:
     """D_II, collision distance inside which repulsion acts, m."""
     d_l: float = 10.0
     """D_l, obstacle envelope margin, m."""
+    c_s: float = 1.0
+    """Separation gain, 1/s (beyond the paper, :func:`planner.control.separation_term`):
+    eq 6 acts only inside D_II, so it cannot keep pairs farther than D_II between samples;
+    0 gives MODEL.md's literal control law."""
+    d_s: float = 6.0
+    """Separation radius, m: pairs closer than this are pushed apart at c_s (d_s - d)."""
     v_min: float = 5.0
     """Lower horizontal airspeed limit, m/s."""
     v_max: float = 15.0
@@ -64,6 +70,12 @@ class FlockConfig:
                   "v_tol", "yaw_tol", "lateral_accel_max", "perception", "ts")
         if not (isinstance(self.d_l, (int, float)) and math.isfinite(self.d_l) and self.d_l >= 0):
             raise ConfigError("d_l", self.d_l, "a finite number >= 0")
+        for name in ("c_s", "d_s"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ConfigError(name, value, "a finite number >= 0")
+        if self.d_s > self.d_d:
+            raise ConfigError("d_s", self.d_s, f"at most D_d = {self.d_d} m")
         if self.v_min >= self.v_max:
             raise ConfigError("v_min", self.v_min, f"below v_max = {self.v_max}")
         if len(self.v_e) != 2 or not all(math.isfinite(x) for x in self.v_e):

@@ -6,11 +6,13 @@ For UAV i with weight vector W^i (length N; W^i_i the self weight):
 * u_av = C_av sum_j W^i_j (V_j - V_i)                                     (eq 5)
 * u_c  = C_c  sum_{d_ij <= D_II} (1/d_ij - 1/D_II)^2 (P_i - P_j) / d_ij    (eq 6, no weight)
 * u_vf = C_vf W^i_i efv_i                                                 (eq 7)
-* v*_i = u_f + u_av + u_c + u_vf, and u_i = v*_i - V_i                    (eq 3)
+* u_s  = c_s  sum_{d_ij < d_s} (d_s - d_ij) (P_i - P_j) / d_ij    (separation, beyond
+  the paper; c_s = 0 gives MODEL.md's literal law)
+* v*_i = u_f + u_av + u_c + u_s + u_vf, and u_i = v*_i - V_i              (eq 3)
 
 where j runs over the neighbours of i (j != i, d_ij <= D_c). v* is linear in W, so the
 pairwise part is computed once per snapshot as the interaction tensor A (N, N, 2) with
-v*_i = sum_j W^i_j A_ij + u_c_i + C_vf W^i_i efv_i; MOPSO evaluates thousands of candidate
+v*_i = sum_j W^i_j A_ij + (u_c + u_s)_i + C_vf W^i_i efv_i; MOPSO evaluates thousands of candidate
 weight vectors against one A. Positions in m, velocities in m/s.
 """
 
@@ -20,7 +22,8 @@ import numpy as np
 
 from .config import FlockConfig
 
-__all__ = ["pairwise", "interaction_terms", "collision_term", "velocity_target",
+__all__ = ["pairwise", "interaction_terms", "collision_term", "separation_term",
+           "repulsion_term", "velocity_target",
            "velocity_target_candidates", "neighbour_mask"]
 
 _EPS = 1e-9  # m; pairs closer than this have no defined direction and contribute nothing
@@ -63,13 +66,33 @@ def collision_term(positions: np.ndarray, cfg: FlockConfig) -> np.ndarray:
     return -(gain[..., None] * offsets).sum(axis=1)  # offsets are P_j - P_i
 
 
+def separation_term(positions: np.ndarray, cfg: FlockConfig) -> np.ndarray:
+    """u_s (N, 2), m/s: c_s sum_{j: d_ij < d_s} (d_s - d_ij) (P_i - P_j) / d_ij, a linear
+    push apart of pairs closer than d_s (beyond the paper; 0 when c_s = 0). Eq 6 acts
+    only inside D_II: on a 0.5 s sample it fires after a pair has come closer than D_II
+    (see docs/model.md, "Separation")."""
+    if cfg.c_s == 0.0 or cfg.d_s == 0.0:
+        return np.zeros_like(np.asarray(positions, dtype=float))
+    offsets, dist = pairwise(positions)
+    close = (dist < cfg.d_s) & (dist > _EPS)
+    np.fill_diagonal(close, False)
+    safe = np.where(close, dist, 1.0)
+    gain = np.where(close, cfg.c_s * (cfg.d_s - safe) / safe, 0.0)
+    return -(gain[..., None] * offsets).sum(axis=1)  # offsets are P_j - P_i
+
+
+def repulsion_term(positions: np.ndarray, cfg: FlockConfig) -> np.ndarray:
+    """u_c + u_s (N, 2), m/s: the weight-independent part of v* (eq 6 plus separation)."""
+    return collision_term(positions, cfg) + separation_term(positions, cfg)
+
+
 def velocity_target(positions: np.ndarray, velocities: np.ndarray, efv: np.ndarray,
                     weights: np.ndarray, cfg: FlockConfig) -> np.ndarray:
     """v* (N, 2), m/s, for weights (N, N) with row i = W^i (eqs 3-7)."""
     weights = np.asarray(weights, dtype=float)
     a = interaction_terms(positions, velocities, cfg)
     v = np.einsum("ij,ijk->ik", weights, a)
-    return v + collision_term(positions, cfg) + cfg.c_vf * np.diagonal(weights)[:, None] * efv
+    return v + repulsion_term(positions, cfg) + cfg.c_vf * np.diagonal(weights)[:, None] * efv
 
 
 def velocity_target_candidates(interaction: np.ndarray, collision: np.ndarray, efv: np.ndarray,

@@ -38,7 +38,9 @@ def generate_run(scenario: str, seed: int, runs: int, index: int,
     scen = load_scenario(scenario)
     child = np.random.SeedSequence(seed).spawn(runs)[index]
     rng = np.random.default_rng(child)
-    cfg = FlockConfig(ts=scen.ts)
+    # the labels are the paper's: MOPSO weights of MODEL.md's literal law (no separation
+    # term), so the shipped network stays what these commands regenerate
+    cfg = FlockConfig(ts=scen.ts, c_s=0.0)
     result = run(scen, MopsoWeights(mopso), cfg, rng)
     k = result.positions.shape[1]
     pos, vel = result.positions[:-1], result.velocities[:-1]

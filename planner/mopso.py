@@ -120,7 +120,7 @@ def optimise_flock(snapshot: Snapshot, flock: FlockConfig, cfg: MopsoConfig,
     compiled code (:mod:`planner.swarm_kernels`); the same draws and the same result as
     ``optimise(n, candidate_objectives(snapshot, flock), cfg, rng)``, its oracle."""
     from . import swarm_kernels as sk
-    from .control import collision_term, interaction_terms
+    from .control import interaction_terms, repulsion_term
 
     n, npart = snapshot.n, cfg.particles
     if not sk.HAVE_NUMBA:  # pragma: no cover
@@ -129,7 +129,7 @@ def optimise_flock(snapshot: Snapshot, flock: FlockConfig, cfg: MopsoConfig,
         return optimise(n, candidate_objectives(snapshot, flock), cfg, rng)
     f = flock
     inter = interaction_terms(snapshot.positions, snapshot.velocities, f)
-    coll = collision_term(snapshot.positions, f)
+    coll = repulsion_term(snapshot.positions, f)
     others = snapshot.positions + f.ts * snapshot.velocities
     c = np.ascontiguousarray
     args = (c(inter), c(coll), c(snapshot.positions, dtype=float),

@@ -22,7 +22,8 @@ __all__ = ["velocity_target_one", "objectives_one", "pareto_front", "optimise_re
 
 def velocity_target_one(i: int, w: np.ndarray, positions: np.ndarray, velocities: np.ndarray,
                         efv: np.ndarray, cfg: FlockConfig) -> np.ndarray:
-    """v*_i (2,) for UAV i with weight vector ``w`` (N,), eqs 3-7 term by term."""
+    """v*_i (2,) for UAV i with weight vector ``w`` (N,), eqs 3-7 (and the separation
+    term) term by term."""
     u_f = np.zeros(2)
     u_av = np.zeros(2)
     u_c = np.zeros(2)
@@ -35,6 +36,8 @@ def velocity_target_one(i: int, w: np.ndarray, positions: np.ndarray, velocities
             u_av += cfg.c_av * w[j] * (velocities[j] - velocities[i])
         if d <= cfg.d_ii and d > 1e-9:
             u_c += cfg.c_c * (1 / d - 1 / cfg.d_ii) ** 2 * (positions[i] - positions[j]) / d
+        if d < cfg.d_s and d > 1e-9:
+            u_c += cfg.c_s * (cfg.d_s - d) * (positions[i] - positions[j]) / d
     u_vf = cfg.c_vf * w[i] * efv[i]
     return u_f + u_av + u_c + u_vf
 

@@ -131,16 +131,17 @@ def reproduce(args: argparse.Namespace) -> int:
     out = Path(args.out)
     figdir = out.parent / "figures"
     nn = load_weights_planner(args.model)
-    planners = [("mopso", MopsoWeights()), ("nn", nn)]
+    literal = cfg.replace(c_s=0.0)  # MODEL.md's law as printed: no separation term
+    planners = [("mopso", MopsoWeights(), cfg), ("nn", nn, cfg), ("nn-literal", nn, literal)]
     perm = load_weights_planner(args.perm_model) if args.perm_model else None
     if perm is not None:
-        planners.append(("nn-perm", perm))
+        planners.append(("nn-perm", perm, cfg))
     rows, runs = [], {}
     for scen_name in args.scenario:
         scen = load_scenario(scen_name)
-        for pname, planner in planners:
+        for pname, planner, pcfg in planners:
             started = time.perf_counter()
-            result = run(scen, planner, cfg.replace(ts=scen.ts), np.random.default_rng(args.seed))
+            result = run(scen, planner, pcfg.replace(ts=scen.ts), np.random.default_rng(args.seed))
             m = summarise(result, cfg)
             runs[(scen_name, pname)] = result
             rows.append(_row(scen_name, pname, m))
@@ -150,7 +151,10 @@ def reproduce(args: argparse.Namespace) -> int:
     lines = ["# Results: the paper's Tables 2-3 with our code", "",
              "Written by `flock-planner reproduce"
              + (f" --perm-model {args.perm_model}" if args.perm_model else "") + "`.",
-             f"Seed {args.seed}; network: `{args.model or 'shipped paper-k5.pt'}`.", "",
+             f"Seed {args.seed}; network: `{args.model or 'shipped paper-k5.pt'}`. "
+             f"Separation term on (c_s = {cfg.c_s:g} /s, d_s = {cfg.d_s:g} m) except in the "
+             "`nn-literal` rows (MODEL.md's law as printed; docs/model.md, \"Separation\").",
+             "",
              "| scenario | planner | CTOHA s | CTOYA s | TST s | min distance m | "
              "min clearance m | paper CTOHA | paper CTOYA | paper TST |",
              "|---|---|---|---|---|---|---|---|---|---|", *rows, ""]

@@ -143,7 +143,8 @@ def run(scenario: Scenario, planner: WeightPlanner, cfg: FlockConfig, rng: np.ra
                      out["yaw"]), obstacle=obstacle_track, obstacles=scenario.obstacles,
                      wall_time=wall, meta={"scenario": scenario.name, "planner": planner.name,
                                            "n": n, "ts": scenario.ts, "t_max": scenario.t_max,
-                                           "substeps": cfg.substeps, "integrator": "rk4"},
+                                           "substeps": cfg.substeps, "integrator": "rk4",
+                                           "separation": [cfg.c_s, cfg.d_s]},
                      **out)
 
 

@@ -15,7 +15,7 @@ from typing import Protocol
 import numpy as np
 
 from .config import FlockConfig, MopsoConfig
-from .control import collision_term, interaction_terms, velocity_target_candidates
+from .control import interaction_terms, repulsion_term, velocity_target_candidates
 from .errors import ConfigError
 from .mopso import optimise_flock
 from .objectives import Snapshot, objectives
@@ -36,7 +36,7 @@ def candidate_objectives(snapshot: Snapshot, cfg: FlockConfig):
     """A function scoring candidate weights (N, C, N) -> objectives (N, C, 2) on ``snapshot``
     (the pairwise terms are computed once here, not per candidate)."""
     inter = interaction_terms(snapshot.positions, snapshot.velocities, cfg)
-    coll = collision_term(snapshot.positions, cfg)
+    coll = repulsion_term(snapshot.positions, cfg)
 
     def evaluate(candidates: np.ndarray) -> np.ndarray:
         vt = velocity_target_candidates(inter, coll, snapshot.efv, candidates, cfg)

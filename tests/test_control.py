@@ -11,6 +11,8 @@ from planner.config import FlockConfig
 from planner.control import (
     collision_term,
     interaction_terms,
+    repulsion_term,
+    separation_term,
     velocity_target,
     velocity_target_candidates,
 )
@@ -45,6 +47,23 @@ def test_collision_term_pushes_apart():
     assert np.all(collision_term(np.array([[0.0, 0.0], [2.5, 0.0]]), CFG) == 0)
 
 
+def test_separation_term_hand_worked():
+    # d = 4 m < d_s = 6 m: 1 (6 - 4) (P_i - P_j) / 4 = 2 m/s apart; nothing at d >= d_s
+    pos = np.array([[0.0, 0.0], [0.0, 4.0], [0.0, 10.0]])
+    us = separation_term(pos, CFG)
+    assert np.allclose(us, [[0.0, -2.0], [0.0, 2.0], [0.0, 0.0]])
+    # with d_s = 6 the third UAV (6 m from the second) is just outside
+    assert np.allclose(separation_term(pos, CFG.replace(c_s=0.5)), us / 2)
+    assert np.all(separation_term(pos, CFG.replace(c_s=0.0)) == 0)  # MODEL.md's literal law
+    # the weight-independent part of v* is eq 6 plus separation
+    close = np.array([[0.0, 0.0], [1.0, 0.0]])
+    assert np.allclose(repulsion_term(close, CFG), collision_term(close, CFG)
+                       + np.array([[-5.0, 0.0], [5.0, 0.0]]))
+    # v* carries it: two UAVs 4 m apart, zero weights on each other, no flocking velocity
+    v = velocity_target(pos[:2], np.zeros((2, 2)), np.zeros((2, 2)), np.eye(2), CFG)
+    assert np.allclose(v, [[0.0, -2.0], [0.0, 2.0]])
+
+
 def test_coincident_uavs_stay_finite():
     pos = np.zeros((3, 2))
     v = velocity_target(pos, np.ones((3, 2)), np.ones((3, 2)), np.ones((3, 3)), CFG)
@@ -77,5 +96,5 @@ def test_batched_equals_term_by_term_oracle(data):
         assert np.allclose(v[i], velocity_target_one(i, w[i], pos, vel, efv, CFG),
                            rtol=1e-9, atol=1e-6)
     cand = velocity_target_candidates(interaction_terms(pos, vel, CFG),
-                                      collision_term(pos, CFG), efv, w[:, None, :], CFG)
+                                      repulsion_term(pos, CFG), efv, w[:, None, :], CFG)
     assert np.allclose(cand[:, 0], v)

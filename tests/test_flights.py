@@ -55,3 +55,29 @@ def test_run_record_shapes_and_round_trip(tmp_path):
     assert np.array_equal(back["positions"], r.positions)
     assert back["meta"]["planner"] == "fixed" and "metrics" in back["meta"]
     assert summarise(back, CFG).ctoha == summarise(r, CFG).ctoha
+
+
+@pytest.mark.parametrize("model", ["paper-k5.pt", "perm-k5.pt"])
+@pytest.mark.parametrize("scenario", ["paper-5", "paper-49"])
+def test_network_flights_are_safe(scenario, model):
+    """Issue 3's promise: with the shipped networks every pair stays farther than D_II and no
+    obstacle is entered, in both scenarios (the separation term on, docs/model.md)."""
+    from planner.pipeline_cli import default_model_path, load_weights_planner
+
+    sc = load_scenario(scenario)
+    net = load_weights_planner(str(default_model_path(model)))
+    r = run(sc, net, CFG.replace(ts=sc.ts), np.random.default_rng(0))
+    assert min_pair_distance(r.positions) > CFG.d_ii + 0.5
+    assert min_obstacle_clearance(r.positions, r.obstacles) > 0
+    assert (r.obstacle >= 0).any()  # the flight did go through the obstacle field
+
+
+def test_literal_law_collides_on_paper49():
+    """Why the separation term exists: MODEL.md's law as printed (c_s = 0) brings pairs of
+    the network's paper-49 flight closer than D_II in the eq-23 crossing."""
+    from planner.pipeline_cli import load_weights_planner
+
+    sc = load_scenario("paper-49")
+    r = run(sc, load_weights_planner(None), CFG.replace(ts=sc.ts, c_s=0.0),
+            np.random.default_rng(0))
+    assert min_pair_distance(r.positions) < CFG.d_ii
