@@ -26,6 +26,12 @@ from planner.runner import run
 from planner.scenario import load_scenario
 
 PY = sys.executable
+FLIGHT = 600.0
+"""Mission s of the operator test's flight (its land_all ends it early): each operator
+command is a process start, a second or more of wall time on a loaded machine and ten
+times that of mission time at speedup 10, so the mission must not run out first."""
+
+
 async def _fly(path: str, tmp: Path, autopilot: str = "ardupilot") -> dict:
     sc = load_scenario(path)
     planner = make_planner("nn")
@@ -33,7 +39,7 @@ async def _fly(path: str, tmp: Path, autopilot: str = "ardupilot") -> dict:
     # seconds at speedup 10, and the bridge would (rightly) call every vehicle lost
     run(replace(sc, t_max=8.0), planner, FlockConfig(ts=sc.ts), np.random.default_rng(0))
     bridge = Bridge(["udpin:127.0.0.1:0"], sc, planner,
-                    MissionConfig(expect=5, airborne=True, on_exit="hold", duration=60.0,
+                    MissionConfig(expect=5, airborne=True, on_exit="hold", duration=FLIGHT,
                                   expect_sysids=(1, 2, 3, 4, 5)),
                     ControlConfig(), speedup=10.0, origin=HOME[:2], flock=FlockConfig())
     await bridge.open()
@@ -104,7 +110,7 @@ async def _fly(path: str, tmp: Path, autopilot: str = "ardupilot") -> dict:
         land = await asyncio.create_subprocess_exec(*base, "--send", "land_all",
                                                     stdout=asyncio.subprocess.PIPE)
         land_out = (await land.communicate())[0].decode()
-        result = await asyncio.wait_for(flight, 60)
+        result = await asyncio.wait_for(flight, 120)
         served.cancel()
         return {"result": result, "plans": plans, "monitor": mon_out, "refuse": refuse_out,
                 "land": land_out, "land_code": land.returncode, "bridge": bridge,
@@ -129,7 +135,7 @@ async def _fly(path: str, tmp: Path, autopilot: str = "ardupilot") -> dict:
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
 def test_bridge_on_the_bus(tmp_path, autopilot):
     path = tmp_path / "short.toml"
-    path.write_text(short_scenario(60.0))
+    path.write_text(short_scenario(FLIGHT))
     out = asyncio.run(_fly(str(path), tmp_path, autopilot))
     result, log = out["result"], out["result"].log
     # the monitor saw the real fleet mid-flight
@@ -151,7 +157,7 @@ def test_bridge_on_the_bus(tmp_path, autopilot):
     # land_all ends the flock phase early and lands every vehicle
     assert out["land_code"] == 0 and "accepted" in out["land"], out["land"]
     assert out["bridge"].mission.on_exit == "land"
-    assert len(log.t) - 1 < 120  # fewer ticks than the 60 s mission
+    assert len(log.t) - 1 < FLIGHT / 0.5  # fewer ticks than the whole mission
     assert all(r.landed for r in result.reports.values()), result.reports
     # the shadow node planned the bridge's own ticks: same setpoints as sent
     checked = 0

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -20,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from flight_files import wait_until
 
 from gcs import schema
 from gcs.bus import BusConfig, FleetBus, check_command
@@ -33,6 +35,7 @@ from planner.scenario import load_scenario
 
 IDS = list(range(1, 50))
 PY = sys.executable
+TESTS = Path(__file__).parent
 
 
 class StandIn(threading.Thread):
@@ -76,15 +79,6 @@ class StandIn(threading.Thread):
         self.join(5)
 
 
-def wait_for(pred, timeout: float, step: float = 0.02) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(step)
-    return pred()
-
-
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
     port = free_port()
@@ -105,7 +99,7 @@ def cluster(tmp_path_factory):
          "sc": sc}
     c["pump"].start()
     try:
-        ok = wait_for(lambda: all(v is not None for v in bus.remote_tick(IDS).values()), 60)
+        ok = wait_until(lambda: all(v is not None for v in bus.remote_tick(IDS).values()), 60)
         assert ok, "the planner nodes did not answer within 60 s"
         yield c
     finally:
@@ -120,9 +114,11 @@ def cluster(tmp_path_factory):
         bus.close()
 
 
-def run_py(code: str, timeout: float = 30) -> subprocess.CompletedProcess:
+def run_py(code: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    """Run ``code`` in a child Python that can import :func:`flight_files.wait_until`."""
+    path = os.pathsep.join(filter(None, [str(TESTS), os.environ.get("PYTHONPATH")]))
     return subprocess.run([PY, "-c", textwrap.dedent(code)], capture_output=True, text=True,
-                          timeout=timeout)
+                          timeout=timeout, env=dict(os.environ, PYTHONPATH=path))
 
 
 def monitor(cluster, *args: str, timeout: float = 30) -> subprocess.CompletedProcess:
@@ -148,8 +144,8 @@ def test_two_nodes_match_in_process_plan(cluster):
             tick = 50_000 + j
             bus.publish_state(t, IDS, pos, vel, hdg, ["GUIDED"] * 49, [True] * 49,
                               np.zeros(49), tick=tick, scenario=sc.name)
-            assert wait_for(lambda tick=tick: all(
-                v == tick for v in bus.remote_tick(IDS).values()), 10), f"tick {tick}"
+            assert wait_until(lambda tick=tick: all(
+                v == tick for v in bus.remote_tick(IDS).values()), 60, 0.02), f"tick {tick}"
             fresh, stale = bus.remote_setpoints(max_age=5.0, sysids=IDS)
             assert not stale
             got = np.array([fresh[s] for s in IDS])
@@ -169,7 +165,8 @@ def test_two_nodes_match_in_process_plan(cluster):
 
 def test_state_arrives_and_late_monitor_gets_snapshot(cluster):
     out = run_py(f"""
-        import json, time, zenoh
+        import json, zenoh
+        from flight_files import wait_until
         from gcs.bus import BusConfig, open_session
         from gcs import schema
         cfg = BusConfig(fleet="{cluster['fleet']}", connect=("{cluster['ep']}",))
@@ -182,7 +179,7 @@ def test_state_arrives_and_late_monitor_gets_snapshot(cluster):
             schema.decode(sample.payload.to_bytes(), "uav_state"); n["uav"] += 1
         a = s.declare_subscriber(cfg.keys.state, fleet)
         b = s.declare_subscriber("flock/{cluster['fleet']}/uav/*/state", uav)
-        time.sleep(1.5)
+        wait_until(lambda: n["fleet"] >= 8 and n["uav"] >= 8 * 49, 60)
         print(json.dumps(n))
         s.close()
     """)
@@ -206,18 +203,25 @@ def test_commands_are_acknowledged_and_change_the_flight(cluster):
     plans: list[dict] = []
     bus.on_plan = plans.append
     try:  # the nodes now plan for dcore = 90 deg (East) at V^e = 12 m/s
-        assert wait_for(lambda: any(abs(p["dcore"] - math.pi / 2) < 1e-12 for p in plans), 5)
+        assert wait_until(lambda: any(abs(p["dcore"] - math.pi / 2) < 1e-12 for p in plans),
+                          60)
     finally:
         bus.on_plan = None
-    time.sleep(0.3)
-    after = np.mean([v for v in bus.remote_setpoints(max_age=0.3)[0].values()], axis=0)
+    after = None
+
+    def turned_east() -> bool:  # the mean of the setpoints younger than 0.3 s
+        nonlocal after
+        fresh = bus.remote_setpoints(max_age=0.3)[0]
+        after = np.mean(list(fresh.values()), axis=0) if fresh else None
+        return after is not None and after[1] > 10.0 and abs(after[0]) < 2.0
+
     # the flock's setpoints turn East: a symmetric grid at one velocity gives mean v* = efv
-    assert after[1] > 10.0 and abs(after[0]) < 2.0, after
+    assert wait_until(turned_east, 60), after
     sc, cfg = apply_guidance(cluster["sc"], FlockConfig(), math.pi / 2, 12.0)
     assert cfg.v_e_xy == pytest.approx(12.0)
     r = monitor(cluster, "--send", "land_all")
     assert r.returncode == 0 and "accepted" in r.stdout
-    assert wait_for(lambda: bus.status_payload()["state"]["mode"][0] == "LAND", 2)
+    assert wait_until(lambda: bus.status_payload()["state"]["mode"][0] == "LAND", 60)
     mon = monitor(cluster, "--once")
     assert "LAND" in mon.stdout and "command land_all" in mon.stdout
     for name in ("hold", "resume", "rtl"):
@@ -233,18 +237,25 @@ def test_a_resent_command_is_applied_once_and_answered_again(cluster):
     fleet = cluster["fleet"]
     out = run_py(f"""
         import json, time
+        from flight_files import wait_until
         from gcs.bus import BusConfig, open_session
         cfg = BusConfig(fleet="{fleet}", connect=("{cluster['ep']}",))
         s = open_session(cfg)
         acks = []
         sub = s.declare_subscriber(cfg.keys.ack, lambda x: acks.append(x.payload.to_string()))
+        mine = lambda: [a for a in acks if json.loads(a)["id"] == "twice"]
         time.sleep(0.5)
         cmd = json.dumps({{"v": 1, "kind": "command", "id": "twice", "name": "rtl"}})
         for _ in range(3):
             s.put(cfg.keys.cmd("rtl"), cmd)
-        time.sleep(0.6)
+        # until this session's ack subscription has reached the bus, an ack can be lost:
+        # resend (the point of the test) until one is heard
+        deadline = time.monotonic() + 60
+        while not wait_until(mine, 1.0) and time.monotonic() < deadline:
+            s.put(cfg.keys.cmd("rtl"), cmd)
+        heard = len(mine())
         s.put(cfg.keys.cmd("rtl"), cmd)
-        time.sleep(0.6)
+        wait_until(lambda: len(mine()) > heard, 60)
         print(json.dumps(acks))
         s.close()
     """)
@@ -258,22 +269,38 @@ def test_a_resent_command_is_applied_once_and_answered_again(cluster):
 def test_malformed_and_wrong_version_refused_nothing_crashes(cluster):
     bus, fleet = cluster["bus"], cluster["fleet"]
     good = json.loads(schema.encode(bus.status_payload()["state"]))
+    node_log = Path(cluster["nodes"]["a"][1])
     out = run_py(f"""
         import json, threading, time
+        from pathlib import Path
+        from flight_files import wait_until
         from gcs.bus import BusConfig, open_session
         cfg = BusConfig(fleet="{fleet}", connect=("{cluster['ep']}",))
         s = open_session(cfg)
         acks = []
         sub = s.declare_subscriber(cfg.keys.ack, lambda x: acks.append(x.payload.to_string()))
+        answered = lambda cid: any(json.loads(a)["id"] == cid for a in acks)
         time.sleep(0.5)
         good = json.loads({json.dumps(json.dumps(good))})
         bad_state = [b"garbage", b"\\xff\\x00", json.dumps(dict(good, v=2)),
                      json.dumps(dict(good, pos=good["pos"][:3])), json.dumps([1, 2]),
                      json.dumps(dict(good, tick="x")), b"{{" * 100000]
-        for p in bad_state:
-            s.put(cfg.keys.state, p)
-        s.put(cfg.keys.cmd("hold"), json.dumps({{"v": 2, "kind": "command", "id": "old1",
-                                                "name": "hold"}}))
+        # a put before this session knows a subscriber is lost: put each kind until its
+        # receiver shows it got one (node a's log, an ack), on a generous deadline
+        node_log = Path({str(node_log)!r})
+        logged = lambda: all(t in node_log.read_text() for t in (
+            "schema version v = 2", "fleet_state.pos has 3 rows: expected 49"))
+        deadline = time.monotonic() + 60
+        while True:
+            for p in bad_state:
+                s.put(cfg.keys.state, p)
+            if wait_until(logged, 2.0) or time.monotonic() > deadline:
+                break
+        old1 = json.dumps({{"v": 2, "kind": "command", "id": "old1", "name": "hold"}})
+        while True:
+            s.put(cfg.keys.cmd("hold"), old1)
+            if wait_until(lambda: answered("old1"), 2.0) or time.monotonic() > deadline:
+                break
         s.put(cfg.keys.cmd("hold"), b"\\x00\\x01")
         s.put(cfg.keys.cmd("rtl"), json.dumps({{"v": 1, "kind": "command", "id": "mix1",
                                                "name": "hold"}}))
@@ -281,7 +308,7 @@ def test_malformed_and_wrong_version_refused_nothing_crashes(cluster):
         s.put(cfg.keys.plan("evil"), b"null")
         s.put(cfg.keys.events, b"garbage")
         s.put("flock/{fleet}/uav/3/setpoint", b"{{}}")
-        time.sleep(1.0)
+        wait_until(lambda: answered("mix1"), 60)
         print(json.dumps(acks))
         s.close()
     """)
@@ -290,17 +317,19 @@ def test_malformed_and_wrong_version_refused_nothing_crashes(cluster):
     refused = {a["id"]: a for a in acks if not a["accepted"]}
     assert "schema version v = 2" in refused["old1"]["reason"]
     assert "sent on key" in refused["mix1"]["reason"]
+    # put after mix1 on the same session: the bus may still be reading them
+    wait_until(lambda: bus.refused.get(f"flock/{fleet}/plan/evil", 0) >= 2, 60)
     counts = bus.refused
     assert counts.get(f"flock/{fleet}/cmd/hold", 0) >= 2
     assert counts.get(f"flock/{fleet}/plan/evil", 0) == 2
     # nobody crashed: both nodes alive and still planning, the monitor still reads the bus
     for proc, _log in cluster["nodes"].values():
         assert proc.poll() is None
-    text = Path(cluster["nodes"]["a"][1]).read_text()
+    text = node_log.read_text()
     assert "refused a payload on flock/" + fleet + "/state: schema version v = 2" in text
     assert "fleet_state.pos has 3 rows: expected 49" in text
     tick_now = max(v for v in bus.remote_tick(IDS).values())
-    assert wait_for(lambda: min(bus.remote_tick(IDS).values()) > tick_now, 5)
+    assert wait_until(lambda: min(bus.remote_tick(IDS).values()) > tick_now, 60)
     mon = monitor(cluster, "--once")
     assert mon.returncode == 0 and "49 vehicles" in mon.stdout
 
@@ -308,27 +337,41 @@ def test_malformed_and_wrong_version_refused_nothing_crashes(cluster):
 def test_node_killed_its_uavs_go_stale_within_the_age(cluster):
     bus = cluster["bus"]
     max_age = 0.5
-    assert wait_for(lambda: not bus.remote_setpoints(max_age=max_age)[1], 5)
+    killed_uavs = list(range(26, 50))
+    assert wait_until(lambda: not bus.remote_setpoints(max_age=max_age)[1], 60)
     assert bus.nodes() == ["a", "b"]
     proc = cluster["nodes"]["b"][0]
     proc.send_signal(signal.SIGKILL)
     killed = time.monotonic()
     proc.wait(5)
-    stale: list[int] = []
+    # Each look asks the bus at an instant t taken just before (remote_setpoints(now=t)):
+    # if this thread is not scheduled for a while, the looks get sparse, never late.
+    last_fresh = gone_at = killed  # the last look with a UAV of the node fresh, the first without
 
     def gone() -> bool:
-        nonlocal stale
-        stale = bus.remote_setpoints(max_age=max_age)[1]
-        return bool(stale)
+        nonlocal last_fresh, gone_at
+        t = time.monotonic()
+        stale = bus.remote_setpoints(now=t, max_age=max_age)[1]
+        if not set(killed_uavs) <= set(stale):
+            last_fresh = t
+            return False
+        gone_at = t
+        return True
 
-    assert wait_for(gone, 3, step=0.01)
-    took = time.monotonic() - killed
-    print(f"UAVs of the killed node stale {took:.3f} s after SIGKILL (age {max_age} s)")
-    assert wait_for(lambda: bus.nodes() == ["a"], 2), bus.nodes()  # liveliness token gone
-    assert took <= max_age + 0.25, took  # the age, plus a 10 Hz sample and scheduling
-    assert wait_for(lambda: gone() and stale == list(range(26, 50)), 1)
-    fresh, stale = bus.remote_setpoints(max_age=max_age)
-    assert sorted(fresh) == list(range(1, 26)) and stale == list(range(26, 50))
+    assert wait_until(gone, 60, step=0.01)
+    print(f"UAVs of the killed node stale {gone_at - killed:.3f} s after SIGKILL "
+          f"(age {max_age} s; last seen fresh at {last_fresh - killed:.3f} s)")
+    # none was still fresh later than the age, plus a 10 Hz sample and scheduling
+    assert last_fresh - killed <= max_age + 0.25, last_fresh - killed
+    assert wait_until(lambda: bus.nodes() == ["a"], 60), bus.nodes()  # liveliness token gone
+    fresh, stale = {}, []
+
+    def only_the_killed() -> bool:  # node a's UAVs fresh, node b's stale
+        nonlocal fresh, stale
+        fresh, stale = bus.remote_setpoints(max_age=max_age)
+        return sorted(fresh) == list(range(1, 26)) and stale == killed_uavs
+
+    assert wait_until(only_the_killed, 60), (sorted(fresh), stale)
     status = bus.status_payload()
     assert status["remote"]["stale"] == list(range(26, 50))
     assert any(e["kind_of"] == "remote_stale" and "26-49" in e["text"]
@@ -359,7 +402,7 @@ def test_through_a_router_with_clients():
         pump = StandIn(bus, pos, vel)
         pump.start()
         try:
-            assert wait_for(lambda: not bus.remote_setpoints(max_age=0.5)[1], 30)
+            assert wait_until(lambda: not bus.remote_setpoints(max_age=0.5)[1], 60)
             base = ["--fleet", fleet, "--zenoh-mode", "client", "--zenoh-connect", rep]
             mon = subprocess.run([PY, "-m", "gcs.monitor", *base, "--once"],
                                  capture_output=True, text=True, timeout=30)

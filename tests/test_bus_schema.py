@@ -242,7 +242,8 @@ def test_wait_remote_skips_dead_nodes():
         bus._remote[1] = _Remote(np.zeros(2), 99.9, 7, 3.5, "a")   # alive, tick 7
         bus._remote[2] = _Remote(np.zeros(2), 90.0, 3, 1.5, "b")   # dead (10 s old)
         t0 = __import__("time").monotonic()
-        assert asyncio.run(bus.wait_remote(7, [1, 2], timeout=2.0)) is False
-        assert __import__("time").monotonic() - t0 < 0.5  # did not wait for UAV 2
+        assert asyncio.run(bus.wait_remote(7, [1, 2], timeout=30.0)) is False
+        # did not wait for UAV 2 (the timeout; ~ms, a loaded machine's pause not counted)
+        assert __import__("time").monotonic() - t0 < 10.0
         assert asyncio.run(bus.wait_remote(7, [1], timeout=2.0)) is True
         assert asyncio.run(bus.wait_remote(8, [1], timeout=0.05)) is False

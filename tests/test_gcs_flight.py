@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from flight_files import HOME, short_scenario
+from flight_files import HOME, short_scenario, wait_until
 
 
 def scenario(tmp_path: Path, t_max: float = 8.0) -> str:
@@ -54,6 +54,16 @@ def stop(*procs: subprocess.Popen) -> None:
             p.wait(5)
 
 
+def listening(port: int) -> bool:
+    """Whether a TCP server accepts on 127.0.0.1:``port`` (the simulator: a client may
+    connect and leave)."""
+    try:
+        socket.create_connection(("127.0.0.1", port), timeout=1.0).close()
+    except OSError:
+        return False
+    return True
+
+
 def east_of_home(metres: float) -> str:
     lon = HOME[1] + metres / (math.radians(1.0) * 6_378_137.0 * math.cos(math.radians(HOME[0])))
     return f"--home={HOME[0]},{lon},{HOME[2]}"
@@ -75,11 +85,14 @@ def test_discovery_and_stream_setup() -> None:
                         MissionConfig(expect=3, expect_timeout=20), ControlConfig(),
                         speedup=10.0, origin=HOME[:2])
         counts: dict[tuple[int, str], int] = {}
+        boot_ms: dict[int, list[int]] = {}  # sysid -> time_boot_ms of its positions
         inner = bridge._on_message
 
         def counting(link, addr, msg):
             key = (msg.get_srcSystem(), msg.get_type())
             counts[key] = counts.get(key, 0) + 1
+            if key[1] == "GLOBAL_POSITION_INT":
+                boot_ms.setdefault(key[0], []).append(msg.time_boot_ms)
             inner(link, addr, msg)
         for link in bridge.links.links:
             link.on_message = counting
@@ -88,11 +101,20 @@ def test_discovery_and_stream_setup() -> None:
                    f"udp:127.0.0.1:{bridge.links.links[0].local_port}")
         try:
             vehicles = await bridge.discover()
-            await asyncio.sleep(1.0)  # stream setup
+
+            def set_up() -> bool:  # every stream request answered
+                return all(sum(o.command == M.MAV_CMD_SET_MESSAGE_INTERVAL
+                               for o in bridge.reports[v.sysid].outcomes) >= len(STREAMS)
+                           for v in vehicles)
+            deadline = time.monotonic() + 60
+            while not set_up() and time.monotonic() < deadline:  # stream setup
+                await asyncio.sleep(0.05)
             counts.clear()
-            t0 = bridge.clock.now()
+            boot_ms.clear()
             await asyncio.sleep(0.5)  # 5 vehicle seconds
-            span = bridge.clock.now() - t0
+            # the rate on the vehicles' clock: a simulator slowed by a loaded machine
+            # stretches the wall time, not the rate it was asked for
+            span = {s: (ms[-1] - ms[0]) / 1000.0 for s, ms in boot_ms.items() if len(ms) > 1}
             return {"keys": sorted(v.key[1:] for v in vehicles),
                     "links": {v.key[0] for v in vehicles},
                     "outcomes": {s: [(o.command, o.result) for o in r.outcomes]
@@ -109,7 +131,8 @@ def test_discovery_and_stream_setup() -> None:
         outs = r["outcomes"][sysid]
         intervals = [res for cmd, res in outs if cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL]
         assert intervals == [M.MAV_RESULT_ACCEPTED] * len(STREAMS)
-        rate = r["counts"].get((sysid, "GLOBAL_POSITION_INT"), 0) / r["span"]
+        rate = (r["counts"].get((sysid, "GLOBAL_POSITION_INT"), 0) - 1) / \
+            r["span"].get(sysid, math.inf)
         assert 7.0 < rate < 13.0, rate
         assert r["counts"].get((sysid, "LOCAL_POSITION_NED"), 0) == 0
     # the simulator's grid (10 m spacing, rows along East) in the common frame
@@ -226,7 +249,7 @@ def test_tcp_and_shared_udp_in_one_flight(tmp_path: Path) -> None:
     b = sim("--count", "1", "--sysid-offset", "4", "--speedup", "10", "--gcs", "none",
             "--tcp-base", str(tcp), east_of_home(30.0))
     try:
-        time.sleep(1.0)  # the TCP server must listen before the bridge connects
+        assert wait_until(lambda: listening(tcp), 60)  # before the bridge connects
         code, s, err = gcs("--connect", f"udpin:127.0.0.1:{port}", "--connect",
                            f"tcp:127.0.0.1:{tcp}", "--expect", "5",
                            f"--origin={HOME[0]},{HOME[1]}", "--scenario", scenario(tmp_path),
@@ -299,13 +322,17 @@ def test_ctrl_c_lands_the_fleet(tmp_path: Path) -> None:
                              "--log-level", "info"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + 120
         seen = ""
         while "flocking 5 vehicles" not in seen and time.monotonic() < deadline:
-            seen += proc.stderr.readline()
-        time.sleep(0.5)
+            line = proc.stderr.readline()
+            if not line:  # the bridge ended
+                break
+            seen += line
+        assert "flocking 5 vehicles" in seen, seen[-2000:]
+        time.sleep(0.5)  # mid-flight: 5 vehicle seconds
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=30)
+        out, err = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()

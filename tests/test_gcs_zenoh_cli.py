@@ -8,6 +8,7 @@ import sys
 import time
 
 import pytest
+from flight_files import wait_until
 
 SCENARIO = """t_max = {t_max}
 ts = 0.5
@@ -33,6 +34,22 @@ def spawn(*args):
                             stderr=subprocess.PIPE, text=True)
 
 
+def wait_flocking(fleet: str, ep: str, timeout: float = 120.0) -> bool:
+    """Whether the bridge listening on ``ep`` puts setpoints on the bus (it does from the
+    first tick of its flock phase) within ``timeout`` wall s: a command about the flight
+    sent before would be refused for the wrong reason."""
+    from gcs.bus import BusConfig, open_session
+
+    cfg = BusConfig(fleet=fleet, connect=(ep,))
+    session = open_session(cfg)
+    got: list[int] = []
+    try:
+        session.declare_subscriber(f"{cfg.keys.root}/uav/*/setpoint", lambda _: got.append(1))
+        return bool(wait_until(lambda: got, timeout))
+    finally:
+        session.close()
+
+
 @pytest.fixture
 def procs():
     started = []
@@ -52,7 +69,10 @@ def test_remote_planner_nodes_fly_the_flock(tmp_path, procs):
     ep = f"tcp/127.0.0.1:{free_port()}"
     for uavs in ("1-3", "4-5"):
         procs.append(spawn("gcs.planner_entry", "node", "--fleet", "rt", "--uavs", uavs,
-                           "--scenario", str(scen), "--zenoh-connect", ep, "--quiet"))
+                           "--scenario", str(scen), "--zenoh-connect", ep))
+    for node in procs:  # planning from the first tick: each node's model loaded and warm
+        line = node.stdout.readline()
+        assert "ready" in line, line + node.stderr.read()
     bridge = spawn("gcs", "--sitl", "5", "--speedup", "5", "--scenario", str(scen),
                    "--planner", "remote", "--fleet", "rt", "--zenoh-listen", ep,
                    "--no-record", "--json", "--quiet")
@@ -124,6 +144,7 @@ def test_heading_command_turns_the_flock(tmp_path, procs):
                    str(run_file))
     procs.append(bridge)
     time.sleep(3)  # the flock phase starts at once (--airborne)
+    assert wait_flocking("hd", ep), bridge.poll()
     send = subprocess.run([sys.executable, "-m", "gcs", "monitor", "--fleet", "hd",
                            "--zenoh-connect", ep, "--send", "set_velocity", "--heading", "90",
                            "--speed", "10", "--timeout", "10"],
@@ -161,7 +182,7 @@ def test_bad_speed_command_refused(tmp_path, procs):
                    "--planner", "fixed", "--zenoh", "--fleet", "bs", "--zenoh-listen", ep,
                    "--no-record", "--json", "--quiet", "--airborne")
     procs.append(bridge)
-    time.sleep(3)
+    assert wait_flocking("bs", ep), bridge.poll()
     send = subprocess.run([sys.executable, "-m", "gcs", "monitor", "--fleet", "bs",
                            "--zenoh-connect", ep, "--send", "set_velocity", "--heading", "90",
                            "--speed", "40", "--timeout", "10"],

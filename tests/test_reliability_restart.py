@@ -19,6 +19,11 @@ import pytest
 from flight_files import HOME, short_scenario
 from pymavlink.dialects.v20 import ardupilotmega as M
 
+MISSION = 80.0
+"""Mission s of the scenario. Mission time runs on while the bridge is dead: the vehicles'
+hold (6 s) and the new bridge's start (1.5-2 wall s, ten times that in mission time at
+speedup 10, more on a loaded machine) must leave it a flight to resume."""
+
 
 def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -26,16 +31,25 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def listen(port: int, seconds: float) -> list:
-    """Stand in for the dead bridge: receive (not answer) the fleet's telemetry."""
+def listen(port: int, seconds: float, until=None, timeout: float = 60.0) -> list:
+    """Stand in for the dead bridge: receive (not answer) the fleet's telemetry for
+    ``seconds`` wall s, then on until ``until(messages)`` holds (at most ``timeout`` s:
+    a simulator slowed by a loaded machine needs more wall time for the same vehicle
+    seconds)."""
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", port))
     sock.settimeout(0.1)
     parser = M.MAVLink(None)
     parser.robust_parsing = True
     out = []
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
+    start = time.monotonic()
+    check = seconds
+    while True:
+        now = time.monotonic() - start
+        if now >= check:  # ``until`` looked at every 0.1 s, not after every datagram
+            if until is None or until(out) or now >= timeout:
+                break
+            check = now + 0.1
         try:
             data = sock.recv(65536)
         except TimeoutError:
@@ -45,9 +59,25 @@ def listen(port: int, seconds: float) -> list:
     return out
 
 
+def _texts(heard: list) -> list:
+    return [(m.get_srcSystem(), m.text) for m in heard if m.get_type() == "STATUSTEXT"]
+
+
+def _speeds(heard: list) -> dict:
+    """sysid -> the last ground speed heard, m/s."""
+    return {m.get_srcSystem(): (m.vx ** 2 + m.vy ** 2) ** 0.5 / 100 for m in heard
+            if m.get_type() == "GLOBAL_POSITION_INT"}
+
+
+def _last_beats(heard: list) -> dict:
+    """sysid -> (custom mode, armed) of the last HEARTBEAT heard."""
+    return {m.get_srcSystem(): (m.custom_mode, bool(m.base_mode & 128)) for m in heard
+            if m.get_type() == "HEARTBEAT"}
+
+
 def _start(tmp_path: Path, sim_flags: list[str], gcs_flags: list[str]):
     scen = tmp_path / "short.toml"
-    scen.write_text(short_scenario(40.0, 900.0, sine=False))
+    scen.write_text(short_scenario(MISSION, 900.0, sine=False))
     port = free_port()
     env = dict(os.environ, FLOCKBRIDGE_STATE_DIR=str(tmp_path))
     sim = subprocess.Popen(
@@ -90,22 +120,27 @@ def test_bridge_killed_mid_flight_vehicles_hold_and_a_new_bridge_resumes(tmp_pat
         flags = ["--signing-key", str(key)]
     sim, first, args, env, port = _start(
         tmp_path, flags + (["--autopilot", "px4"] if px4 else []), flags)
+    stop = "Failsafe: offboard lost, holding" if px4 else "Guided: setpoint timeout, holding"
+
+    def held(heard: list) -> bool:
+        speeds = _speeds(heard)
+        return all((s, stop) in _texts(heard) for s in range(1, 6)) and \
+            len(speeds) == 5 and max(speeds.values()) < 1.0
+
     try:
         time.sleep(1.0)                       # 10 s of flocking
         first.send_signal(signal.SIGKILL)     # the bridge dies: no landing, no goodbye
         first.wait(5)
-        heard = listen(port, 0.6)             # 6 vehicle seconds without a bridge
+        heard = listen(port, 0.6, held)       # 6 vehicle seconds without a bridge (or more)
         second = subprocess.run(args + ["--record", str(tmp_path / "second.rrd")], env=env,
                                 capture_output=True, text=True, timeout=90)
     finally:
         _stop(first, sim)
     sim_out, _ = sim.communicate(timeout=10)
-    texts = [(m.get_srcSystem(), m.text) for m in heard if m.get_type() == "STATUSTEXT"]
-    stop = "Failsafe: offboard lost, holding" if px4 else "Guided: setpoint timeout, holding"
+    texts = _texts(heard)
     for s in range(1, 6):  # every vehicle stopped at its setpoint timeout (GUID_TIMEOUT 3 s,
         assert (s, stop) in texts, texts  # PX4 COM_OF_LOSS_T 1 s)
-    speeds = {m.get_srcSystem(): (m.vx ** 2 + m.vy ** 2) ** 0.5 / 100 for m in heard
-              if m.get_type() == "GLOBAL_POSITION_INT"}
+    speeds = _speeds(heard)
     assert len(speeds) == 5 and max(speeds.values()) < 1.0, speeds  # braked to a hold
     # the new bridge resumed: nobody armed again or took off again, the flight completed
     lines = [ln for ln in second.stdout.splitlines() if ln.startswith("{")]
@@ -114,7 +149,7 @@ def test_bridge_killed_mid_flight_vehicles_hold_and_a_new_bridge_resumes(tmp_pat
     assert "resuming at t =" in second.stderr, second.stderr
     assert s["flew"] == [1, 2, 3, 4, 5] and s["landed"] == [1, 2, 3, 4, 5]
     assert set(s["arm_attempts"].values()) == {0}
-    assert s["mission_s"] == 40.0 and s["missed_ticks"] > 20  # ticks before the restart
+    assert s["mission_s"] == MISSION and s["missed_ticks"] > 20  # ticks before the restart
     assert s["min_distance_m"] > 2.0 and s["collisions"] == 0
     stats = json.loads([ln for ln in sim_out.splitlines() if ln.startswith("{")][-1])
     assert stats["collisions"] == 0
@@ -137,16 +172,20 @@ def test_bridge_killed_mid_flight_vehicles_hold_and_a_new_bridge_resumes(tmp_pat
 def test_bridge_killed_the_gcs_failsafe_takes_the_vehicles_home(tmp_path):
     sim, first, args, env, port = _start(
         tmp_path, ["--param", "FS_GCS_ENABLE=1", "--param", "FS_GCS_TIMEOUT=2"], [])
+
+    def returning(heard: list) -> bool:
+        return _last_beats(heard) == {s: (6, True) for s in range(1, 6)} and \
+            any("ailsafe" in t for _, t in _texts(heard))
+
     try:
         time.sleep(0.5)
         first.send_signal(signal.SIGKILL)
         first.wait(5)
-        heard = listen(port, 0.8)             # 8 vehicle seconds
+        heard = listen(port, 0.8, returning)  # 8 vehicle seconds (or more)
     finally:
         _stop(first, sim)
-    texts = [(m.get_srcSystem(), m.text) for m in heard if m.get_type() == "STATUSTEXT"]
-    modes = {m.get_srcSystem(): m.custom_mode for m in heard if m.get_type() == "HEARTBEAT"}
-    armed = {m.get_srcSystem(): bool(m.base_mode & 128) for m in heard
-             if m.get_type() == "HEARTBEAT"}
+    texts = _texts(heard)
+    modes = {s: mode for s, (mode, _) in _last_beats(heard).items()}
+    armed = {s: on for s, (_, on) in _last_beats(heard).items()}
     assert modes == {s: 6 for s in range(1, 6)} and all(armed.values()), (modes, texts)
     assert any("ailsafe" in t for _, t in texts), texts

@@ -119,7 +119,7 @@ def sim_proc():
 def test_kill_loss_and_gps_noise_over_the_wire(sim_proc):
     c = sim_proc("--count", "2", "--speedup", "4", "--ekf-delay", "0", "--kill", "2@4",
                  "--loss", "0.3", "--gps-noise", "2.0", "--seed", "5")
-    c.wait("HEARTBEAT", 5)
+    c.wait("HEARTBEAT", 60)  # the simulator's start: seconds on a loaded machine
     msgs = c.collect(0.8)
     assert {m.get_srcSystem() for m in msgs} == {1, 2}
     # lossy: sequence numbers of vehicle 1 have gaps
@@ -129,7 +129,8 @@ def test_kill_loss_and_gps_noise_over_the_wire(sim_proc):
     # noisy: the reported local position of a vehicle on the ground scatters by metres
     xs = [m.x for m in msgs if m.get_type() == "LOCAL_POSITION_NED" and m.get_srcSystem() == 1]
     assert 0.5 < float(np.std(xs)) < 5.0
-    time.sleep(0.5)  # past 4 s simulated: vehicle 2 is silent
+    # past 4 s simulated (vehicle 1's clock, whatever the wall clock did): vehicle 2 is silent
+    c.wait(lambda m: getattr(m, "time_boot_ms", 0) > 5000, 60, sysid=1)
     c.drain()
     later = c.collect(0.8)
     assert {m.get_srcSystem() for m in later} == {1}
@@ -139,7 +140,7 @@ def test_latency_delays_both_ways(sim_proc):
     from pymavlink.dialects.v20 import ardupilotmega as M
 
     c = sim_proc("--count", "1", "--ekf-delay", "0", "--latency", "150")
-    c.wait("HEARTBEAT", 5)
+    c.wait("HEARTBEAT", 60)
     t0 = time.monotonic()
     ack = c.command(1, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
     rtt = time.monotonic() - t0

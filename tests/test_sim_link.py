@@ -8,14 +8,19 @@ import random
 import socket
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
+from flight_files import wait_until
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from sim.client import MavClient
+from sim.client import VELOCITY_MASK, MavClient
 
 HOST = "127.0.0.1"
+START = 60.0
+"""Wall s a simulator subprocess may take to start answering on a loaded machine (a
+deadline: the tests go on as soon as it answers)."""
 
 
 def _free_udp_port() -> int:
@@ -76,7 +81,7 @@ def start():
         p.stop()
 
 
-def _sysids_heard(client: MavClient, n: int, timeout: float = 8.0) -> set[int]:
+def _sysids_heard(client: MavClient, n: int, timeout: float = START) -> set[int]:
     seen: set[int] = set()
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline and len(seen) < n:
@@ -91,7 +96,7 @@ def _fly_guided(c: MavClient, sysid: int, alt: float = 10.0) -> None:
     assert c.arm(sysid).result == M.MAV_RESULT_ACCEPTED
     ack = c.command(sysid, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt)
     assert ack.result == M.MAV_RESULT_ACCEPTED
-    deadline = time.monotonic() + 10
+    deadline = time.monotonic() + 60
     while True:  # takeoff complete: EXTENDED_SYS_STATE says in the air (not taking off)
         m = c.latest("EXTENDED_SYS_STATE", sysid)
         if m.landed_state == M.MAV_LANDED_STATE_IN_AIR:
@@ -112,7 +117,7 @@ def test_per_vehicle_tcp_and_udp_ports(start):
     start("--count", "3", "--tcp-base", str(tcp), "--udp-base", str(udp), "--gcs", "none",
           "--ekf-delay", "0")
     for i in range(3):
-        with MavClient.tcp(tcp + 10 * i) as c:
+        with MavClient.tcp(tcp + 10 * i, timeout=START) as c:
             hb = c.wait("HEARTBEAT", 5)
             assert hb.get_srcSystem() == i + 1
             ack = c.command(i + 1, M.MAV_CMD_REQUEST_MESSAGE,
@@ -129,13 +134,14 @@ def test_per_vehicle_tcp_and_udp_ports(start):
 
 # ---------------------------------------------------------------------- flight
 def test_arm_takeoff_velocity_setpoints_and_timeout(start):
-    sim = start("--count", "2", "--speedup", "5", "--ekf-delay", "1")
+    # EKF ready 3 simulated s after boot (0.6 wall s): time for the arm attempt before it
+    sim = start("--count", "2", "--speedup", "5", "--ekf-delay", "3")
     c = sim.client
-    c.wait("HEARTBEAT", 5)
+    c.wait("HEARTBEAT", START)
     # arming before the position estimate is ready is refused with a PreArm text
     ack = c.arm(1)
     assert ack.result == M.MAV_RESULT_FAILED
-    deadline = time.monotonic() + 5
+    deadline = time.monotonic() + 60
     while True:  # wait for the EKF
         hb = c.latest("HEARTBEAT", 1)
         if hb.system_status == M.MAV_STATE_STANDBY:
@@ -155,16 +161,17 @@ def test_arm_takeoff_velocity_setpoints_and_timeout(start):
     assert (tgt.vx, tgt.vy) == pytest.approx((10.0, 5.0)) and tgt.type_mask & 0b111 == 0b111
     other = c.latest("LOCAL_POSITION_NED", 2)
     assert (other.vx, other.vy) == (0.0, 0.0)  # the command reached only sysid 1
-    # stop sending: GUID_TIMEOUT (3 s simulated) then the vehicle brakes and holds
-    time.sleep(2.0)
-    m = c.latest("LOCAL_POSITION_NED", 1)
-    assert math.hypot(m.vx, m.vy) < 0.2
+    # stop sending: GUID_TIMEOUT (3 s simulated) then the vehicle brakes and holds, within
+    # 10 s simulated of the last setpoint (read on the vehicle's clock, not the wall's)
+    held = c.wait(lambda x: x.get_type() == "LOCAL_POSITION_NED" and
+                  x.time_boot_ms > m.time_boot_ms + 10_000, 60, sysid=1)
+    assert math.hypot(held.vx, held.vy) < 0.2
 
 
 def test_message_interval_changes_the_rate(start):
     sim = start("--count", "2", "--speedup", "4", "--ekf-delay", "0")
     c = sim.client
-    c.wait("HEARTBEAT", 5)
+    c.wait("HEARTBEAT", START)
 
     def rate(sysid: int) -> float:
         c.drain()
@@ -188,7 +195,7 @@ def test_message_interval_changes_the_rate(start):
 def test_refusals_are_acked_with_the_right_result(start):
     sim = start("--count", "1", "--speedup", "4", "--ekf-delay", "0")
     c = sim.client
-    c.wait("HEARTBEAT", 5)
+    c.wait("HEARTBEAT", START)
     assert c.command(1, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10).result == \
         M.MAV_RESULT_FAILED  # disarmed
     assert c.set_mode(1, 3).result == M.MAV_RESULT_FAILED  # AUTO without a mission
@@ -199,36 +206,66 @@ def test_refusals_are_acked_with_the_right_result(start):
     assert c.command(1, 31000).result == M.MAV_RESULT_UNSUPPORTED
 
 
+class _SetpointStream(threading.Thread):
+    """A velocity setpoint to ``sysid`` every 20 ms from a thread of its own (own packer,
+    the client's socket), so the test's command round trips never pause the stream: PX4
+    leaves OFFBOARD after COM_OF_LOSS_T (1 s simulated, 0.25 wall s at speedup 4)."""
+
+    def __init__(self, c: MavClient, sysid: int, vn: float, ve: float, vd: float) -> None:
+        super().__init__(daemon=True)
+        self.sock, self.dest = c.sock, c.dest
+        self.mav = M.MAVLink(None, srcSystem=255, srcComponent=190)
+        nan = math.nan
+        self.msg = M.MAVLink_set_position_target_local_ned_message(
+            0, sysid, 1, M.MAV_FRAME_LOCAL_NED, VELOCITY_MASK, nan, nan, nan, vn, ve, vd,
+            0.0, 0.0, 0.0, 0.0, 0.0)
+        self.sent = 0
+        self.halt = threading.Event()
+
+    def run(self) -> None:
+        while not self.halt.is_set():
+            self.sock.sendto(self.msg.pack(self.mav), self.dest)
+            self.mav.seq = (self.mav.seq + 1) & 0xFF
+            self.sent += 1
+            self.halt.wait(0.02)
+
+    def __enter__(self) -> _SetpointStream:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.halt.set()
+        self.join(5)
+
+
 def test_px4_offboard_sequence(start):
     sim = start("--count", "1", "--speedup", "4", "--ekf-delay", "0", "--autopilot", "px4")
     c = sim.client
-    hb = c.wait("HEARTBEAT", 5)
+    hb = c.wait("HEARTBEAT", START)
     assert hb.autopilot == M.MAV_AUTOPILOT_PX4
     assert c.set_mode(1, 6).result == M.MAV_RESULT_TEMPORARILY_REJECTED  # no stream yet
-    for _ in range(10):
-        c.velocity(1, 0.0, 0.0, -2.0)
-        time.sleep(0.02)
-    assert c.set_mode(1, 6).result == M.MAV_RESULT_ACCEPTED
-    assert c.arm(1).result == M.MAV_RESULT_ACCEPTED
-    t_end = time.monotonic() + 2.0
-    while time.monotonic() < t_end:
-        c.velocity(1, 0.0, 0.0, -2.0)  # climb
-        time.sleep(0.02)
-    m = c.latest("LOCAL_POSITION_NED", 1)
-    assert m.z < -3.0
-    hb = c.latest("HEARTBEAT", 1)
-    assert hb.custom_mode == 6 << 16 and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+    with _SetpointStream(c, 1, 0.0, 0.0, -2.0) as stream:  # climb, until the end
+        assert wait_until(lambda: stream.sent >= 10, 60, step=0.01)
+        assert c.set_mode(1, 6).result == M.MAV_RESULT_ACCEPTED
+        assert c.arm(1).result == M.MAV_RESULT_ACCEPTED
+        armed_ms = c.latest("LOCAL_POSITION_NED", 1).time_boot_ms
+        # climbing: 3 m within 8 simulated s (2 wall s at speedup 4) of arming
+        m = c.wait(lambda x: x.get_type() == "LOCAL_POSITION_NED" and
+                   (x.z < -3.0 or x.time_boot_ms > armed_ms + 8000), 60, sysid=1)
+        assert m.z < -3.0
+        hb = c.latest("HEARTBEAT", 1)
+        assert hb.custom_mode == 6 << 16 and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
 
 
 def test_collision_between_two_vehicles_is_reported(start):
     sim = start("--count", "2", "--spacing", "30", "--speedup", "5", "--ekf-delay", "0")
     c = sim.client
-    c.wait("HEARTBEAT", 5)
+    c.wait("HEARTBEAT", START)
     for s in (1, 2):
         _fly_guided(c, s, alt=10.0)
     # vehicle 1 is at East 0, vehicle 2 at East 30: steer them into each other
     seen = None
-    deadline = time.monotonic() + 6
+    deadline = time.monotonic() + 60
     while seen is None and time.monotonic() < deadline:
         c.velocity(1, 0.0, 6.0)
         c.velocity(2, 0.0, -6.0)
@@ -241,7 +278,7 @@ def test_collision_between_two_vehicles_is_reported(start):
 def test_garbage_does_not_crash_it(start):
     sim = start("--count", "2", "--speedup", "4", "--ekf-delay", "0")
     c = sim.client
-    c.wait("HEARTBEAT", 5)
+    c.wait("HEARTBEAT", START)
     rng = random.Random(1)
     good = M.MAVLink_command_long_message(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
                                           M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
@@ -296,7 +333,7 @@ def test_airborne_scenario_start(start):
     sim = start("--scenario", "paper-5", "--airborne", "--speedup", "2")
     c = sim.client
     seen: dict[int, object] = {}
-    deadline = time.monotonic() + 5
+    deadline = time.monotonic() + START
     while len(seen) < 5 and time.monotonic() < deadline:
         for m in c.recv(0.2):
             if m.get_type() == "LOCAL_POSITION_NED":
@@ -317,7 +354,7 @@ def test_mavutil_connection_over_tcp(start):
     tcp = _free_base(2, 10, socket.SOCK_STREAM)
     start("--count", "2", "--tcp-base", str(tcp), "--gcs", "none", "--ekf-delay", "0",
           "--speedup", "4")
-    deadline = time.monotonic() + 10
+    deadline = time.monotonic() + START
     while True:
         try:
             conn = mavutil.mavlink_connection(f"tcp:{HOST}:{tcp + 10}", source_system=255,
@@ -338,7 +375,7 @@ def test_mavutil_connection_over_tcp(start):
         conn.mav.command_long_send(2, 1, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 5)
         assert conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=5).result == 0
         m = None
-        t_end = time.monotonic() + 5
+        t_end = time.monotonic() + 60
         while time.monotonic() < t_end:
             m = conn.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=1)
             if m is not None and m.relative_alt > 4800:
@@ -354,7 +391,7 @@ def test_message_interval_is_per_link(start):
     tcp = _free_base(1, 10, socket.SOCK_STREAM)
     sim = start("--count", "1", "--tcp-base", str(tcp), "--speedup", "4", "--ekf-delay", "0")
     shared = sim.client
-    shared.wait("HEARTBEAT", 5)
+    shared.wait("HEARTBEAT", START)
     gpi = M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
 
     def rate(c: MavClient) -> float:
