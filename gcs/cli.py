@@ -299,6 +299,7 @@ def summary(result: FlightResult, bridge: Bridge) -> dict:
         lat = fl.latency[np.isfinite(fl.latency)]
         out.update({
             "ticks": int(len(fl.t) - 1), "mission_s": float(fl.t[-1]),
+            "first_tick_s": float(fl.t[fl.executed()][0]) if fl.executed().any() else None,
             "setpoints_sent": int(fl.setpoints_sent), "setpoints_guarded": int(fl.guarded),
             "planner_guard": {"fixed": bridge.controller.guard_stats.fixed,
                               "hold": bridge.controller.guard_stats.hold,

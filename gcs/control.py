@@ -366,8 +366,12 @@ class FlockController:
         self.start_stream(participants)
         last = -1
         reported: set[int] = set()
+        # a resumed flight (a restarted bridge, t0 in the past) starts at the tick now due,
+        # not with mission t = 0's phase; the ticks before it were flown by the first bridge
+        first = min(steps, max(0, int((self.clock.now() - t0) / ts))) if self.clock.now() \
+            > t0 + ts else 0
         try:
-            for k in range(steps + 1):
+            for k in range(first, steps + 1):
                 sc, fl = self.scenario, self.flock  # an operator may change them (gcs.bus)
                 t_k = k * ts
                 at = t0 + t_k

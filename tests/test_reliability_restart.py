@@ -149,7 +149,9 @@ def test_bridge_killed_mid_flight_vehicles_hold_and_a_new_bridge_resumes(tmp_pat
     assert "resuming at t =" in second.stderr, second.stderr
     assert s["flew"] == [1, 2, 3, 4, 5] and s["landed"] == [1, 2, 3, 4, 5]
     assert set(s["arm_attempts"].values()) == {0}
-    assert s["mission_s"] == MISSION and s["missed_ticks"] > 20  # ticks before the restart
+    # the resumed flight starts at the tick then due (the first bridge flew those before),
+    # not with mission t = 0's phase
+    assert s["mission_s"] == MISSION and s["first_tick_s"] > 10 and s["missed_ticks"] <= 2
     assert s["min_distance_m"] > 2.0 and s["collisions"] == 0
     stats = json.loads([ln for ln in sim_out.splitlines() if ln.startswith("{")][-1])
     assert stats["collisions"] == 0
@@ -165,8 +167,9 @@ def test_bridge_killed_mid_flight_vehicles_hold_and_a_new_bridge_resumes(tmp_pat
     chunks = list(RrdReader(str(tmp_path / "first.rrd")).stream().to_chunks())
     paths = {str(c.entity_path) for c in chunks}
     assert any("flock/uavs" in p for p in paths), sorted(paths)[:20]
-    print("restart:", {"missed_ticks": s["missed_ticks"], "min_distance_m":
-                       round(s["min_distance_m"], 2), "first_rrd_chunks": len(chunks)})
+    print("restart:", {"first_tick_s": s["first_tick_s"], "missed_ticks": s["missed_ticks"],
+                       "min_distance_m": round(s["min_distance_m"], 2),
+                       "first_rrd_chunks": len(chunks)})
 
 
 def test_bridge_killed_the_gcs_failsafe_takes_the_vehicles_home(tmp_path):
