@@ -145,6 +145,10 @@ def build_parser() -> argparse.ArgumentParser:
     bus.add_argument("--remote-age", type=_num(float, 0.05, 60), default=1.0,
                      help="--planner remote: a node's plan older than this (vehicle s) "
                      "falls back (default 1)")
+    bus.add_argument("--remote-wait", type=_num(float, 0.0, 1.0), default=0.02,
+                     help="--planner remote: wall s a tick waits for the nodes' plans before "
+                     "using the freshest ones it has (default 0.02; raise it over a slow "
+                     "network)")
     bus.add_argument("--fallback-planner", choices=("nn", "mopso", "fixed"), default="nn",
                      help="--planner remote: the local planner for UAVs without a fresh plan")
     add_bus_arguments(bus)
@@ -436,7 +440,7 @@ async def _fly(args: argparse.Namespace) -> tuple[FlightResult, Bridge, dict]:
         from .bus import attach_bus
 
         bus_task = attach_bus(bridge, bus, remote=args.planner == "remote",
-                              max_age=args.remote_age)
+                              max_age=args.remote_age, wait=args.remote_wait)
     loop = asyncio.get_running_loop()
     try:
         if n is not None:

@@ -73,9 +73,11 @@ def test_remote_planner_nodes_fly_the_flock(tmp_path, procs):
     for node in procs:  # planning from the first tick: each node's model loaded and warm
         line = node.stdout.readline()
         assert "ready" in line, line + node.stderr.read()
-    bridge = spawn("gcs", "--sitl", "5", "--speedup", "5", "--scenario", str(scen),
+    # ticks of 0.25 s wall (speedup 2), each waiting up to 60 ms for the nodes' plans (the
+    # default 20 ms: a loaded machine's round trip can exceed it for seconds)
+    bridge = spawn("gcs", "--sitl", "5", "--speedup", "2", "--scenario", str(scen),
                    "--planner", "remote", "--fleet", "rt", "--zenoh-listen", ep,
-                   "--no-record", "--json", "--quiet")
+                   "--remote-wait", "0.06", "--no-record", "--json", "--quiet")
     procs.append(bridge)
     out, err = bridge.communicate(timeout=180)
     assert bridge.returncode == 0, err[-2000:]
