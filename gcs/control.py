@@ -249,6 +249,8 @@ class FlockController:
         self.guard_stats = GuardStats()
         """Planner faults substituted (:mod:`gcs.guard`)."""
         self._stream: asyncio.Task | None = None
+        self._stream_vehicles: list[Vehicle] = []
+        self._stream_slots: set[int] = set()
         self._recent: deque[float] = deque(maxlen=20)
 
     # ------------------------------------------------------------------ sending
@@ -284,8 +286,15 @@ class FlockController:
 
     def start_stream(self, vehicles: list[Vehicle]) -> None:
         """Start resending ``targets`` to ``vehicles`` at the setpoint rate."""
-        if not self.streaming:
-            self._stream = asyncio.ensure_future(self._resend(vehicles))
+        slots = {v.slot for v in vehicles}
+        if self.streaming and slots <= self._stream_slots:
+            return  # already resending to all of them
+        if self.streaming:  # a stream over fewer (PX4's before OFFBOARD): widen it
+            self._stream.cancel()
+            vehicles = list({v.slot: v for v in [*self._stream_vehicles, *vehicles]}.values())
+        self._stream_vehicles = list(vehicles)
+        self._stream_slots = {v.slot for v in vehicles}
+        self._stream = asyncio.ensure_future(self._resend(self._stream_vehicles))
 
     def stop_stream(self) -> None:
         """Stop the resends (the vehicles' setpoint timeouts take over)."""

@@ -136,3 +136,43 @@ def test_fleet_table_fits_49_vehicles() -> None:
     assert len(lines) <= 28, len(lines)  # two side-by-side tables, one screen
     assert "GUIDED" in text and "mission t =   12.5 s" in text
     assert all(f" {s} " in text for s in (1, 25, 26, 49))
+
+
+def test_setpoint_stream_widens_to_every_participant() -> None:
+    """PX4 vehicles get a zero-velocity stream before OFFBOARD; when the flight starts, the
+    resends must cover every participant (a mixed fleet's ArduPilot vehicles too), not
+    only the vehicles of the first stream."""
+    import asyncio
+    from types import SimpleNamespace
+
+    from gcs.clock import Clock
+    from gcs.control import ControlConfig, FlockController
+    from planner.config import FlockConfig
+    from planner.scenario import load_scenario
+
+    sent: dict[int, int] = {1: 0, 2: 0}
+
+    def vehicle(slot: int):
+        def send(msg) -> None:
+            sent[msg.target_system] += 1
+        return SimpleNamespace(slot=slot, sysid=slot + 1, compid=1, send=send, setpoint_t=0.0)
+
+    px4, ardupilot = vehicle(0), vehicle(1)
+    ctl = FlockController(None, Clock(), load_scenario("paper-5"), None, FlockConfig(),
+                          ControlConfig(setpoint_rate=50.0), np.random.default_rng(0))
+
+    async def main() -> None:
+        ctl.hold_stream([px4])  # before OFFBOARD
+        await asyncio.sleep(0.1)
+        assert sent[2] == 0 and sent[1] >= 2
+        ctl.targets[ardupilot.slot] = np.array([10.0, 0.0])  # the first tick's setpoint
+        ctl.start_stream([px4, ardupilot])  # the flock phase over both
+        before = dict(sent)
+        await asyncio.sleep(0.2)
+        ctl.stop_stream()
+        assert sent[2] - before[2] >= 4 and sent[1] - before[1] >= 4, sent
+        ctl.start_stream([px4])  # a stream over all already: nothing restarted
+        assert ctl.streaming
+        ctl.stop_stream()
+
+    asyncio.run(main())
