@@ -273,12 +273,6 @@ class FlockController:
                 if sp is not None:
                     self._send(v, sp)
 
-    def hold_stream(self, vehicles: list[Vehicle]) -> None:
-        """Stream zero velocity to ``vehicles`` (before PX4's OFFBOARD switch)."""
-        for v in vehicles:
-            self.targets[v.slot] = np.zeros(2)
-        self.start_stream(vehicles)
-
     @property
     def streaming(self) -> bool:
         """True while the resends run."""

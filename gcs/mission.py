@@ -351,30 +351,26 @@ class Bridge:
                 self.fleet.event("refused", v.sysid, f"vehicle {v.sysid} will not fly: "
                                  f"{self.reports[v.sysid].failure}", "error")
         px4 = [v for v in ok if v.autopilot == "px4"]
-        if px4:  # OFFBOARD engages only with a setpoint stream running
-            self.controller.hold_stream(px4)
-            await self.clock.sleep(1.0)
-            name, params = mode_params("px4", "guided")
-            outs = await asyncio.gather(*(self._command(v, M.MAV_CMD_DO_SET_MODE, *params)
-                                          for v in px4))
-            for v, out in zip(px4, outs, strict=True):
-                if not out.ok:
-                    self.reports[v.sysid].failure = f"mode {name} refused: {out.describe()}"
-                    self.fleet.event("refused", v.sysid, f"vehicle {v.sysid} will not fly: "
-                                     f"{self.reports[v.sysid].failure}", "error")
-                    ok.remove(v)
-                    await self._finish_one(v, "land")
+        for v in await self.set_modes(px4, "guided"):  # OFFBOARD, after 1 s of setpoints
+            rep = self.reports[v.sysid]
+            rep.failure = (f"mode {mode_params('px4', 'guided')[0]} refused: "
+                           f"{rep.outcomes[-1].describe()}")
+            self.fleet.event("refused", v.sysid, f"vehicle {v.sysid} will not fly: "
+                             f"{rep.failure}", "error")
+            ok.remove(v)
+            await self._finish_one(v, "land")
         return ok
 
     async def set_modes(self, vehicles: list[Vehicle], role: str) -> list[Vehicle]:
         """The mode of ``role`` ("guided", "hold", ...) on every vehicle not in it yet,
         concurrently; PX4's OFFBOARD only after a second of setpoints (zero velocity to a
-        vehicle not being sent one). Returns the vehicles that refused (each an event)."""
+        vehicle not being sent one; the stream goes on, and widens to every participant
+        when the flight starts). Returns the vehicles that refused (each an event; the
+        outcome is the last in its report)."""
         ctl = self.controller
         todo = [(v, *mode_params(v.autopilot, role)) for v in vehicles]
         todo = [(v, name, params) for v, name, params in todo if v.mode != name]
         px4 = [v for v, _, _ in todo if role == "guided" and v.autopilot == "px4"]
-        own_stream = bool(px4) and not ctl.streaming
         if px4:  # OFFBOARD engages only with a setpoint stream running
             for v in px4:
                 ctl.targets.setdefault(v.slot, np.zeros(2))
@@ -388,8 +384,6 @@ class Bridge:
                 refused.append(v)
                 self.fleet.event("refused", v.sysid, f"vehicle {v.sysid}: mode {name} "
                                  f"refused: {out.describe()}", "error")
-        if own_stream:
-            ctl.stop_stream()
         return refused
 
     # ------------------------------------------------------------------ 5. land

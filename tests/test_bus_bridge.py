@@ -73,22 +73,20 @@ async def _fly(path: str, tmp: Path, autopilot: str = "ardupilot") -> dict:
         while (bridge.controller.log is None or bridge.controller.log.included.sum() < 5 * 20
                ) and not flight.done():
             await asyncio.sleep(0.05)
-        mon = await asyncio.create_subprocess_exec(*base, "--once",
-                                                   stdout=asyncio.subprocess.PIPE)
-        mon_out = (await mon.communicate())[0].decode()
-        refuse = await asyncio.create_subprocess_exec(
-            *base, "--send", "set_velocity", "--heading", "90", "--speed", "10",
-            stdout=asyncio.subprocess.PIPE)
-        refuse_out = (await refuse.communicate())[0].decode()
-        ctl, fl = bridge.controller, bridge.fleet
-        slots = [v.slot for v in fl.by_slot]
 
-        async def send(*what: str) -> tuple[int, str]:
-            p = await asyncio.create_subprocess_exec(*base, "--send", *what,
+        async def monitor(*what: str) -> tuple[int, str]:
+            p = await asyncio.create_subprocess_exec(*base, *what,
                                                      stdout=asyncio.subprocess.PIPE)
             o = (await p.communicate())[0].decode()
             return p.returncode, o
 
+        async def send(*what: str) -> tuple[int, str]:
+            return await monitor("--send", *what)
+
+        _, mon_out = await monitor("--once")
+        _, refuse_out = await send("set_velocity", "--heading", "90", "--speed", "10")
+        ctl, fl = bridge.controller, bridge.fleet
+        slots = [v.slot for v in fl.by_slot]
         hold = await send("hold")
         again = await send("hold")  # already holding: refused with the reason
         held_at = bridge.clock.now()
@@ -107,13 +105,11 @@ async def _fly(path: str, tmp: Path, autopilot: str = "ardupilot") -> dict:
         ticks_after = int(ctl.log.executed().sum())
         speed_after = float(np.hypot(*fl.vel[slots].T).min())
         not_holding = await send("resume")
-        land = await asyncio.create_subprocess_exec(*base, "--send", "land_all",
-                                                    stdout=asyncio.subprocess.PIPE)
-        land_out = (await land.communicate())[0].decode()
+        land_code, land_out = await send("land_all")
         result = await asyncio.wait_for(flight, 120)
         served.cancel()
         return {"result": result, "plans": plans, "monitor": mon_out, "refuse": refuse_out,
-                "land": land_out, "land_code": land.returncode, "bridge": bridge,
+                "land": land_out, "land_code": land_code, "bridge": bridge,
                 "hold": hold, "hold_again": again, "speed_held": speed_held,
                 "frozen": frozen, "turn": turn, "resumed": resumed,
                 "ticks": (ticks_held, ticks_after), "speed_after": speed_after,

@@ -162,7 +162,8 @@ def test_setpoint_stream_widens_to_every_participant() -> None:
                           ControlConfig(setpoint_rate=50.0), np.random.default_rng(0))
 
     async def main() -> None:
-        ctl.hold_stream([px4])  # before OFFBOARD
+        ctl.targets[px4.slot] = np.zeros(2)  # zero velocity before OFFBOARD
+        ctl.start_stream([px4])
         await asyncio.sleep(0.1)
         assert sent[2] == 0 and sent[1] >= 2
         ctl.targets[ardupilot.slot] = np.array([10.0, 0.0])  # the first tick's setpoint
