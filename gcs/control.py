@@ -389,8 +389,8 @@ class FlockController:
                     sc, fl = self.scenario, self.flock  # changed while held, maybe
                     if self.on_retime is not None:
                         self.on_retime(t0)
-                if self.stop:
-                    break
+                    if self.stop:  # land_all or rtl during the hold
+                        break
                 if 0 < k < steps and self.clock.now() >= at + ts - lead:
                     log.missed_ticks += 1  # the next tick is due already: run that one
                     continue
