@@ -674,17 +674,11 @@ class RemoteWeights:
     def _fresh_vehicles(self, snap) -> list | None:
         """The controller's fresh vehicles of this tick, in its row order (None if they
         cannot be matched exactly to the snapshot)."""
-        ctl, fleet = self.bridge.controller, self.bridge.fleet
-        if ctl.log is None:
+        ctl = self.bridge.controller
+        fresh = getattr(ctl, "tick_vehicles", None)
+        if ctl.log is None or not fresh or len(fresh) != len(snap.velocities):
             return None
-        by_id = {v.sysid: v for v in fleet.by_slot}
-        parts = [by_id[s] for s in ctl.log.sysids if s in by_id]
-        fresh, _ = fleet.fresh(parts, ctl.cfg.stale_after)
-        slots = [v.slot for v in fresh]
-        if len(fresh) != len(snap.velocities) or not np.array_equal(
-                fleet.vel[slots], snap.velocities):
-            return None
-        return fresh
+        return list(fresh)
 
     def weights(self, snap, cfg, rng) -> np.ndarray:
         """(K, K) weights of the snapshot (see the class docstring)."""
@@ -735,8 +729,8 @@ def attach_bus(bridge, bus: FleetBus, rate: float = 10.0, *, remote: bool = Fals
     planning; call inside its event loop after constructing it, before ``fly``).
 
     Chains the bridge's hooks: every fleet event goes to ``flock/F/events``; after each
-    tick the tick's snapshot (the arrays given to ``plan_tick``: positions extrapolated to
-    the tick, velocities, yaw) is put with ``tick`` set, so shadow planner nodes plan the
+    tick the tick's snapshot (the arrays given to ``plan_tick``: positions, velocities and
+    yaw predicted to the tick, :mod:`gcs.predict`) is put with ``tick`` set, so shadow planner nodes plan the
     same tick, and the setpoints as sent go to ``flock/F/uav/<sysid>/setpoint``. A task
     at ``rate`` Hz (vehicle clock) puts the whole fleet's telemetry and serves commands:
     ``land_all``, ``rtl`` end the flock phase with that exit (the bridge's ``on_exit``);
@@ -768,9 +762,10 @@ def attach_bus(bridge, bus: FleetBus, rate: float = 10.0, *, remote: bool = Fals
             prev_tick(k, t, data)
         fresh, cols = data["fresh"], data["cols"]
         ids = [v.sysid for v in fresh]
-        if remote_planner is None:
-            vel = ctl.log.velocities[k][cols]
-            bus.publish_state(t, ids, data["positions"], vel, data["yaw"],
+        if remote_planner is None:  # the arrays the tick planned (predicted, gcs.predict)
+            pos = data.get("plan_positions", data["positions"])
+            vel = data.get("plan_velocities", ctl.log.velocities[k][cols])
+            bus.publish_state(t, ids, pos, vel, data.get("plan_yaw", data["yaw"]),
                               [v.mode for v in fresh], [v.armed for v in fresh],
                               bridge.clock.now() - fleet.t_seen[[v.slot for v in fresh]],
                               tick=k, scenario=scenario, guidance=getattr(ctl, "guidance", None))

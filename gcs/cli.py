@@ -122,6 +122,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a position older than this (s) leaves its vehicle out (default 1)")
     fl.add_argument("--no-extrapolate", action="store_true",
                     help="do not carry positions to the tick's instant")
+    fl.add_argument("--no-predict", action="store_true",
+                    help="plan from the snapshot, not from each vehicle's state predicted "
+                    "to when the setpoint acts (TIMESYNC-measured delay, docs/reliability.md)")
     fl.add_argument("--seed", type=int, default=0, help="seed of the planner's generator")
     fl.add_argument("--wall-clock", action="store_true",
                     help="--sitl: do not follow the simulator's clock when it slips")
@@ -281,6 +284,12 @@ class Sitl:
 
 
 # ---------------------------------------------------------------------- the flight
+def _median_rtt_ms(vehicles: list) -> float | None:
+    """Median over vehicles of the smallest recent TIMESYNC round trip, ms."""
+    rtts = [v.timesync.rtt for v in vehicles if v.timesync.rtt is not None]
+    return float(np.median(rtts) * 1e3) if rtts else None
+
+
 def summary(result: FlightResult, bridge: Bridge) -> dict:
     """The figures printed after a flight."""
     reports = result.reports
@@ -296,6 +305,7 @@ def summary(result: FlightResult, bridge: Bridge) -> dict:
                                  and "Collision" in e.text),
         "interrupted": result.interrupted, "speedup": bridge.clock.speedup,
         "link_quality_min": min((v.link_quality for v in bridge.fleet.by_slot), default=None),
+        "timesync_rtt_ms_median": _median_rtt_ms(bridge.fleet.by_slot),
         "links": result.link_stats,
     }
     fl = result.log
@@ -310,6 +320,8 @@ def summary(result: FlightResult, bridge: Bridge) -> dict:
                               "raised": bridge.controller.guard_stats.raised,
                               "cleared": bridge.controller.guard_stats.cleared},
             "missed_ticks": int(fl.missed_ticks),
+            "prediction_ms_median": float(np.median(bridge.controller.prediction_s) * 1e3)
+            if bridge.controller.prediction_s else None,
             "stale_reports": len(fl.stale_reports),
             "stale_sysids": sorted({s for _, s, _ in fl.stale_reports}),
             "latency_ms_median": float(np.median(lat) * 1e3) if lat.size else None,
@@ -401,7 +413,7 @@ async def _fly(args: argparse.Namespace) -> tuple[FlightResult, Bridge, dict]:
         duration=args.duration,
         expect_sysids=tuple(range(1, expect + 1)))
     control = ControlConfig(setpoint_rate=args.setpoint_rate, stale_after=args.stale_after,
-                            extrapolate=not args.no_extrapolate)
+                            extrapolate=not args.no_extrapolate, predict=not args.no_predict)
     signing = None
     if args.signing_key:
         from .signing import load_key

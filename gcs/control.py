@@ -33,7 +33,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from planner.config import FlockConfig
-from planner.dynamics import speed_yaw_of
+from planner.dynamics import speed_yaw_of, velocity_of
 from planner.runner import guidance
 from planner.scenario import Scenario
 
@@ -41,6 +41,7 @@ from .clock import Clock
 from .errors import GcsConfigError
 from .fleet import Fleet, Vehicle
 from .guard import GuardStats, keep_clear, plan_guarded, predicted_holds, report_substitutions
+from .predict import Commanded, propagate
 
 __all__ = ["VELOCITY_MASK", "ControlConfig", "FlightLog", "guard_setpoints",
            "velocity_setpoint", "FlockController"]
@@ -60,6 +61,10 @@ class ControlConfig:
     """A position older than this (s) leaves its vehicle out of the plan."""
     extrapolate: bool = True
     """Carry each position along its velocity to the tick's instant."""
+    predict: bool = True
+    """Plan from each vehicle's state predicted to the instant the tick's setpoint acts
+    (:mod:`gcs.predict`: the sample flown forward through the setpoints already sent,
+    over the delay TIMESYNC measures) instead of the snapshot."""
     lead: bool = True
     """Start each tick early by the measured latency."""
     max_lead: float = 0.05
@@ -248,6 +253,12 @@ class FlockController:
         it a hold streams zero velocity."""
         self.guard_stats = GuardStats()
         """Planner faults substituted (:mod:`gcs.guard`)."""
+        self.commanded = Commanded()
+        """The setpoints of the recent ticks (:mod:`gcs.predict`)."""
+        self.tick_vehicles: list[Vehicle] = []
+        """The vehicles (rows) the tick being planned plans."""
+        self.prediction_s: list[float] = []
+        """Per tick, the median vehicle's prediction window (s): how far ahead it planned."""
         self._stream: asyncio.Task | None = None
         self._stream_vehicles: list[Vehicle] = []
         self._stream_slots: set[int] = set()
@@ -327,6 +338,7 @@ class FlockController:
         that refuses the hold mode (or with no ``set_modes``) is streamed zero velocity.
         Returns the clock s held (the mission clock stood still)."""
         start = self.clock.now()
+        self.commanded.clear()  # the vehicles fly their hold mode, not these setpoints
         held = [v for v in participants if not v.lost]
         for v in held:
             self.targets.pop(v.slot, None)
@@ -354,6 +366,19 @@ class FlockController:
         return took
 
     # ------------------------------------------------------------------ ticks
+    def _predicted(self, fresh: list[Vehicle], at: float, fl: FlockConfig
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(positions (K, 2), velocities (K, 2), speed (K,), yaw (K,)) of ``fresh`` at
+        clock time ``at``, predicted from their last samples (:func:`gcs.predict.propagate`)."""
+        pos, vel, hdg = self.fleet.snapshot(fresh)
+        speed, course = speed_yaw_of(vel)
+        yaw = np.where(speed > 0.5, course, hdg)
+        start = self.fleet.sample_start(fresh)
+        times, targets = self.commanded.history([v.slot for v in fresh])
+        self.prediction_s.append(float(np.median(np.clip(at - start, 0.0, None))))
+        p, s, a = propagate(pos, speed, yaw, start, times, targets, at, fl)
+        return p, velocity_of(s, a), s, a
+
     async def run(self, participants: list[Vehicle], t0: float, steps: int) -> FlightLog:
         """Fly ``steps`` ticks with mission time 0 at clock time ``t0``."""
         sc, fl, ts = self.scenario, self.flock, self.scenario.ts
@@ -434,15 +459,20 @@ class FlockController:
                         self.on_tick(k, t_k, data)
                     break
                 planned = time.perf_counter()
-                guarded = plan_guarded(sc, t_k, pos, vel, obstacle, self.planner, fl,
-                                       self.rng, speed, yaw, stats=self.guard_stats)
+                ppos, pvel, pspeed, pyaw = self._predicted(fresh, at, fl) if self.cfg.predict \
+                    else (pos, vel, speed, yaw)
+                self.tick_vehicles = fresh
+                data.update(plan_positions=ppos, plan_velocities=pvel, plan_yaw=pyaw)
+                guarded = plan_guarded(sc, t_k, ppos, pvel, obstacle, self.planner, fl,
+                                       self.rng, pspeed, pyaw, stats=self.guard_stats)
                 tick = guarded.tick
                 log.plan_latency[k] = time.perf_counter() - planned
                 obstacle = tick.obstacle
                 safe, changed = guard_setpoints(guarded.v_target, vel, fl.v_max)
                 report_substitutions(self.fleet, fresh, guarded.source, t_k, self.guard_stats)
-                safe, cleared = keep_clear(safe, pos, predicted_holds(self.fleet, stale, at))
+                safe, cleared = keep_clear(safe, ppos, predicted_holds(self.fleet, stale, at))
                 self.guard_stats.cleared += int(cleared.sum())
+                self.commanded.record(self.clock.now(), [v.slot for v in fresh], safe)
                 for j, v in enumerate(fresh):
                     sp = safe[j]
                     self.targets[v.slot] = sp

@@ -28,6 +28,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from .clock import Clock
+from .predict import TimeSync
 
 __all__ = ["FlatEarth", "Vehicle", "Fleet", "Event", "EARTH_RADIUS", "autopilot_name",
            "sysid_ranges"]
@@ -119,6 +120,8 @@ class Vehicle:
     """Clock time of the last setpoint sent to it."""
     acks: dict = field(default_factory=dict)
     """command -> callback(ack) of commands waiting for a COMMAND_ACK."""
+    timesync: TimeSync = field(default_factory=TimeSync)
+    """Its TIMESYNC replies: the clock offset plus downlink delay (:mod:`gcs.predict`)."""
 
     @property
     def sysid(self) -> int:
@@ -305,6 +308,22 @@ class Fleet:
     def _extended_sys_state(self, v: Vehicle, msg: Any) -> None:
         v.landed_state = msg.landed_state
 
+    def _timesync(self, v: Vehicle, msg: Any) -> None:
+        if msg.tc1 != 0:  # a reply to the bridge's request (ts1 = the bridge's clock, ns)
+            v.timesync.add(msg.tc1, msg.ts1, self.clock.now())
+        elif msg.ts1 > 0:  # the vehicle's own request (PX4 sends them): answer it
+            v.send(M.MAVLink_timesync_message(int(self.clock.now() * 1e9) + 1, msg.ts1))
+
+    def sample_start(self, vehicles: list[Vehicle]) -> np.ndarray:
+        """(K,) clock s from which setpoints sent act on each vehicle's last position:
+        ``time_boot - phi`` (TIMESYNC, :mod:`gcs.predict`); the arrival time while no
+        reply has come."""
+        out = np.empty(len(vehicles))
+        for j, v in enumerate(vehicles):
+            phi = v.timesync.phi
+            out[j] = self.t_pos[v.slot] if phi is None else v.time_boot - phi
+        return out
+
     def _command_ack(self, v: Vehicle, msg: Any) -> None:
         callback = v.acks.get(msg.command)
         if callback is not None:
@@ -357,6 +376,7 @@ _HANDLERS: dict[int, Callable[[Fleet, Vehicle, Any], None]] = {
     M.MAVLINK_MSG_ID_STATUSTEXT: Fleet._statustext,
     M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: Fleet._extended_sys_state,
     M.MAVLINK_MSG_ID_COMMAND_ACK: Fleet._command_ack,
+    M.MAVLINK_MSG_ID_TIMESYNC: Fleet._timesync,
 }
 
 

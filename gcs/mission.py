@@ -209,6 +209,7 @@ class Bridge:
         await self.links.open()
         self._tasks.append(asyncio.ensure_future(self._heartbeat()))
         self._tasks.append(asyncio.ensure_future(self._watch()))
+        self._tasks.append(asyncio.ensure_future(self._timesync()))
 
     def close(self) -> None:
         for t in self._tasks:
@@ -221,6 +222,14 @@ class Bridge:
                                          M.MAV_STATE_ACTIVE, 3)
         while True:
             self.links.broadcast(hb)
+            await self.clock.sleep(1.0)
+
+    async def _timesync(self) -> None:
+        """A TIMESYNC request to every vehicle once a vehicle second (ts1 = the bridge's
+        clock, ns): their replies measure each link's delay (:mod:`gcs.predict`)."""
+        while True:
+            self.links.broadcast(M.MAVLink_timesync_message(0, int(self.clock.now() * 1e9)
+                                                            + 1))
             await self.clock.sleep(1.0)
 
     async def _watch(self) -> None:

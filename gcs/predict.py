@@ -1,0 +1,165 @@
+"""Latency compensation: each vehicle's state when the tick's setpoint reaches it.
+
+Over a link with delay, a tick plans from positions that are old (the uplink) and its
+setpoints act late (the downlink). The flock's separation term closes a loop through
+both: at 200 ms each way the 49-UAV crossing of eq 23 collided (docs/reliability.md).
+The bridge knows what it commanded in between, so it plans from a prediction (a Smith
+predictor): the last measured state, flown forward through the setpoints already sent,
+with the planner's own model of the airframe (eq 1, :func:`planner.dynamics.derivative`).
+
+Clocks. A vehicle stamps a sample with its own time ``time_boot`` (s since boot). A
+setpoint sent at bridge clock time ``s`` acts from vehicle time ``s + phi``, where
+``phi`` = (vehicle clock - bridge clock) + downlink delay. MAVLink's TIMESYNC measures
+``phi`` directly: the bridge sends ts1 = its clock, the vehicle answers with tc1 = its
+own clock on arrival, so ``phi = tc1 - ts1`` (no symmetric-delay assumption; the
+minimum over recent samples drops queueing jitter). A sample taken at vehicle time
+``tau`` is therefore overtaken by setpoints sent from bridge time ``tau - phi`` on, and
+the new setpoint, sent at ``end``, is the first that sees the state at ``end`` (bridge
+clock) - the instant :func:`propagate` predicts.
+
+Pure numpy, no I/O: :class:`TimeSync` keeps one vehicle's samples, :class:`Commanded`
+the setpoints sent at recent ticks, :func:`propagate` flies the model.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner.config import FlockConfig
+from planner.dynamics import derivative, velocity_of, wrap_angle
+
+__all__ = ["TimeSync", "Commanded", "propagate", "MAX_WINDOW", "MAX_BACK"]
+
+MAX_WINDOW = 2.0
+"""Longest prediction, s: a sample older than this is flown forward only this far (the
+control loop leaves a vehicle out of the plan after ``stale_after`` = 1 s anyway)."""
+MAX_BACK = 0.5
+"""Longest carry backwards, s (a sample newer than the instant asked for: a resumed or
+airborne start whose mission time 0 is already past)."""
+
+
+@dataclass
+class TimeSync:
+    """One vehicle's TIMESYNC samples: ``phi`` (s, see the module docstring) and the round
+    trip (s), the last ``keep`` of each."""
+
+    keep: int = 3
+    phis: deque = field(default_factory=deque)
+    rtts: deque = field(default_factory=deque)
+
+    def add(self, tc1_ns: int, ts1_ns: int, now: float) -> bool:
+        """Record a reply (tc1, ts1 in ns, ``now`` the bridge clock s on arrival). Returns
+        False (and records nothing) for a reply that is not ours or is implausible."""
+        if tc1_ns <= 0 or ts1_ns <= 0:
+            return False
+        sent = ts1_ns * 1e-9
+        rtt = now - sent
+        if not (0.0 <= rtt <= 10.0):
+            return False
+        for q, x in ((self.phis, tc1_ns * 1e-9 - sent), (self.rtts, rtt)):
+            q.append(x)
+            while len(q) > self.keep:
+                q.popleft()
+        return True
+
+    @property
+    def phi(self) -> float | None:
+        """The estimate of phi, s (min of the recent samples), or None before a reply."""
+        return min(self.phis) if self.phis else None
+
+    @property
+    def rtt(self) -> float | None:
+        """The smallest recent round trip, s, or None."""
+        return min(self.rtts) if self.rtts else None
+
+
+class Commanded:
+    """The setpoints the control loop sent at its recent ticks, by fleet slot.
+
+    ``record(t, slots, v)``: at bridge clock ``t`` s the vehicles in ``slots`` (K,) were
+    sent ``v`` (K, 2) m/s (held until the next record). ``clear()`` forgets them (after a
+    hold: the vehicles flew their hold mode, not these)."""
+
+    def __init__(self, keep: int = 8) -> None:
+        self._ticks: deque[tuple[float, dict[int, np.ndarray]]] = deque(maxlen=keep)
+
+    def record(self, t: float, slots, v: np.ndarray) -> None:
+        v = np.asarray(v, dtype=float).reshape(-1, 2)
+        self._ticks.append((float(t), {int(s): v[j].copy() for j, s in enumerate(slots)}))
+
+    def clear(self) -> None:
+        self._ticks.clear()
+
+    def __len__(self) -> int:
+        return len(self._ticks)
+
+    def history(self, slots) -> tuple[np.ndarray, np.ndarray]:
+        """(times (M,) s ascending, targets (M, K, 2) m/s, NaN where a slot was not sent
+        one at that tick) for the vehicles in ``slots`` (K,)."""
+        slots = [int(s) for s in slots]
+        times = np.array([t for t, _ in self._ticks], dtype=float)
+        nan = np.full(2, np.nan)
+        targets = np.array([[d.get(s, nan) for s in slots] for _, d in self._ticks],
+                           dtype=float).reshape(len(times), len(slots), 2)
+        return times, targets
+
+
+def propagate(positions: np.ndarray, speed: np.ndarray, yaw: np.ndarray, start: np.ndarray,
+              times: np.ndarray, targets: np.ndarray, end: float, cfg: FlockConfig,
+              max_step: float = 0.05) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fly each vehicle from its own sample to ``end`` through the setpoints sent.
+
+    ``positions`` (K, 2) m, ``speed`` (K,) m/s, ``yaw`` (K,) rad: the samples; ``start``
+    (K,) s: bridge clock time from which setpoints sent act on each sample (``time_boot
+    - phi``); ``times`` (M,) s ascending and ``targets`` (M, K, 2) m/s: setpoint
+    ``targets[m]`` sent at ``times[m]``, held until ``times[m + 1]`` (the last until
+    ``end``). Before ``times[0]``, and for a NaN target, a vehicle keeps its velocity.
+    A vehicle slower than V_min (hovering, not yet flocking; eq 1 does not hold there)
+    flies straight at its sampled velocity. Each window is at most :data:`MAX_WINDOW`
+    s; a sample newer than ``end`` is carried back straight, at most :data:`MAX_BACK` s. RK4 on eq 1 in steps of at most
+    ``max_step`` s; returns (positions (K, 2), speed (K,), yaw (K,)) at ``end``.
+    """
+    p = np.array(positions, dtype=float).reshape(-1, 2)
+    v = np.array(speed, dtype=float).reshape(-1)
+    a = np.array(yaw, dtype=float).reshape(-1)
+    start = np.maximum(np.asarray(start, dtype=float).reshape(-1), end - MAX_WINDOW)
+    times = np.asarray(times, dtype=float).reshape(-1)
+    targets = np.asarray(targets, dtype=float).reshape(len(times), len(p), 2)
+    slow = v < cfg.v_min * 0.9
+    back = ~slow & (start > end)
+    if slow.any():  # outside eq 1: a straight line at the sampled velocity
+        d = np.clip(end - start[slow], -MAX_BACK, None)
+        p[slow] += velocity_of(v[slow], a[slow]) * d[:, None]
+    if back.any():  # a sample newer than ``end``: carried back along its velocity
+        d = np.clip(end - start[back], -MAX_BACK, None)
+        p[back] += velocity_of(v[back], a[back]) * d[:, None]
+    model = ~slow & ~back
+    if not model.any():
+        return p, v, wrap_angle(a)
+    pm, vm, am, s0 = p[model], v[model], a[model], start[model]
+    bounds = np.concatenate([[-math.inf], times, [end]])
+    for j in range(len(bounds) - 1):
+        lo, hi = np.maximum(bounds[j], s0), min(bounds[j + 1], end)
+        d = np.clip(hi - lo, 0.0, None)
+        dmax = float(d.max())
+        if dmax <= 0.0:
+            continue
+        own = velocity_of(vm, am)
+        vt = own if j == 0 else targets[j - 1][model]
+        vt = np.where(np.isfinite(vt).all(axis=1)[:, None], vt, own)
+        n = max(1, math.ceil(dmax / max_step))
+        h = d / n
+        for _ in range(n):
+            p1, v1, a1 = derivative(vm, am, vt, cfg)
+            p2, v2, a2 = derivative(vm + 0.5 * h * v1, am + 0.5 * h * a1, vt, cfg)
+            p3, v3, a3 = derivative(vm + 0.5 * h * v2, am + 0.5 * h * a2, vt, cfg)
+            p4, v4, a4 = derivative(vm + h * v3, am + h * a3, vt, cfg)
+            pm = pm + (h / 6.0)[:, None] * (p1 + 2.0 * p2 + 2.0 * p3 + p4)
+            vm = np.clip(vm + (h / 6.0) * (v1 + 2.0 * v2 + 2.0 * v3 + v4), cfg.v_min, cfg.v_max)
+            am = am + (h / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+    p[model], v[model], a[model] = pm, vm, am
+    return p, v, wrap_angle(a)

@@ -1,0 +1,193 @@
+"""gcs.predict: TIMESYNC delay estimates, the setpoint history, the state prediction, and
+the closed loop it fixes (issue 7's 200 ms on paper-49)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gcs.predict import MAX_BACK, MAX_WINDOW, Commanded, TimeSync, propagate
+from planner.config import FlockConfig
+from planner.dynamics import integrate, speed_yaw_of, velocity_of
+from planner.kernels import integrate_fast
+from planner.metrics import min_pair_distance
+from planner.runner import plan_tick
+from planner.scenario import load_scenario
+
+CFG = FlockConfig()
+
+
+# ---------------------------------------------------------------------------- TimeSync
+def test_timesync_phi_is_the_vehicle_stamp_minus_the_send_time():
+    ts = TimeSync()
+    # sent at bridge 1.0 s, stamped by the vehicle at 101.25 s, back at bridge 1.4 s
+    assert ts.add(101_250_000_000, 1_000_000_000, now=1.4)
+    assert ts.phi == pytest.approx(100.25) and ts.rtt == pytest.approx(0.4)
+    # a later sample delayed by queueing: the minimum keeps the clean one
+    assert ts.add(102_400_000_000, 2_000_000_000, now=2.5)
+    assert ts.phi == pytest.approx(100.25) and ts.rtt == pytest.approx(0.4)
+
+
+def test_timesync_keeps_the_last_three_and_rejects_what_is_not_a_reply():
+    ts = TimeSync()
+    assert not ts.add(0, 1_000_000_000, now=1.1)            # a request, not a reply
+    assert not ts.add(5_000_000_000, 0, now=1.1)            # not one of ours
+    assert not ts.add(5_000_000_000, 2_000_000_000, now=1.0)  # answered before it was sent
+    assert not ts.add(5_000_000_000, 1_000_000_000, now=20.0)  # a 19 s round trip
+    assert ts.phi is None and ts.rtt is None
+    for k, phi in enumerate([3.0, 1.0, 2.0, 2.5]):
+        sent = 10.0 + k
+        ts.add(int((sent + phi) * 1e9), int(sent * 1e9), now=sent + 0.1)
+    assert ts.phi == pytest.approx(1.0) and len(ts.phis) == 3  # 3.0 has aged out
+    ts.add(int((15.0 + 2.2) * 1e9), int(15.0 * 1e9), now=15.1)
+    assert ts.phi == pytest.approx(2.0)                      # so has 1.0
+
+
+# ---------------------------------------------------------------------------- Commanded
+def test_commanded_history_by_slot_with_gaps():
+    c = Commanded(keep=2)
+    c.record(1.0, [0, 2], np.array([[1.0, 2.0], [3.0, 4.0]]))
+    c.record(1.5, [2], np.array([[5.0, 6.0]]))
+    times, targets = c.history([2, 0])
+    assert times.tolist() == [1.0, 1.5]
+    assert targets[0].tolist() == [[3.0, 4.0], [1.0, 2.0]]
+    assert targets[1, 0].tolist() == [5.0, 6.0] and np.isnan(targets[1, 1]).all()
+    c.record(2.0, [0], np.array([[7.0, 8.0]]))
+    assert c.history([0])[0].tolist() == [1.5, 2.0]          # keeps the last two
+    c.clear()
+    times, targets = c.history([0, 2])
+    assert len(c) == 0 and times.shape == (0,) and targets.shape == (0, 2, 2)
+
+
+# ---------------------------------------------------------------------------- propagate
+def test_no_history_flies_straight_at_the_sampled_velocity():
+    # 10 m/s North and 6 m/s East (yaw pi/2), 0.4 s and 0.25 s to go: hand-worked
+    p, s, a = propagate(np.array([[0.0, 0.0], [5.0, 5.0]]), np.array([10.0, 6.0]),
+                        np.array([0.0, math.pi / 2]), np.array([0.6, 0.75]), np.zeros(0),
+                        np.zeros((0, 2, 2)), 1.0, CFG)
+    assert np.allclose(p, [[4.0, 0.0], [5.0, 6.5]], atol=1e-12)
+    assert np.allclose(s, [10.0, 6.0]) and np.allclose(a, [0.0, math.pi / 2])
+
+
+def test_a_hovering_vehicle_flies_straight_not_at_v_min():
+    # 0.3 m/s East is below V_min = 5 m/s: eq 1 would fly it at 5 m/s; it moves 0.3 * 0.5
+    p, s, _ = propagate(np.zeros((1, 2)), np.array([0.3]), np.array([math.pi / 2]),
+                        np.array([0.0]), np.array([0.0]), np.array([[[10.0, 0.0]]]), 0.5, CFG)
+    assert np.allclose(p, [[0.0, 0.15]]) and s[0] == pytest.approx(0.3)
+
+
+def _state(n: int, seed: int):
+    rng = np.random.default_rng(seed)
+    return (rng.normal(size=(n, 2)) * 20, rng.uniform(6, 14, n), rng.uniform(-3, 3, n),
+            rng.normal(size=(n, 2)) * 8, rng.normal(size=(n, 2)) * 8)
+
+
+def test_one_setpoint_over_the_window_is_eq_1_integrated():
+    p, v, a, t1, _ = _state(6, 0)
+    cfg = CFG.replace(substeps=8)
+    got = propagate(p, v, a, np.full(6, 2.0), np.array([1.9]), t1[None], 2.4, cfg,
+                    max_step=0.05)  # 8 steps of 0.05 s: the same RK4 as integrate's
+    want = integrate(p, v, a, t1, cfg, duration=0.4)
+    for g, w in zip(got, want, strict=True):
+        assert np.allclose(g, w, atol=1e-12)
+
+
+def test_two_setpoints_each_vehicle_from_its_own_sample():
+    p, v, a, t1, t2 = _state(4, 1)
+    start = np.array([0.0, 0.1, 0.3, 0.45])        # bridge s: when sent setpoints reach it
+    got = propagate(p, v, a, start, np.array([-0.2, 0.2]), np.stack([t1, t2]), 0.6, CFG,
+                    max_step=1e-3)
+    for i in range(4):  # the oracle: eq 1 integrated segment by segment, vehicle by vehicle
+        q, w, b = p[i:i + 1], v[i:i + 1], a[i:i + 1]
+        if start[i] < 0.2:
+            q, w, b = integrate(q, w, b, t1[i:i + 1], CFG, duration=0.2 - start[i])
+        q, w, b = integrate(q, w, b, t2[i:i + 1], CFG, duration=0.6 - max(start[i], 0.2))
+        assert np.allclose(got[0][i], q[0], atol=1e-6)
+        assert np.allclose(got[1][i], w[0], atol=1e-6) and np.allclose(got[2][i], b[0],
+                                                                       atol=1e-6)
+
+
+def test_a_missing_setpoint_keeps_the_velocity_and_the_window_is_bounded():
+    p, v, a, t1, _ = _state(2, 2)
+    t1[1] = np.nan                                  # vehicle 1 was not sent one
+    got = propagate(p, v, a, np.array([-100.0, 5.0]), np.array([0.0]), t1[None], 1.0, CFG,
+                    max_step=1e-3)
+    # vehicle 0's window is cut to MAX_WINDOW = 2 s: straight from -1 s to 0 s, then t1
+    straight = p[:1] + velocity_of(v[:1], a[:1]) * (MAX_WINDOW - 1.0)
+    q, w, b = integrate(straight, v[:1], a[:1], t1[:1], CFG, duration=1.0)
+    want = integrate(p[:1], v[:1], a[:1], t1[:1], CFG, duration=1.0)
+    assert np.allclose(got[0][0], q[0], atol=1e-6) and got[1][0] == pytest.approx(w[0])
+    assert not np.allclose(got[0][0], want[0][0], atol=1e-3)  # the 99 s before were cut
+    # vehicle 1's sample (5.0) is newer than the end (1.0): carried back straight, 0.5 s
+    assert np.allclose(got[0][1], p[1] - velocity_of(v[1], a[1]) * MAX_BACK)
+    assert got[1][1] == v[1]
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 8), st.integers(0, 3), st.floats(-1.0, 3.0), st.integers(0, 10_000))
+def test_prediction_is_finite_and_within_the_speed_limits(n, m, span, seed):
+    rng = np.random.default_rng(seed)
+    p = rng.normal(size=(n, 2)) * 100
+    v = rng.uniform(0.0, CFG.v_max, n)
+    a = rng.uniform(-10, 10, n)
+    times = np.sort(rng.uniform(-2.0, 1.0, m))
+    targets = rng.normal(size=(m, n, 2)) * 30
+    targets[rng.random((m, n)) < 0.2] = np.nan
+    start = rng.uniform(-3.0, 1.0, n)
+    pp, vv, aa = propagate(p, v, a, start, times, targets, span, CFG)
+    assert np.isfinite(pp).all() and np.isfinite(vv).all() and np.isfinite(aa).all()
+    model = v >= CFG.v_min * 0.9
+    assert np.all((vv[model] >= CFG.v_min) & (vv[model] <= CFG.v_max))
+    assert np.all((aa >= -math.pi) & (aa <= math.pi))
+    assert np.all(np.hypot(*(pp - p).T) <= CFG.v_max * MAX_WINDOW + 1e-9)
+
+
+# ---------------------------------------------------------------------------- closed loop
+def _delayed_flight(uplink: float, downlink: float, predict: bool) -> float:
+    """paper-49 with the shipped network, the airframe of eq 1 (no snapping, as the
+    simulator), a sample ``uplink`` s old at each tick and setpoints acting ``downlink``
+    s after it; returns the minimum pair distance over a 0.05 s grid, m."""
+    from planner.pipeline_cli import load_weights_planner
+
+    sc = load_scenario("paper-49")
+    cfg = CFG.replace(ts=sc.ts)
+    net, rng = load_weights_planner(None), np.random.default_rng(0)
+    dt = 0.05
+    per_tick, up, down = round(sc.ts / dt), round(uplink / dt), round(downlink / dt)
+    pos, vel = sc.initial_state(rng)
+    speed, yaw = speed_yaw_of(vel)
+    applied = vel.copy()
+    past = [(pos, speed, yaw)]                     # the true state at every grid point
+    pending: list[tuple[int, np.ndarray]] = []     # (grid step it acts from, v*)
+    sent = Commanded()
+    obstacle, closest = -1, math.inf
+    for i in range(sc.steps * per_tick):
+        t = i * dt
+        if i % per_tick == 0:
+            sp, ss, sy = past[max(0, i - up)]
+            if predict:
+                sample_t = max(0, i - up) * dt
+                times, targets = sent.history(range(len(sp)))
+                sp, ss, sy = propagate(sp, ss, sy, np.full(len(sp), sample_t - downlink),
+                                       times, targets, t, cfg)
+            tick = plan_tick(sc, t, sp, velocity_of(ss, sy), obstacle, net, cfg, rng, ss, sy)
+            obstacle = tick.obstacle
+            sent.record(t, range(len(sp)), tick.v_target)
+            pending.append((i + down, tick.v_target))
+        while pending and pending[0][0] <= i:
+            applied = pending.pop(0)[1]
+        pos, speed, yaw = integrate_fast(pos, speed, yaw, applied, cfg, duration=dt)
+        past.append((pos, speed, yaw))
+        closest = min(closest, min_pair_distance(pos[None]))
+    return closest
+
+
+def test_prediction_keeps_the_49_uav_crossing_apart_at_200_ms_each_way():
+    """Without the prediction 0.2 s each way brings pairs together in the eq-23 crossing;
+    with it the loop is the undelayed one shifted in time."""
+    assert _delayed_flight(0.2, 0.2, predict=True) > CFG.d_ii + 1.0
+    assert _delayed_flight(0.2, 0.2, predict=False) < CFG.d_ii
