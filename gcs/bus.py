@@ -728,17 +728,18 @@ def attach_bus(bridge, bus: FleetBus, rate: float = 10.0, *, remote: bool = Fals
     """Put a running :class:`gcs.mission.Bridge` on the bus without editing it (local
     planning; call inside its event loop after constructing it, before ``fly``).
 
-    Chains the bridge's hooks: every fleet event goes to ``flock/F/events``; after each
-    tick the tick's snapshot (the arrays given to ``plan_tick``: positions, velocities and
-    yaw predicted to the tick, :mod:`gcs.predict`) is put with ``tick`` set, so shadow planner nodes plan the
-    same tick, and the setpoints as sent go to ``flock/F/uav/<sysid>/setpoint``. A task
-    at ``rate`` Hz (vehicle clock) puts the whole fleet's telemetry and serves commands:
-    ``land_all``, ``rtl`` end the flock phase with that exit (the bridge's ``on_exit``);
-    ``hold`` pauses it (:meth:`gcs.control.FlockController.hold`: zero velocity to every
-    vehicle, the mission clock stopped) and ``resume`` continues it; ``set_velocity``
-    changes the controller's V^e and makes every "track" phase fly the commanded heading
-    from the next tick (:func:`gcs.node.apply_guidance`). Every command is acked and
-    recorded as a fleet event. Returns the task (cancel it when done).
+    Chains the bridge's hooks: every fleet event goes to ``flock/F/events``; after each tick
+    the tick's snapshot (the arrays given to ``plan_tick``: positions, velocities and yaw
+    predicted to the tick, :mod:`gcs.predict`) is put with ``tick`` set, so shadow planner
+    nodes plan the same tick, and the setpoints as sent go to
+    ``flock/F/uav/<sysid>/setpoint``. A task at ``rate`` Hz (vehicle clock) puts the whole
+    fleet's telemetry and serves commands: ``land_all``, ``rtl`` end the flock phase with
+    that exit (the bridge's ``on_exit``); ``hold`` pauses it
+    (:meth:`gcs.control.FlockController.hold`: zero velocity to every vehicle, the mission
+    clock stopped) and ``resume`` continues it; ``set_velocity`` changes the controller's
+    V^e and makes every "track" phase fly the commanded heading from the next tick
+    (:func:`gcs.node.apply_guidance`). Every command is acked and recorded as a fleet event.
+    Returns the task (cancel it when done).
 
     ``remote``: plan on the bus: the controller's planner is wrapped in
     :class:`RemoteWeights` (the original becomes the fallback), the tick snapshot is put

@@ -120,8 +120,9 @@ def propagate(positions: np.ndarray, speed: np.ndarray, yaw: np.ndarray, start: 
     ``end``). Before ``times[0]``, and for a NaN target, a vehicle keeps its velocity.
     A vehicle slower than V_min (hovering, not yet flocking; eq 1 does not hold there)
     flies straight at its sampled velocity. Each window is at most :data:`MAX_WINDOW`
-    s; a sample newer than ``end`` is carried back straight, at most :data:`MAX_BACK` s. RK4 on eq 1 in steps of at most
-    ``max_step`` s; returns (positions (K, 2), speed (K,), yaw (K,)) at ``end``.
+    s; a sample newer than ``end`` is carried back straight, at most :data:`MAX_BACK` s.
+    RK4 on eq 1 in steps of at most ``max_step`` s; returns (positions (K, 2), speed
+    (K,), yaw (K,)) at ``end``.
     """
     p = np.array(positions, dtype=float).reshape(-1, 2)
     v = np.array(speed, dtype=float).reshape(-1)
