@@ -593,7 +593,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if sim:
         s["sim"] = {k: sim.get(k) for k in ("achieved_speedup", "cpu_percent", "sim_time_s",
                                             "collisions", "setpoints", "setpoints_ignored",
-                                            "setpoints_nonfinite", "lag_events")}
+                                            "setpoints_nonfinite", "lag_events",
+                                            "min_distance_m")}
         s["sim"].update({k: v for k, v in sim.items() if k.startswith("signing_")})
     if args.json:
         print(json.dumps(_plain(s)))

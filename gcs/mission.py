@@ -448,9 +448,13 @@ class Bridge:
             resumed = None if self.mission.airborne else \
                 resume.resume_t0(self, vehicles, state_file)
             if resumed is not None:  # a restarted bridge: the fleet is already flying
-                flying = vehicles
-                await resume.take_over(self, vehicles)
-                self.t0 = resumed
+                self.t0, flying = resumed
+                for v in vehicles:
+                    if v not in flying:
+                        self.reports[v.sysid].failure = ("on the ground when the bridge "
+                                                         "started: left out of the resumed "
+                                                         "flight")
+                await resume.take_over(self, flying)
             elif self.mission.airborne:
                 flying = vehicles
                 offsets = sorted(v.boot_offset for v in vehicles if math.isfinite(v.boot_offset))
@@ -469,11 +473,12 @@ class Bridge:
             steps = int(math.ceil(duration / self.scenario.ts - 1e-9))
             self.fleet.event("flock", 0, f"flocking {len(flying)} vehicles for {duration:g} s "
                              f"({steps} ticks of {self.scenario.ts:g} s)")
-            resume.save(state_file, self, flying, self.t0)
+            ids = [v.sysid for v in vehicles]  # the flight's, grounded ones included
+            resume.save(state_file, self, flying, self.t0, ids)
 
             def retimed(t0: float) -> None:  # an operator's hold stopped the mission clock
                 self.t0 = t0
-                resume.save(state_file, self, flying, t0)
+                resume.save(state_file, self, flying, t0, ids)
 
             self.controller.on_retime, self.controller.set_modes = retimed, self.set_modes
             flight_log = await self.controller.run(flying, self.t0, steps)

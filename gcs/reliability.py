@@ -4,7 +4,8 @@ Each level is one ``gcs --sitl N`` flight (the simulator as a subprocess on 127.
 with the simulator's fault hooks (``--loss P``: each packet dropped with probability P,
 each way; ``--latency MS``: one-way delay, simulated ms); the figures are the bridge's
 JSON summary: CTOHA, CTOYA (s, over the vehicles present at every tick), minimum
-inter-UAV distance and obstacle clearance (m), pairs below D_II = 2 m, collisions the
+inter-UAV distance (the bridge's tick samples, and the simulator's truth: 3-D, every
+physics step) and obstacle clearance (m), pairs below D_II = 2 m, collisions the
 simulator detected (bodies closer than 2 m, or touching an obstacle), link losses, and
 whether the flight completed (exit 0, every vehicle flew the flock phase to its end and
 landed). CTOHA, CTOYA and the distances are over the vehicles present at every tick
@@ -104,15 +105,17 @@ def _f(x: object, digits: int = 1) -> str:
 
 def table(rows: list[tuple[Level, dict]]) -> str:
     """A markdown table of the flights."""
-    head = ("| link | completed | CTOHA s | CTOYA s | min dist m | min clearance m | "
-            "pairs < 2 m | sim collisions | link losses | min link quality |")
-    out = [head, "|" + "---|" * 10]
+    head = ("| link | completed | CTOHA s | CTOYA s | min dist m | sim min dist m | "
+            "min clearance m | pairs < 2 m | sim collisions | link losses | "
+            "min link quality |")
+    out = [head, "|" + "---|" * 11]
     for level, s in rows:
         sim = s.get("sim") or {}
         out.append(
             f"| {level.label} | {'yes' if s.get('completed') else 'NO'} | "
             f"{_f(s.get('ctoha_s'))} | {_f(s.get('ctoya_s'))} | "
-            f"{_f(s.get('min_distance_m'), 2)} | {_f(s.get('min_clearance_m'), 2)} | "
+            f"{_f(s.get('min_distance_m'), 2)} | {_f(sim.get('min_distance_m'), 2)} | "
+            f"{_f(s.get('min_clearance_m'), 2)} | "
             f"{_f(s.get('collisions'))} | {_f(sim.get('collisions'))} | "
             f"{_f(s.get('link_losses'))} | {_f(s.get('link_quality_min'), 2)} |")
     return "\n".join(out)

@@ -5,7 +5,9 @@ and holds after GUID_TIMEOUT, PX4 leaves OFFBOARD after COM_OF_LOSS_T; with a GC
 failsafe enabled they RTL or land after FS_GCS_TIMEOUT / COM_DL_LOSS_T). A bridge
 started again with the same arguments discovers the vehicles; if **every** one of them is
 armed and airborne (EXTENDED_SYS_STATE in air, or more than ``AIRBORNE_ALT`` m above
-home), :func:`resume_t0` says so and the flight sequence skips mode, arming and takeoff:
+home), :func:`resume_t0` says so and the flight sequence skips mode, arming and takeoff
+(with this flight's state file, a fleet partly on the ground resumes with the airborne
+ones; the grounded ones are left out and reported):
 
 * mission time continues where it was: at the flock start the bridge writes a small
   state file (:func:`save`; its path is a hash of the links, the scenario and the
@@ -83,12 +85,15 @@ def _median_boot(vehicles: list) -> float | None:
     return offs[len(offs) // 2] if offs else None
 
 
-def save(path: Path, bridge: Any, vehicles: list, t0: float) -> None:
-    """Record the flock start ``t0`` (bridge clock s) on the vehicles' boot clock."""
+def save(path: Path, bridge: Any, vehicles: list, t0: float,
+         sysids: list[int] | None = None) -> None:
+    """Record the flock start ``t0`` (bridge clock s) on the ``vehicles``' boot clock, for
+    the flight of ``sysids`` (default: the vehicles')."""
     boot = _median_boot(vehicles)
     if boot is None:
         return
-    state = {"start_boot": t0 - boot, "sysids": sorted(v.sysid for v in vehicles),
+    ids = sorted(sysids if sysids is not None else (v.sysid for v in vehicles))
+    state = {"start_boot": t0 - boot, "sysids": ids,
              "scenario": bridge.scenario.name, "written": time.time()}
     try:
         tmp = path.with_suffix(".tmp")
@@ -116,34 +121,44 @@ def clear(path: Path) -> None:
         pass
 
 
-def resume_t0(bridge: Any, vehicles: list, path: Path) -> float | None:
-    """The flock start on the bridge's clock if every vehicle is armed and airborne (a
-    restarted bridge), else None (fly the whole sequence)."""
+def resume_t0(bridge: Any, vehicles: list, path: Path) -> tuple[float, list] | None:
+    """(flock start on the bridge's clock, the vehicles to fly) of a restarted bridge, or
+    None (fly the whole sequence).
+
+    Every vehicle armed and airborne: resume them all. Some airborne and the rest on the
+    ground, with the resume state of this flight (same sysids and scenario): resume the
+    airborne ones and leave the grounded ones out (a failsafe or a pilot landed them; a
+    takeoff into a flock already flying is not attempted), each reported. Some airborne
+    without that state: not a restart of this flight; None (a warning)."""
     alts = bridge.fleet.alt
     up = [v for v in vehicles if airborne(v, float(alts[v.slot]))]
     log.debug("resume check: %s", [(v.sysid, v.armed, v.landed_state,
                                     round(float(alts[v.slot]), 1))
                                   for v in vehicles])
-    if not vehicles or len(up) < len(vehicles):
-        if up:
-            log.warning("%d of %d vehicles are already airborne: not resuming",
-                        len(up), len(vehicles))
+    if not up:
         return None
-    boot = _median_boot(vehicles)
     state = load(path)
+    ours = state is not None and sorted(state.sysids) == sorted(v.sysid for v in vehicles) \
+        and state.scenario == bridge.scenario.name
+    down = [v for v in vehicles if v not in up]
+    if down and not ours:
+        log.warning("%d of %d vehicles are already airborne and there is no resume state "
+                    "of this flight: not resuming", len(up), len(vehicles))
+        return None
+    boot = _median_boot(up)
     if boot is None:
-        return bridge.clock.now()
-    if state is not None and sorted(state.sysids) == sorted(v.sysid for v in vehicles) \
-            and state.scenario == bridge.scenario.name:
-        t0 = boot + state.start_boot
-        how = f"mission time from {path}"
+        t0, how = bridge.clock.now(), "mission time restarts (no vehicle time)"
+    elif ours:
+        t0, how = boot + state.start_boot, f"mission time from {path}"
     else:
-        t0 = boot
-        how = "mission time = the vehicles' time since boot (no resume state)"
-    bridge.fleet.event("resume", 0, f"{len(vehicles)} vehicles already armed and airborne: "
+        t0, how = boot, "mission time = the vehicles' time since boot (no resume state)"
+    for v in down:
+        bridge.fleet.event("grounded", v.sysid, f"vehicle {v.sysid} is on the ground: left "
+                           "out of the resumed flight", "warning")
+    bridge.fleet.event("resume", 0, f"{len(up)} vehicles already armed and airborne: "
                        f"resuming at t = {bridge.clock.now() - t0:.1f} s without arming or "
                        f"takeoff ({how})", "warning")
-    return t0
+    return t0, up
 
 
 async def take_over(bridge: Any, vehicles: list) -> None:

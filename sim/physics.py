@@ -247,24 +247,26 @@ def _integrate_tau(pos: np.ndarray, speed: np.ndarray, yaw: np.ndarray, v_target
 
 
 def contacts(pos: np.ndarray, alt: np.ndarray, airborne: np.ndarray, radius: float,
-             obstacles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+             obstacles: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """Collision matrix of the fleet.
 
     ``pos`` (N, 2) m, ``alt`` (N,) m, ``airborne`` (N,) bool, ``obstacles`` (M, 3) (north,
     east, radius m; infinitely tall cylinders). Returns (pairs (N, N) bool, symmetric, true
     where two airborne vehicles are closer than 2 ``radius`` in 3-D; obstacle (N, M) bool,
-    true where an airborne vehicle's body overlaps an obstacle).
+    true where an airborne vehicle's body overlaps an obstacle; the smallest 3-D distance
+    between two airborne vehicles, m, inf with fewer than two).
     """
     d = pos[:, None, :] - pos[None, :, :]
     dz = alt[:, None] - alt[None, :]
     dist2 = d[..., 0] ** 2 + d[..., 1] ** 2 + dz ** 2
     both = airborne[:, None] & airborne[None, :]
+    np.fill_diagonal(both, False)
     pairs = both & (dist2 < (2.0 * radius) ** 2)
-    np.fill_diagonal(pairs, False)
+    closest = float(np.sqrt(dist2[both].min())) if both.any() else math.inf
     if len(obstacles):
         o = np.asarray(obstacles, dtype=float)
         od = np.hypot(pos[:, None, 0] - o[None, :, 0], pos[:, None, 1] - o[None, :, 1])
         obst = airborne[:, None] & (od < o[None, :, 2] + radius)
     else:
         obst = np.zeros((len(pos), 0), dtype=bool)
-    return pairs, obst
+    return pairs, obst, closest

@@ -210,7 +210,9 @@ class Simulator:
         self._step0 = 0
         self.parsers: dict[tuple[int, Any], Any] = {}
         self.stats = {"received": 0, "bad_data": 0, "parse_errors": 0, "collisions": 0,
-                      "lag_events": 0}
+                      "lag_events": 0, "min_distance_m": math.inf}
+        """Counters; ``min_distance_m``: the smallest 3-D distance between two airborne
+        vehicles at any physics step (the truth a bridge's samples approximate)."""
         self.signing = SigningGate(cfg.signing_key) if cfg.signing_key is not None else None
         """The signature check of every received frame (None: signing off); its
         ``counters`` say what was accepted and rejected."""
@@ -429,8 +431,10 @@ class Simulator:
             self._touching[:] = False
             self._touching_obst[:] = False
             return
-        pairs, obst = contacts(f.pos, f.alt, airborne, self.cfg.airframe.body_radius,
-                               self.obstacles)
+        pairs, obst, closest = contacts(f.pos, f.alt, airborne,
+                                        self.cfg.airframe.body_radius, self.obstacles)
+        if closest < self.stats["min_distance_m"]:
+            self.stats["min_distance_m"] = closest
         new = pairs & ~self._touching
         if new.any():
             for i, j in zip(*np.nonzero(np.triu(new)), strict=True):
@@ -512,4 +516,6 @@ class Simulator:
             **({f"signing_{k}": v for k, v in self.signing.counters.items()}
                if self.signing is not None else {}),
             **self.stats, **counters,
+            "min_distance_m": round(self.stats["min_distance_m"], 3)
+            if math.isfinite(self.stats["min_distance_m"]) else None,
         }

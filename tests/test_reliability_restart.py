@@ -192,3 +192,66 @@ def test_bridge_killed_the_gcs_failsafe_takes_the_vehicles_home(tmp_path):
     armed = {s: on for s, (_, on) in _last_beats(heard).items()}
     assert modes == {s: 6 for s in range(1, 6)} and all(armed.values()), (modes, texts)
     assert any("ailsafe" in t for _, t in texts), texts
+
+
+def land_one(port: int, sysid: int, timeout: float = 60.0) -> list:
+    """Stand in for a pilot while no bridge runs: command vehicle ``sysid`` to land (from
+    the dead bridge's port, GCS sysid 255) until it is on the ground and disarmed; returns
+    what was heard."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", port))
+    sock.settimeout(0.1)
+    mav = M.MAVLink(None, srcSystem=255, srcComponent=190)
+    mav.robust_parsing = True
+    out, sim_addr, sent = [], None, -1.0
+    start = time.monotonic()
+    try:
+        while time.monotonic() - start < timeout:
+            try:
+                data, sim_addr = sock.recvfrom(65536)
+            except TimeoutError:
+                continue
+            out += [m for m in mav.parse_buffer(data) or () if m.get_type() != "BAD_DATA"]
+            beat = _last_beats(out).get(sysid)
+            if beat is not None and not beat[1] and any(
+                    t.startswith("Landed") for s, t in _texts(out) if s == sysid):
+                break
+            if time.monotonic() - sent > 0.2:  # resent until it lands, as a GCS retries
+                sent = time.monotonic()
+                sock.sendto(mav.command_long_encode(sysid, 1, M.MAV_CMD_NAV_LAND, 0, 0, 0, 0,
+                                                    0, 0, 0, 0).pack(mav), sim_addr)
+    finally:
+        sock.close()
+    return out
+
+
+def test_a_restart_with_one_vehicle_landed_resumes_the_airborne_ones(tmp_path):
+    """A fleet partly on the ground (vehicle 3 landed while no bridge ran): the new bridge
+    resumes the four airborne ones without arming or takeoff and leaves 3 out, reported."""
+    sim, first, args, env, port = _start(tmp_path, [], [])
+    try:
+        time.sleep(1.0)
+        first.send_signal(signal.SIGKILL)
+        first.wait(5)
+        # every vehicle brakes at its setpoint timeout; then a pilot lands vehicle 3 (before
+        # the hold, it would brake in the path of the flock still flying its setpoints)
+        listen(port, 0.4, lambda heard: len(_speeds(heard)) == 5 and
+               max(_speeds(heard).values()) < 1.0)
+        heard = land_one(port, 3)
+        second = subprocess.run(args + ["--no-record"], env=env, capture_output=True,
+                                text=True, timeout=90)
+    finally:
+        _stop(first, sim)
+    sim_out, _ = sim.communicate(timeout=10)
+    assert _last_beats(heard)[3][1] is False, _texts(heard)     # 3 is down and disarmed
+    lines = [ln for ln in second.stdout.splitlines() if ln.startswith("{")]
+    assert second.returncode == 0 and lines, second.stderr
+    s = json.loads(lines[-1])
+    assert "4 vehicles already armed and airborne: resuming" in second.stderr, second.stderr
+    assert "vehicle 3 is on the ground: left out" in second.stderr, second.stderr
+    assert s["flew"] == [1, 2, 4, 5] and s["landed"] == [1, 2, 4, 5]
+    assert set(s["arm_attempts"].values()) == {0}               # nobody armed, 3 included
+    assert "on the ground" in s["refused"]["3"]
+    assert s["mission_s"] == MISSION and s["first_tick_s"] > 10 and s["collisions"] == 0
+    stats = json.loads([ln for ln in sim_out.splitlines() if ln.startswith("{")][-1])
+    assert stats["collisions"] == 0

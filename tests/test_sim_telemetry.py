@@ -179,12 +179,14 @@ def test_contacts_pairs_and_obstacles():
     alt = np.full(4, 10.0)
     airborne = np.array([True, True, True, True])
     obstacles = np.array([[100.0, 0.0, 2.5]])
-    pairs, obst = contacts(pos, alt, airborne, 1.0, obstacles)
-    assert pairs[0, 1] and pairs[1, 0] and pairs.sum() == 2
+    pairs, obst, closest = contacts(pos, alt, airborne, 1.0, obstacles)
+    assert pairs[0, 1] and pairs[1, 0] and pairs.sum() == 2 and closest == pytest.approx(1.5)
     assert obst[:, 0].tolist() == [False, False, False, True]
     alt[1] = 20.0  # vertical separation
-    pairs, _ = contacts(pos, alt, airborne, 1.0, obstacles)
-    assert not pairs.any()
+    pairs, _, closest = contacts(pos, alt, airborne, 1.0, obstacles)
+    assert not pairs.any() and closest == pytest.approx(math.hypot(1.5, 10.0))
+    airborne[1:] = False  # one vehicle in the air: no pair
+    assert contacts(pos, alt, airborne, 1.0, obstacles)[2] == math.inf
 
 
 def test_fast_framing_is_bit_identical_to_pymavlink():
