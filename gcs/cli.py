@@ -594,7 +594,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         s["sim"] = {k: sim.get(k) for k in ("achieved_speedup", "cpu_percent", "sim_time_s",
                                             "collisions", "setpoints", "setpoints_ignored",
                                             "setpoints_nonfinite", "lag_events",
-                                            "min_distance_m")}
+                                            "min_distance_m", "min_distance_at_s")}
         s["sim"].update({k: v for k, v in sim.items() if k.startswith("signing_")})
     if args.json:
         print(json.dumps(_plain(s)))

@@ -101,6 +101,11 @@ class MissionConfig:
     """Wall seconds to wait for a COMMAND_ACK before a resend."""
     command_retries: int = 3
     """Resends of an unanswered command."""
+    stop_resend: float = 0.1
+    """Vehicle s between resends of a command that stops a vehicle (land, RTL, hold): a
+    vehicle that misses it flies on at flock speed while the others brake, so it is
+    resent at the setpoint period until ACKed (for as long as ``command_timeout`` x
+    (``command_retries`` + 1) in all), not after ``command_timeout``."""
     duration: float | None = None
     """Flock-phase length, s (default: the scenario's t_max)."""
 
@@ -120,6 +125,7 @@ class MissionConfig:
         check("position_rate", self.position_rate, 1, 100, "--position-rate")
         check("command_timeout", self.command_timeout, 0.01, 60, "--command-timeout")
         check("command_retries", self.command_retries, 0, 20, "--command-retries")
+        check("stop_resend", self.stop_resend, 0.01, 10, "stop_resend")
         if self.duration is not None:
             check("duration", self.duration, 0.1, 1e6, "--duration")
         if self.on_exit not in ("land", "rtl", "hold"):
@@ -239,9 +245,19 @@ class Bridge:
                 self.table.update(self, None)
             await self.clock.sleep(0.25)
 
-    async def _command(self, v: Vehicle, cmd: int, *params: float) -> Outcome:
-        out = await command(v, self.clock, cmd, params, timeout=self.mission.command_timeout,
-                            retries=self.mission.command_retries)
+    def stop_timing(self) -> tuple[float, int]:
+        """(wall s per attempt, resends) of a stopping command (``MissionConfig.stop_resend``;
+        at least 5 wall ms, the same total wait as any other command)."""
+        mc = self.mission
+        every = max(0.005, self.clock.wall(mc.stop_resend))
+        total = mc.command_timeout * (mc.command_retries + 1)
+        return every, max(mc.command_retries, math.ceil(total / every) - 1)
+
+    async def _command(self, v: Vehicle, cmd: int, *params: float,
+                       stopping: bool = False) -> Outcome:
+        timeout, retries = self.stop_timing() if stopping else \
+            (self.mission.command_timeout, self.mission.command_retries)
+        out = await command(v, self.clock, cmd, params, timeout=timeout, retries=retries)
         if v.sysid in self.reports:
             self.reports[v.sysid].outcomes.append(out)
         return out
@@ -385,7 +401,9 @@ class Bridge:
                 ctl.targets.setdefault(v.slot, np.zeros(2))
             ctl.start_stream(px4)  # a stream running already (mid-flight) covers them
             await self.clock.sleep(1.0)
-        outs = await asyncio.gather(*(self._command(v, M.MAV_CMD_DO_SET_MODE, *params)
+        stopping = role in ("hold", "brake", "land", "rtl")  # resent fast: see stop_resend
+        outs = await asyncio.gather(*(self._command(v, M.MAV_CMD_DO_SET_MODE, *params,
+                                                    stopping=stopping)
                                       for v, _, params in todo))
         refused = []
         for (v, name, _), out in zip(todo, outs, strict=True):
@@ -398,15 +416,16 @@ class Bridge:
     # ------------------------------------------------------------------ 5. land
     async def _finish_one(self, v: Vehicle, how: str) -> None:
         if how == "land":
-            out = await self._command(v, M.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, 0, 0, 0)
+            out = await self._command(v, M.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, 0, 0, 0,
+                                      stopping=True)
         elif how == "rtl":
-            out = await self._command(v, M.MAV_CMD_NAV_RETURN_TO_LAUNCH)
+            out = await self._command(v, M.MAV_CMD_NAV_RETURN_TO_LAUNCH, stopping=True)
         else:
             out = Outcome(v.sysid, 0, None, 0)
         if not out.ok:  # fall back to the mode itself
             role = {"land": "land", "rtl": "rtl"}.get(how, "hold")
             _, params = mode_params(v.autopilot, role)
-            await self._command(v, M.MAV_CMD_DO_SET_MODE, *params)
+            await self._command(v, M.MAV_CMD_DO_SET_MODE, *params, stopping=True)
 
     async def finish(self, vehicles: list[Vehicle]) -> None:
         """``on_exit`` for every vehicle, then wait for them to disarm (land, rtl)."""

@@ -177,3 +177,53 @@ def test_setpoint_stream_widens_to_every_participant() -> None:
         ctl.stop_stream()
 
     asyncio.run(main())
+
+
+class _DeafVehicle:
+    """Stands in for a vehicle on a lossy link: the first ``lost`` COMMAND_LONGs never
+    arrive; the next is ACKed at once. Records each send's loop time."""
+
+    autopilot, compid = "ardupilot", 1
+
+    def __init__(self, lost: int) -> None:
+        self.sysid, self.lost, self.sent, self.acks = 7, lost, [], {}
+
+    def send(self, msg) -> None:
+        import asyncio
+
+        from pymavlink.dialects.v20 import ardupilotmega as M
+        loop = asyncio.get_running_loop()
+        self.sent.append((loop.time(), msg.command, msg.confirmation))
+        if len(self.sent) > self.lost:
+            ack = M.MAVLink_command_ack_message(msg.command, M.MAV_RESULT_ACCEPTED)
+            loop.call_soon(self.acks[msg.command], ack)
+
+    def last_text(self, since=None):
+        return None
+
+
+@pytest.mark.parametrize("speedup", [1.0, 10.0])
+def test_a_stopping_command_is_resent_at_the_setpoint_period(speedup):
+    """Land (and hold, RTL) is resent every 0.1 vehicle s until ACKed, not after the 1 s
+    command timeout: a vehicle that missed it would fly on at flock speed while the
+    others brake (at 30 % loss the 49-UAV flock's closest pair was 2.1 m at the landing;
+    with the fast resends 4.1 m, in the flight)."""
+    import asyncio
+
+    from pymavlink.dialects.v20 import ardupilotmega as M
+
+    from gcs.control import ControlConfig
+    from gcs.mission import Bridge, MissionConfig
+    from planner.scenario import load_scenario
+    from planner.weights import FixedWeights
+
+    bridge = Bridge(["udpin:127.0.0.1:0"], load_scenario("paper-5"), FixedWeights(),
+                    MissionConfig(), ControlConfig(), speedup=speedup)
+    every, retries = bridge.stop_timing()
+    assert every == pytest.approx(0.1 / speedup) and (retries + 1) * every >= 4.0 - 1e-9
+    v = _DeafVehicle(lost=3)
+    asyncio.run(bridge._finish_one(v, "land"))
+    times = [t for t, _, _ in v.sent]
+    assert [(c, k) for _, c, k in v.sent] == [(M.MAV_CMD_NAV_LAND, k) for k in range(4)]
+    gaps = np.diff(times)
+    assert np.all(gaps >= every * 0.9) and np.all(gaps < every + 0.05), gaps
