@@ -320,8 +320,7 @@ class Simulator:
     def receive(self, link: Any, addr: Any, data: bytes, channels: dict[int, Channel]) -> None:
         """Bytes from ``addr`` on ``link``: parse, then hand each message to its vehicle."""
         faults = self.faults
-        import os
-        if faults.cfg.loss and os.environ.get("NO_DOWN_LOSS") is None and faults.drop():
+        if faults.cfg.loss and faults.drop():
             return
         if faults.delay > 0:
             asyncio.get_running_loop().call_later(faults.delay, self._arrive, link, addr, data,
