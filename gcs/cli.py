@@ -87,6 +87,9 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--signing-key", metavar="FILE",
                      help="MAVLink 2 signing key (32 raw bytes or 64 hex characters, mode "
                      "600): every frame sent is signed (--sitl: the simulator checks it)")
+    src.add_argument("--allow-unsigned", action="store_true",
+                     help="with --signing-key: accept unsigned frames from vehicles that "
+                     "do not sign yet (counted; never from one heard signed)")
     fl = p.add_argument_group("flight")
     fl.add_argument("--scenario", help="paper-5, paper-49, train or a TOML path (default: "
                     "paper-5 for 5 vehicles or fewer, else paper-49)")
@@ -415,6 +418,8 @@ async def _fly(args: argparse.Namespace) -> tuple[FlightResult, Bridge, dict]:
     control = ControlConfig(setpoint_rate=args.setpoint_rate, stale_after=args.stale_after,
                             extrapolate=not args.no_extrapolate, predict=not args.no_predict)
     signing = None
+    if args.allow_unsigned and not args.signing_key:
+        raise GcsConfigError("--allow-unsigned", True, "only with --signing-key")
     if args.signing_key:
         from .signing import load_key
         signing = load_key(args.signing_key)
@@ -439,7 +444,7 @@ async def _fly(args: argparse.Namespace) -> tuple[FlightResult, Bridge, dict]:
                     flock=_flock_config(args))
     if signing is not None:
         from .signing import enable_signing
-        enable_signing(bridge.links, signing)
+        enable_signing(bridge.links, signing, allow_unsigned=args.allow_unsigned)
     bus = bus_task = None
     if args.zenoh or args.planner == "remote":
         from .bus import DEFAULT_ENDPOINT, FleetBus, bus_config_from_args

@@ -17,8 +17,15 @@ and addresses): only frames signed with the key and newer than the last one of t
 stream (link id, sysid, compid; a new stream at most 60 s behind the wall clock) reach
 the fleet, so nobody can feed the planner forged positions or redirect a vehicle's
 setpoints to another address by speaking in its name. Rejected frames are counted by kind
-(``unsigned``, ``bad_signature``, ``replayed``). ``verify=False`` turns this off (vehicles
-that do not sign their telemetry).
+(``unsigned``, ``bad_signature``, ``replayed``). ``verify=False`` turns this off.
+
+``allow_unsigned`` (``gcs --allow-unsigned``, as MAVProxy's ``signing`` module allows
+unsigned packets): for vehicles that do not sign their telemetry yet. Unsigned frames are
+let through and counted (``unsigned_accepted``), except from a system (sysid, compid)
+already heard signed, so a vehicle that signs cannot be spoken for unsigned; signed frames
+are still checked. The bridge still signs everything it sends. Anyone on the link can then
+feed the planner forged positions of a vehicle that does not sign: a migration aid, not a
+mode to fly in.
 """
 
 from __future__ import annotations
@@ -111,11 +118,17 @@ class SignatureCheck:
 
     ``counters``: ``accepted``, ``unsigned``, ``bad_signature``, ``replayed``."""
 
-    def __init__(self, key: bytes) -> None:
+    def __init__(self, key: bytes, allow_unsigned: bool = False) -> None:
         self._key = bytes(key)
+        self.allow_unsigned = bool(allow_unsigned)
+        """Let unsigned frames through (see the module docstring)."""
         self.streams: dict[tuple[int, int, int], int] = {}
         """(link id, sysid, compid) -> last accepted timestamp (10 us units)."""
+        self.signed: set[tuple[int, int]] = set()
+        """(sysid, compid) of every system heard signed."""
         self.counters = {"accepted": 0, "unsigned": 0, "bad_signature": 0, "replayed": 0}
+        if self.allow_unsigned:
+            self.counters["unsigned_accepted"] = 0
 
     def __repr__(self) -> str:  # never show the key
         return f"SignatureCheck({self.counters})"
@@ -126,6 +139,12 @@ class SignatureCheck:
         buf = bytes(msg.get_msgbuf())
         hdr = msg.get_header()
         if not (hdr.incompat_flags & 0x01) or len(buf) < 25 or buf[0] != 0xFD:
+            if self.allow_unsigned and (hdr.srcSystem, hdr.srcComponent) not in self.signed:
+                self.counters["unsigned_accepted"] += 1
+                if self.counters["unsigned_accepted"] == 1:
+                    log.warning("signing: accepting unsigned frames (--allow-unsigned) from "
+                                "systems that do not sign; counting them")
+                return True
             return self._reject("unsigned")
         if hashlib.sha256(self._key + buf[:-6]).digest()[:6] != buf[-6:]:
             return self._reject("bad_signature")
@@ -137,6 +156,7 @@ class SignatureCheck:
                 stamp + int(STALE_LIMIT * 100_000) < signing_time():
             return self._reject("replayed")
         self.streams[key] = stamp
+        self.signed.add((hdr.srcSystem, hdr.srcComponent))
         self.counters["accepted"] += 1
         return True
 
@@ -148,15 +168,16 @@ class SignatureCheck:
         return False
 
 
-def enable_signing(links: Any, cfg: SigningConfig, verify: bool = True
-                   ) -> SignatureCheck | None:
+def enable_signing(links: Any, cfg: SigningConfig, verify: bool = True,
+                   allow_unsigned: bool = False) -> SignatureCheck | None:
     """Sign every frame sent on every link of ``links`` (a :class:`gcs.link.LinkManager`)
     and, with ``verify``, drop every received frame that is not signed with the key and
-    fresh; returns the :class:`SignatureCheck` (None without ``verify``).
+    fresh (``allow_unsigned``: unsigned ones pass, see the module docstring); returns the
+    :class:`SignatureCheck` (None without ``verify``).
 
     Each link's encoder gets the key, ``sign_outgoing``, link id = its index, and an
     ``encode`` that first brings the timestamp up to the wall clock (never back)."""
-    gate = SignatureCheck(cfg.key) if verify else None
+    gate = SignatureCheck(cfg.key, allow_unsigned) if verify else None
     for k, link in enumerate(links.links):
         if gate is not None:
             link.on_message = _verified(link.on_message, gate)

@@ -255,3 +255,7 @@ def test_a_restart_with_one_vehicle_landed_resumes_the_airborne_ones(tmp_path):
     assert s["mission_s"] == MISSION and s["first_tick_s"] > 10 and s["collisions"] == 0
     stats = json.loads([ln for ln in sim_out.splitlines() if ln.startswith("{")][-1])
     assert stats["collisions"] == 0
+    print("partial restart:", {"first_tick_s": s["first_tick_s"],
+                               "missed_ticks": s["missed_ticks"],
+                               "min_distance_m": round(s["min_distance_m"], 2),
+                               "sim_min_distance_m": stats["min_distance_m"]})

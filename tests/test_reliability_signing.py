@@ -339,3 +339,59 @@ def test_attacker_on_loopback_cannot_command_a_signed_fleet(tmp_path):
     print("signing attack:", sent, {k: v for k, v in stats.items() if k.startswith("signing")},
           "bridge", rej,
           f"min distance {summary['min_distance_m']:.2f} m")
+
+
+# ---------------------------------------------------------------------- --allow-unsigned
+def test_allow_unsigned_lets_unsigned_frames_through_but_never_from_a_signer():
+    from gcs.signing import SignatureCheck
+    gate = SignatureCheck(KEY, allow_unsigned=True)
+    assert gate.check(decode(arm().pack(signer(None))))             # unsigned: through
+    assert not gate.check(decode(arm().pack(signer(bytes(32)))))   # wrong key: still out
+    assert gate.check(decode(arm().pack(signer(KEY))))              # signed: checked, in
+    assert not gate.check(decode(arm().pack(signer(None))))        # 255/190 signs now
+    other = M.MAVLink(None, srcSystem=3, srcComponent=1)
+    assert gate.check(decode(arm().pack(other)))                    # a system that never did
+    assert gate.counters == {"accepted": 1, "unsigned": 1, "bad_signature": 1, "replayed": 0,
+                             "unsigned_accepted": 2}
+    strict = SignatureCheck(KEY)
+    assert not strict.check(decode(arm().pack(signer(None))))
+    assert "unsigned_accepted" not in strict.counters
+
+
+def test_allow_unsigned_needs_a_key(capsys):
+    from gcs.cli import main
+    with pytest.raises(SystemExit) as exc:
+        main(["--connect", "udpin:127.0.0.1:0", "--allow-unsigned", "--no-record", "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exc.value.code == 2 and len(err) == 1 and "--allow-unsigned" in err[0], err
+
+
+def test_a_signed_bridge_flies_vehicles_that_do_not_sign_with_allow_unsigned(tmp_path):
+    """The vehicles have no key (they neither sign nor check); the bridge signs what it
+    sends and, with --allow-unsigned, hears their unsigned telemetry."""
+    from flight_files import short_scenario
+    scen = tmp_path / "short.toml"
+    scen.write_text(short_scenario(6.0))
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "sim", "--home=" + ",".join(map(str, HOME)), "--scenario",
+         str(scen), "--gcs", f"udp:127.0.0.1:{port}", "--speedup", "5", "--airborne",
+         "--stats"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        res = subprocess.run(
+            [sys.executable, "-m", "gcs", "--connect", f"udpin:127.0.0.1:{port}", "--expect",
+             "5", f"--origin={HOME[0]},{HOME[1]}", "--scenario", str(scen), "--speedup", "5",
+             "--airborne", "--planner", "fixed", "--json", "--quiet", "--no-record",
+             "--signing-key", key_file(tmp_path), "--allow-unsigned"],
+            capture_output=True, text=True, timeout=120)
+    finally:
+        sim.terminate()
+        sim.wait(10)
+    lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
+    assert res.returncode == 0 and lines, res.stderr
+    s = json.loads(lines[-1])
+    assert s["flew"] == [1, 2, 3, 4, 5] and s["landed"] == [1, 2, 3, 4, 5]
+    assert s["signing"]["unsigned_accepted"] > 100 and s["signing"]["accepted"] == 0
+    assert "accepting unsigned frames" in res.stderr
