@@ -28,11 +28,11 @@ __all__ = ["main", "bench_one"]
 
 
 def bench_one(count: int, speedup: float, duration: float, planner: str,
-              scenario: str | None) -> dict:
-    """One flight; returns its figures."""
+              scenario: str | None, extra: list[str] | None = None) -> dict:
+    """One flight (``extra``: more gcs flags); returns its figures."""
     from .cli import _fly, build_parser, summary
     argv = ["--sitl", str(count), "--airborne", "--speedup", repr(speedup), "--duration",
-            repr(duration), "--planner", planner, "--quiet", "--no-record"]
+            repr(duration), "--planner", planner, "--quiet", "--no-record", *(extra or ())]
     if scenario:
         argv += ["--scenario", scenario]
     args = build_parser().parse_args(argv)
@@ -71,17 +71,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=30.0, help="mission s per flight")
     p.add_argument("--planner", default="nn", choices=("nn", "mopso", "fixed"))
     p.add_argument("--scenario", help="default paper-49 (paper-5 for 5 vehicles or fewer)")
+    p.add_argument("--gcs-arg", action="append", default=[], metavar="ARG",
+                   help="extra gcs flag (repeatable, e.g. --gcs-arg=--no-predict)")
     p.add_argument("--one", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.one:  # one flight in this process (each flight gets a fresh process)
         row = bench_one(args.count, args.speedup[0], args.duration, args.planner,
-                        args.scenario)
+                        args.scenario, args.gcs_arg)
         print(json.dumps(row), flush=True)
         return 0
     for k in args.speedup:
         cmd = [sys.executable, "-m", "gcs.bench", "--one", "--count", str(args.count),
                "--speedup", repr(k), "--duration", repr(args.duration), "--planner",
-               args.planner] + (["--scenario", args.scenario] if args.scenario else [])
+               args.planner] + (["--scenario", args.scenario] if args.scenario else []) \
+            + [f"--gcs-arg={a}" for a in args.gcs_arg]
         res = subprocess.run(cmd, capture_output=True, text=True)
         lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
         if res.returncode != 0 or not lines:

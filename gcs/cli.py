@@ -206,9 +206,10 @@ def _warm_up(scenario: Any, planner: Any, n: int) -> None:
     k = np.arange(n)
     pos = np.stack([(k // cols) * 10.0, (k % cols) * 10.0], axis=1)
     vel = np.tile([10.0, 0.0], (n, 1))
+    cfg = FlockConfig(ts=scenario.ts)
     try:
         for t in (0.0, scenario.ts):
-            plan_tick(scenario, t, pos, vel, -1, planner, FlockConfig(ts=scenario.ts), rng)
+            plan_tick(scenario, t, pos, vel, -1, planner, cfg, rng)
     except Exception as exc:
         raise PlannerLoadError(f"planner {getattr(planner, 'name', '?')}",
                                f"fails on a test state: {type(exc).__name__}: {exc}") from None

@@ -41,7 +41,7 @@ from .clock import Clock
 from .errors import GcsConfigError
 from .fleet import Fleet, Vehicle
 from .guard import GuardStats, keep_clear, plan_guarded, predicted_holds, report_substitutions
-from .predict import Commanded, propagate
+from .predict import Commanded, propagate, warm_up
 
 __all__ = ["VELOCITY_MASK", "ControlConfig", "FlightLog", "guard_setpoints",
            "velocity_setpoint", "FlockController"]
@@ -255,6 +255,8 @@ class FlockController:
         """Planner faults substituted (:mod:`gcs.guard`)."""
         self.commanded = Commanded()
         """The setpoints of the recent ticks (:mod:`gcs.predict`)."""
+        if cfg.predict:
+            warm_up(self.flock)  # compile the predictor now, not at the first tick
         self.tick_vehicles: list[Vehicle] = []
         """The vehicles (rows) the tick being planned plans."""
         self.prediction_s: list[float] = []
@@ -374,7 +376,8 @@ class FlockController:
         speed, course = speed_yaw_of(vel)
         yaw = np.where(speed > 0.5, course, hdg)
         start = self.fleet.sample_start(fresh)
-        times, targets = self.commanded.history([v.slot for v in fresh])
+        times, targets = self.commanded.history([v.slot for v in fresh],
+                                                since=float(start.min()) if len(start) else 0.0)
         self.prediction_s.append(float(np.median(np.clip(at - start, 0.0, None))))
         p, s, a = propagate(pos, speed, yaw, start, times, targets, at, fl)
         return p, velocity_of(s, a), s, a

@@ -30,9 +30,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planner.config import FlockConfig
-from planner.dynamics import derivative, velocity_of, wrap_angle
+from planner.dynamics import velocity_of, wrap_angle
+from planner.kernels import integrate_rows
 
-__all__ = ["TimeSync", "Commanded", "propagate", "MAX_WINDOW", "MAX_BACK"]
+__all__ = ["TimeSync", "Commanded", "propagate", "warm_up", "MAX_WINDOW", "MAX_BACK"]
 
 MAX_WINDOW = 2.0
 """Longest prediction, s: a sample older than this is flown forward only this far (the
@@ -85,11 +86,14 @@ class Commanded:
     hold: the vehicles flew their hold mode, not these)."""
 
     def __init__(self, keep: int = 8) -> None:
-        self._ticks: deque[tuple[float, dict[int, np.ndarray]]] = deque(maxlen=keep)
+        self._ticks: deque[tuple[float, np.ndarray]] = deque(maxlen=keep)
+        """(t, (slots + 1, 2) m/s by slot, NaN for slots not sent one)."""
 
     def record(self, t: float, slots, v: np.ndarray) -> None:
-        v = np.asarray(v, dtype=float).reshape(-1, 2)
-        self._ticks.append((float(t), {int(s): v[j].copy() for j, s in enumerate(slots)}))
+        idx = np.fromiter(slots, dtype=np.intp)
+        dense = np.full((int(idx.max()) + 1 if len(idx) else 0, 2), np.nan)
+        dense[idx] = np.asarray(v, dtype=float).reshape(-1, 2)
+        self._ticks.append((float(t), dense))
 
     def clear(self) -> None:
         self._ticks.clear()
@@ -97,20 +101,28 @@ class Commanded:
     def __len__(self) -> int:
         return len(self._ticks)
 
-    def history(self, slots) -> tuple[np.ndarray, np.ndarray]:
+    def history(self, slots, since: float = -math.inf) -> tuple[np.ndarray, np.ndarray]:
         """(times (M,) s ascending, targets (M, K, 2) m/s, NaN where a slot was not sent
-        one at that tick) for the vehicles in ``slots`` (K,)."""
-        slots = [int(s) for s in slots]
-        times = np.array([t for t, _ in self._ticks], dtype=float)
-        nan = np.full(2, np.nan)
-        targets = np.array([[d.get(s, nan) for s in slots] for _, d in self._ticks],
-                           dtype=float).reshape(len(times), len(slots), 2)
+        one at that tick) for the vehicles in ``slots`` (K,): the ticks held at or after
+        ``since`` s (the last one before it and every later one)."""
+        idx = np.fromiter(slots, dtype=np.intp)
+        ticks = list(self._ticks)
+        first = 0
+        for m, (t, _) in enumerate(ticks):
+            if t <= since:
+                first = m
+        ticks = ticks[first:]
+        times = np.array([t for t, _ in ticks], dtype=float)
+        targets = np.full((len(ticks), len(idx), 2), np.nan)
+        for m, (_, dense) in enumerate(ticks):
+            ok = idx < len(dense)
+            targets[m, ok] = dense[idx[ok]]
         return times, targets
 
 
 def propagate(positions: np.ndarray, speed: np.ndarray, yaw: np.ndarray, start: np.ndarray,
               times: np.ndarray, targets: np.ndarray, end: float, cfg: FlockConfig,
-              max_step: float = 0.05) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+              max_step: float = 0.1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Fly each vehicle from its own sample to ``end`` through the setpoints sent.
 
     ``positions`` (K, 2) m, ``speed`` (K,) m/s, ``yaw`` (K,) rad: the samples; ``start``
@@ -121,7 +133,8 @@ def propagate(positions: np.ndarray, speed: np.ndarray, yaw: np.ndarray, start: 
     A vehicle slower than V_min (hovering, not yet flocking; eq 1 does not hold there)
     flies straight at its sampled velocity. Each window is at most :data:`MAX_WINDOW`
     s; a sample newer than ``end`` is carried back straight, at most :data:`MAX_BACK` s.
-    RK4 on eq 1 in steps of at most ``max_step`` s; returns (positions (K, 2), speed
+    RK4 on eq 1 in steps of at most ``max_step`` s (:func:`planner.kernels.integrate_rows`,
+    compiled, one call per setpoint interval); returns (positions (K, 2), speed
     (K,), yaw (K,)) at ``end``.
     """
     p = np.array(positions, dtype=float).reshape(-1, 2)
@@ -146,21 +159,18 @@ def propagate(positions: np.ndarray, speed: np.ndarray, yaw: np.ndarray, start: 
     for j in range(len(bounds) - 1):
         lo, hi = np.maximum(bounds[j], s0), min(bounds[j + 1], end)
         d = np.clip(hi - lo, 0.0, None)
-        dmax = float(d.max())
-        if dmax <= 0.0:
+        if not (d > 0.0).any():
             continue
         own = velocity_of(vm, am)
         vt = own if j == 0 else targets[j - 1][model]
         vt = np.where(np.isfinite(vt).all(axis=1)[:, None], vt, own)
-        n = max(1, math.ceil(dmax / max_step))
-        h = d / n
-        for _ in range(n):
-            p1, v1, a1 = derivative(vm, am, vt, cfg)
-            p2, v2, a2 = derivative(vm + 0.5 * h * v1, am + 0.5 * h * a1, vt, cfg)
-            p3, v3, a3 = derivative(vm + 0.5 * h * v2, am + 0.5 * h * a2, vt, cfg)
-            p4, v4, a4 = derivative(vm + h * v3, am + h * a3, vt, cfg)
-            pm = pm + (h / 6.0)[:, None] * (p1 + 2.0 * p2 + 2.0 * p3 + p4)
-            vm = np.clip(vm + (h / 6.0) * (v1 + 2.0 * v2 + 2.0 * v3 + v4), cfg.v_min, cfg.v_max)
-            am = am + (h / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        pm, vm, am = integrate_rows(pm, vm, am, vt, d, cfg, max_step)
     p[model], v[model], a[model] = pm, vm, am
     return p, v, wrap_angle(a)
+
+
+def warm_up(cfg: FlockConfig | None = None) -> None:
+    """One tiny prediction, so the compiled kernel is built (about 1 s the first time on a
+    machine, then cached) before a flight's first tick rather than during it."""
+    propagate(np.zeros((1, 2)), np.array([10.0]), np.zeros(1), np.zeros(1), np.zeros(1),
+              np.array([[[10.0, 0.0]]]), 0.2, cfg or FlockConfig())

@@ -17,7 +17,8 @@ import numpy as np
 from .config import FlockConfig
 from .dynamics import integrate, wrap_angle
 
-__all__ = ["integrate_fast", "integrate_candidates", "objectives_fast", "HAVE_NUMBA"]
+__all__ = ["integrate_fast", "integrate_candidates", "integrate_rows", "integrate_rows_numpy",
+           "objectives_fast", "HAVE_NUMBA"]
 
 try:  # pragma: no cover - exercised by whichever branch the machine has
     import numba
@@ -81,6 +82,23 @@ def _rk4_flat(p, v, a, vt, h, substeps, vmin, vmax, g):  # pragma: no cover - co
     return p_out, v_out, a_out
 
 
+def _rk4_rows(p, v, a, vt, d, max_step, vmin, vmax, g):  # pragma: no cover - compiled
+    # row k: d[k] s in ceil(d[k] / max_step) equal RK4 steps (at least one) toward vt[k]
+    n = v.shape[0]
+    p_out = np.empty_like(p)
+    v_out = np.empty(n)
+    a_out = np.empty(n)
+    for k in range(n):
+        steps = max(1, int(math.ceil(d[k] / max_step)))
+        px, py, sp, ya = _rk4_one(p[k, 0], p[k, 1], v[k], a[k], vt[k, 0], vt[k, 1],
+                                  d[k] / steps, steps, vmin, vmax, g)
+        p_out[k, 0] = px
+        p_out[k, 1] = py
+        v_out[k] = sp
+        a_out[k] = ya
+    return p_out, v_out, a_out
+
+
 def _score(i, px, py, sp, ya, vel, delta, efv, tracking, others, ve_xy, v_tol, yaw_tol,
            d_c, d_d):  # pragma: no cover - compiled
     """Snapping (eq 2) and (obj1, obj2) (eqs 12-13) of UAV i at its predicted state."""
@@ -124,6 +142,7 @@ if HAVE_NUMBA:
     _wrap = numba.njit(cache=True, inline="always")(_wrap)
     _score = numba.njit(cache=True, inline="always")(_score)
     _rk4_compiled = numba.njit(cache=True)(_rk4_flat)
+    _rk4_rows_compiled = numba.njit(cache=True)(_rk4_rows)
     _objectives_compiled = numba.njit(cache=True)(_objectives_flat)
 
 
@@ -145,6 +164,53 @@ def integrate_fast(positions: np.ndarray, speed: np.ndarray, yaw: np.ndarray,
         np.ascontiguousarray(v_target, dtype=float).reshape(-1, 2),
         h, cfg.substeps, cfg.v_min, cfg.v_max, cfg.lateral_accel_max)
     return p.reshape(shape + (2,)), v.reshape(shape), wrap_angle(a.reshape(shape))
+
+
+def integrate_rows_numpy(positions: np.ndarray, speed: np.ndarray, yaw: np.ndarray,
+                         v_target: np.ndarray, durations: np.ndarray, cfg: FlockConfig,
+                         max_step: float = 0.1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Eq 1 for K rows, each over its own ``durations`` (K,) s toward its held target:
+    positions (K, 2) m, speed (K,) m/s, yaw (K,) rad, v_target (K, 2) m/s. RK4 (the
+    arithmetic of :func:`planner.dynamics.integrate`) in equal steps of at most
+    ``max_step`` s per row; V_xy clipped to [V_min, V_max] after each. Returns (positions,
+    speed, yaw), yaw not wrapped. The straightforward version of :func:`integrate_rows`
+    (its test oracle): every row takes the largest row's step count."""
+    from .dynamics import derivative
+    p = np.array(positions, dtype=float).reshape(-1, 2)
+    v = np.array(speed, dtype=float).reshape(-1)
+    a = np.array(yaw, dtype=float).reshape(-1)
+    vt = np.asarray(v_target, dtype=float).reshape(-1, 2)
+    d = np.clip(np.asarray(durations, dtype=float).reshape(-1), 0.0, None)
+    if not len(d):
+        return p, v, a
+    n = max(1, math.ceil(float(d.max()) / max_step))
+    h = d / n
+    for _ in range(n):
+        p1, v1, a1 = derivative(v, a, vt, cfg)
+        p2, v2, a2 = derivative(v + 0.5 * h * v1, a + 0.5 * h * a1, vt, cfg)
+        p3, v3, a3 = derivative(v + 0.5 * h * v2, a + 0.5 * h * a2, vt, cfg)
+        p4, v4, a4 = derivative(v + h * v3, a + h * a3, vt, cfg)
+        p = p + (h / 6.0)[:, None] * (p1 + 2.0 * p2 + 2.0 * p3 + p4)
+        v = np.clip(v + (h / 6.0) * (v1 + 2.0 * v2 + 2.0 * v3 + v4), cfg.v_min, cfg.v_max)
+        a = a + (h / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+    return p, v, a
+
+
+def integrate_rows(positions: np.ndarray, speed: np.ndarray, yaw: np.ndarray,
+                   v_target: np.ndarray, durations: np.ndarray, cfg: FlockConfig,
+                   max_step: float = 0.1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Same contract as :func:`integrate_rows_numpy`, compiled; each row takes its own
+    step count (``ceil(duration / max_step)``), so results agree to the integration
+    error, not bit for bit."""
+    if not HAVE_NUMBA:
+        return integrate_rows_numpy(positions, speed, yaw, v_target, durations, cfg, max_step)
+    d = np.clip(np.ascontiguousarray(durations, dtype=float).reshape(-1), 0.0, None)
+    return _rk4_rows_compiled(
+        np.ascontiguousarray(positions, dtype=float).reshape(-1, 2),
+        np.ascontiguousarray(speed, dtype=float).reshape(-1),
+        np.ascontiguousarray(yaw, dtype=float).reshape(-1),
+        np.ascontiguousarray(v_target, dtype=float).reshape(-1, 2), d, float(max_step),
+        cfg.v_min, cfg.v_max, cfg.lateral_accel_max)
 
 
 def integrate_candidates(positions: np.ndarray, speed: np.ndarray, yaw: np.ndarray,

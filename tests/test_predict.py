@@ -140,8 +140,9 @@ def test_prediction_is_finite_and_within_the_speed_limits(n, m, span, seed):
     start = rng.uniform(-3.0, 1.0, n)
     pp, vv, aa = propagate(p, v, a, start, times, targets, span, CFG)
     assert np.isfinite(pp).all() and np.isfinite(vv).all() and np.isfinite(aa).all()
-    model = v >= CFG.v_min * 0.9
-    assert np.all((vv[model] >= CFG.v_min) & (vv[model] <= CFG.v_max))
+    flown = (v >= CFG.v_min * 0.9) & (start < span)  # eq 1 integrated (not straight lines)
+    assert np.all((vv[flown] >= CFG.v_min) & (vv[flown] <= CFG.v_max))
+    assert np.array_equal(vv[~flown], v[~flown])
     assert np.all((aa >= -math.pi) & (aa <= math.pi))
     assert np.all(np.hypot(*(pp - p).T) <= CFG.v_max * MAX_WINDOW + 1e-9)
 
@@ -191,3 +192,31 @@ def test_prediction_keeps_the_49_uav_crossing_apart_at_200_ms_each_way():
     with it the loop is the undelayed one shifted in time."""
     assert _delayed_flight(0.2, 0.2, predict=True) > CFG.d_ii + 1.0
     assert _delayed_flight(0.2, 0.2, predict=False) < CFG.d_ii
+
+
+def test_commanded_history_since_keeps_only_the_setpoints_that_still_act():
+    c = Commanded()
+    for k in range(5):
+        c.record(0.5 * k, [0], np.array([[float(k), 0.0]]))
+    times, targets = c.history([0], since=1.2)     # the tick of 1.0 s still acts at 1.2 s
+    assert times.tolist() == [1.0, 1.5, 2.0] and targets[:, 0, 0].tolist() == [2.0, 3.0, 4.0]
+    assert c.history([0], since=-1.0)[0].tolist() == [0.0, 0.5, 1.0, 1.5, 2.0]
+    assert np.isnan(c.history([9])[1]).all()        # a slot never sent one
+
+
+def test_compiled_rows_agree_with_the_numpy_oracle():
+    from planner.kernels import integrate_rows, integrate_rows_numpy
+    p, v, a, t1, _ = _state(30, 5)
+    d = np.random.default_rng(6).uniform(0.0, 0.7, 30)
+    d[3] = 0.0
+    got = integrate_rows(p, v, a, t1, d, CFG, max_step=0.01)
+    for k in range(30):  # row by row, each its own step count: the same arithmetic
+        want = integrate_rows_numpy(p[k:k + 1], v[k:k + 1], a[k:k + 1], t1[k:k + 1],
+                                    d[k:k + 1], CFG, max_step=0.01)
+        for g, w in zip(got, want, strict=True):
+            assert np.allclose(g[k], w[0], atol=1e-9)
+    common = integrate_rows_numpy(p, v, a, t1, d, CFG, max_step=0.01)  # one step count
+    assert np.abs(common[0] - got[0]).max() < 1e-3
+    one = integrate(p[:1], v[:1], a[:1], t1[:1], CFG.replace(substeps=70), duration=d[0])
+    q = integrate_rows_numpy(p[:1], v[:1], a[:1], t1[:1], d[:1], CFG, max_step=d[0] / 70)
+    assert np.allclose(one[0], q[0], atol=1e-12)   # the same arithmetic as eq 1's integrate
