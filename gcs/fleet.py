@@ -314,14 +314,20 @@ class Fleet:
         elif msg.ts1 > 0:  # the vehicle's own request (PX4 sends them): answer it
             v.send(M.MAVLink_timesync_message(int(self.clock.now() * 1e9) + 1, msg.ts1))
 
-    def sample_start(self, vehicles: list[Vehicle]) -> np.ndarray:
+    def sample_start(self, vehicles: list[Vehicle], slack: float = 0.05) -> np.ndarray:
         """(K,) clock s from which setpoints sent act on each vehicle's last position:
-        ``time_boot - phi`` (TIMESYNC, :mod:`gcs.predict`); the arrival time while no
-        reply has come."""
+        ``time_boot - phi`` (TIMESYNC, :mod:`gcs.predict`), kept within [arrival - round
+        trip - ``slack``, arrival] (a sample cannot be older on arrival than a round trip
+        and is overtaken from its arrival at the latest, whatever an offset estimate says
+        while the clock follows a slipping simulator); the arrival time while no reply has
+        come."""
         out = np.empty(len(vehicles))
         for j, v in enumerate(vehicles):
-            phi = v.timesync.phi
-            out[j] = self.t_pos[v.slot] if phi is None else v.time_boot - phi
+            phi, rtt, arrived = v.timesync.phi, v.timesync.rtt, self.t_pos[v.slot]
+            if phi is None or rtt is None:
+                out[j] = arrived
+            else:
+                out[j] = min(arrived, max(arrived - rtt - slack, v.time_boot - phi))
         return out
 
     def _command_ack(self, v: Vehicle, msg: Any) -> None:

@@ -220,3 +220,26 @@ def test_compiled_rows_agree_with_the_numpy_oracle():
     one = integrate(p[:1], v[:1], a[:1], t1[:1], CFG.replace(substeps=70), duration=d[0])
     q = integrate_rows_numpy(p[:1], v[:1], a[:1], t1[:1], d[:1], CFG, max_step=d[0] / 70)
     assert np.allclose(one[0], q[0], atol=1e-12)   # the same arithmetic as eq 1's integrate
+
+
+def test_sample_start_is_the_vehicle_stamp_less_phi_within_a_round_trip_of_arrival():
+    from pymavlink.dialects.v20 import ardupilotmega as M
+
+    from gcs.clock import Clock
+    from gcs.fleet import Fleet
+
+    fleet = Fleet(Clock())
+    link = type("L", (), {"name": "l", "send": lambda *a: None})()
+    hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                     0, 0, 0, 3)
+    hb._header = M.MAVLink_header(hb.id, srcSystem=1, srcComponent=1)
+    v = fleet.handle(link, ("127.0.0.1", 1), hb)
+    s = v.slot
+    fleet.t_pos[s], v.time_boot = 10.0, 109.8        # arrived at 10.0; stamped 109.8
+    assert fleet.sample_start([v])[0] == 10.0        # no TIMESYNC yet: the arrival
+    v.timesync.add(int(100.1e9), int(5.0e9), now=5.4)  # phi 95.1, round trip 0.4
+    assert fleet.sample_start([v])[0] == 10.0        # 109.8 - 95.1 = 14.7: after arrival
+    v.time_boot = 104.8                              # 104.8 - 95.1 = 9.7: as measured
+    assert fleet.sample_start([v])[0] == pytest.approx(9.7)
+    v.time_boot = 100.0                              # 4.9: older than a round trip allows
+    assert fleet.sample_start([v])[0] == pytest.approx(10.0 - 0.4 - 0.05)
