@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import subprocess
 import sys
 import time
@@ -78,10 +79,14 @@ def fly_level(level: Level, scenario: str, count: int, speedup: float,
            "--speedup", f"{speedup:g}", "--airborne", "--no-record", "--json", "--quiet",
            *level.sim_args(), *extra]
     t0 = time.monotonic()
+    load_before = _load()
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
     lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
     out: dict = json.loads(lines[-1]) if lines else {}
     out["exit"] = res.returncode
+    # the machine's 1-minute load average before and after: at speedup 10 a loaded machine
+    # stretches every stall of the bridge or the simulator tenfold in mission time
+    out["load_before"], out["load_after"] = load_before, _load()
     out["wall_total_s"] = time.monotonic() - t0
     out["command"] = " ".join(["gcs", *cmd[3:]])
     if not lines:
@@ -93,6 +98,14 @@ def fly_level(level: Level, scenario: str, count: int, speedup: float,
                             and len(out["flew"]) == count and not out.get("interrupted")
                             and len(out.get("landed") or ()) == count)
     return out
+
+
+def _load() -> float | None:
+    """The 1-minute load average (None where the system has none)."""
+    try:
+        return round(os.getloadavg()[0], 2)
+    except (AttributeError, OSError):
+        return None
 
 
 def _f(x: object, digits: int = 1) -> str:
