@@ -3,7 +3,9 @@
 Each tick k (mission time t_k = k ts, on the vehicles' clock, :mod:`gcs.clock`):
 
 1. the fleet's fresh vehicles (not lost, position younger than ``stale_after``) are
-   snapshotted, each position carried along its velocity to the same instant t_k;
+   snapshotted, each position carried along its velocity to the same instant t_k (with
+   ``predict``, once the setpoints are sent, the log gets each vehicle flown from its
+   sample through the setpoints sent to t_k instead, :meth:`FlockController._nowcast`);
    stale ones are left out of the plan, get no setpoints, and are reported;
 2. :func:`planner.runner.plan_tick` gives v* (the scenario supplies obstacles and the
    dcore schedule by mission time);
@@ -379,7 +381,23 @@ class FlockController:
         times, targets = self.commanded.history([v.slot for v in fresh],
                                                 since=float(start.min()) if len(start) else 0.0)
         self.prediction_s.append(float(np.median(np.clip(at - start, 0.0, None))))
+        self._inputs = (fresh, pos, speed, yaw, start, times, targets)
         p, s, a = propagate(pos, speed, yaw, start, times, targets, at, fl)
+        return p, velocity_of(s, a), s, a
+
+    def _nowcast(self, at: float, fl: FlockConfig
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+        """(positions, velocities, speed, yaw) of the last :meth:`_predicted` vehicles at
+        the instant clock time ``at`` itself (not when a setpoint sent then acts): the same
+        flight through the setpoints, to ``at`` less half the median TIMESYNC round trip
+        (the downlink, taken as half of it). For the log: a sample that came late is
+        placed where the vehicle was, not carried from its arrival. None before a plan."""
+        if getattr(self, "_inputs", None) is None:
+            return None
+        fresh, pos, speed, yaw, start, times, targets = self._inputs
+        rtts = [v.timesync.rtt for v in fresh if v.timesync.rtt is not None]
+        end = at - (0.5 * float(np.median(rtts)) if rtts else 0.0)
+        p, s, a = propagate(pos, speed, yaw, start, times, targets, end, fl)
         return p, velocity_of(s, a), s, a
 
     async def run(self, participants: list[Vehicle], t0: float, steps: int) -> FlightLog:
@@ -482,6 +500,12 @@ class FlockController:
                     self._send(v, sp)
                 latency = time.perf_counter() - started
                 log.latency[k] = latency
+                now = self._nowcast(at, fl) if self.cfg.predict else None
+                if now is not None:  # after the sends: off the tick's critical path
+                    pos, vel, speed, yaw = now
+                    log.positions[k, cols], log.velocities[k, cols] = pos, vel
+                    log.speed[k, cols], log.yaw[k, cols] = speed, yaw
+                    data.update(positions=pos, speed=speed, yaw=yaw)
                 if self.cfg.lead:  # the median of the last 20: one slow tick moves nothing
                     self._recent.append(latency * self.clock.speedup)
                     self.lead = min(self.cfg.max_lead, float(np.median(self._recent)))
