@@ -31,7 +31,7 @@ import numpy as np
 
 from planner.config import FlockConfig
 from planner.dynamics import velocity_of, wrap_angle
-from planner.kernels import integrate_rows
+from planner.kernels import integrate_rows, integrate_schedule
 
 __all__ = ["TimeSync", "Commanded", "propagate", "warm_up", "MAX_WINDOW", "MAX_BACK"]
 
@@ -122,7 +122,8 @@ class Commanded:
 
 def propagate(positions: np.ndarray, speed: np.ndarray, yaw: np.ndarray, start: np.ndarray,
               times: np.ndarray, targets: np.ndarray, end: float, cfg: FlockConfig,
-              max_step: float = 0.1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+              max_step: float = 0.1, piecewise: bool = False
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Fly each vehicle from its own sample to ``end`` through the setpoints sent.
 
     ``positions`` (K, 2) m, ``speed`` (K,) m/s, ``yaw`` (K,) rad: the samples; ``start``
@@ -133,8 +134,10 @@ def propagate(positions: np.ndarray, speed: np.ndarray, yaw: np.ndarray, start: 
     A vehicle slower than V_min (hovering, not yet flocking; eq 1 does not hold there)
     flies straight at its sampled velocity. Each window is at most :data:`MAX_WINDOW`
     s; a sample newer than ``end`` is carried back straight, at most :data:`MAX_BACK` s.
-    RK4 on eq 1 in steps of at most ``max_step`` s (:func:`planner.kernels.integrate_rows`,
-    compiled, one call per setpoint interval); returns (positions (K, 2), speed
+    RK4 on eq 1 in steps of at most ``max_step`` s: one compiled call
+    (:func:`planner.kernels.integrate_schedule`), or with ``piecewise`` (and without
+    numba) :func:`planner.kernels.integrate_rows` once per setpoint interval, the
+    straightforward version kept as its oracle; returns (positions (K, 2), speed
     (K,), yaw (K,)) at ``end``.
     """
     p = np.array(positions, dtype=float).reshape(-1, 2)
@@ -153,6 +156,12 @@ def propagate(positions: np.ndarray, speed: np.ndarray, yaw: np.ndarray, start: 
         p[back] += velocity_of(v[back], a[back]) * d[:, None]
     model = ~slow & ~back
     if not model.any():
+        return p, v, wrap_angle(a)
+    fast = None if piecewise else integrate_schedule(
+        p[model], v[model], a[model], start[model], times, targets[:, model], end, cfg,
+        max_step)
+    if fast is not None:
+        p[model], v[model], a[model] = fast
         return p, v, wrap_angle(a)
     pm, vm, am, s0 = p[model], v[model], a[model], start[model]
     bounds = np.concatenate([[-math.inf], times, [end]])

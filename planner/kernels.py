@@ -18,7 +18,7 @@ from .config import FlockConfig
 from .dynamics import integrate, wrap_angle
 
 __all__ = ["integrate_fast", "integrate_candidates", "integrate_rows", "integrate_rows_numpy",
-           "objectives_fast", "HAVE_NUMBA"]
+           "integrate_schedule", "objectives_fast", "HAVE_NUMBA"]
 
 try:  # pragma: no cover - exercised by whichever branch the machine has
     import numba
@@ -99,6 +99,38 @@ def _rk4_rows(p, v, a, vt, d, max_step, vmin, vmax, g):  # pragma: no cover - co
     return p_out, v_out, a_out
 
 
+def _rk4_schedule(p, v, a, start, times, targets, end, max_step, vmin, vmax,
+                  g):  # pragma: no cover - compiled
+    # row k from start[k] to end: target targets[m, k] on [times[m], times[m + 1]) (the
+    # last until end); before times[0] or where a target is NaN, the row's own velocity
+    n = v.shape[0]
+    m = times.shape[0]
+    p_out = np.empty_like(p)
+    v_out = np.empty(n)
+    a_out = np.empty(n)
+    for k in range(n):
+        px, py, sp, ya = p[k, 0], p[k, 1], v[k], a[k]
+        for j in range(m + 1):
+            lo = start[k] if j == 0 else max(times[j - 1], start[k])
+            hi = end if j == m else min(times[j], end)
+            d = hi - lo
+            if d <= 0.0:
+                continue
+            if j == 0 or not (math.isfinite(targets[j - 1, k, 0])
+                              and math.isfinite(targets[j - 1, k, 1])):
+                ve = min(max(sp, vmin), vmax)
+                tx, ty = ve * math.cos(ya), ve * math.sin(ya)
+            else:
+                tx, ty = targets[j - 1, k, 0], targets[j - 1, k, 1]
+            steps = max(1, int(math.ceil(d / max_step)))
+            px, py, sp, ya = _rk4_one(px, py, sp, ya, tx, ty, d / steps, steps, vmin, vmax, g)
+        p_out[k, 0] = px
+        p_out[k, 1] = py
+        v_out[k] = sp
+        a_out[k] = ya
+    return p_out, v_out, a_out
+
+
 def _score(i, px, py, sp, ya, vel, delta, efv, tracking, others, ve_xy, v_tol, yaw_tol,
            d_c, d_d):  # pragma: no cover - compiled
     """Snapping (eq 2) and (obj1, obj2) (eqs 12-13) of UAV i at its predicted state."""
@@ -143,6 +175,7 @@ if HAVE_NUMBA:
     _score = numba.njit(cache=True, inline="always")(_score)
     _rk4_compiled = numba.njit(cache=True)(_rk4_flat)
     _rk4_rows_compiled = numba.njit(cache=True)(_rk4_rows)
+    _rk4_schedule_compiled = numba.njit(cache=True)(_rk4_schedule)
     _objectives_compiled = numba.njit(cache=True)(_objectives_flat)
 
 
@@ -211,6 +244,29 @@ def integrate_rows(positions: np.ndarray, speed: np.ndarray, yaw: np.ndarray,
         np.ascontiguousarray(yaw, dtype=float).reshape(-1),
         np.ascontiguousarray(v_target, dtype=float).reshape(-1, 2), d, float(max_step),
         cfg.v_min, cfg.v_max, cfg.lateral_accel_max)
+
+
+def integrate_schedule(positions: np.ndarray, speed: np.ndarray, yaw: np.ndarray,
+                       start: np.ndarray, times: np.ndarray, targets: np.ndarray, end: float,
+                       cfg: FlockConfig, max_step: float = 0.1
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Eq 1 for K rows, row k from ``start[k]`` to ``end`` s through a schedule of held
+    targets: ``targets[m]`` (M, K, 2) m/s from ``times[m]`` (M,) s ascending until the
+    next (the last until ``end``); before ``times[0]``, or where a target is NaN, the
+    row's own velocity (straight flight). Each piece in equal RK4 steps of at most
+    ``max_step`` s. Returns (positions (K, 2), speed (K,), yaw (K,), not wrapped), or None
+    without numba (then :func:`integrate_rows` piece by piece is the way, and the oracle:
+    :func:`gcs.predict.propagate` does exactly that)."""
+    if not HAVE_NUMBA:
+        return None
+    return _rk4_schedule_compiled(
+        np.ascontiguousarray(positions, dtype=float).reshape(-1, 2),
+        np.ascontiguousarray(speed, dtype=float).reshape(-1),
+        np.ascontiguousarray(yaw, dtype=float).reshape(-1),
+        np.ascontiguousarray(start, dtype=float).reshape(-1),
+        np.ascontiguousarray(times, dtype=float).reshape(-1),
+        np.ascontiguousarray(targets, dtype=float).reshape(len(times), len(speed), 2),
+        float(end), float(max_step), cfg.v_min, cfg.v_max, cfg.lateral_accel_max)
 
 
 def integrate_candidates(positions: np.ndarray, speed: np.ndarray, yaw: np.ndarray,

@@ -243,3 +243,20 @@ def test_sample_start_is_the_vehicle_stamp_less_phi_within_a_round_trip_of_arriv
     assert fleet.sample_start([v])[0] == pytest.approx(9.7)
     v.time_boot = 100.0                              # 4.9: older than a round trip allows
     assert fleet.sample_start([v])[0] == pytest.approx(10.0 - 0.4 - 0.05)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(1, 12), st.integers(0, 4), st.integers(0, 10_000))
+def test_the_one_call_kernel_flies_as_the_piecewise_oracle(n, m, seed):
+    rng = np.random.default_rng(seed)
+    p = rng.normal(size=(n, 2)) * 100
+    v = rng.uniform(0.0, CFG.v_max, n)
+    a = rng.uniform(-3, 3, n)
+    times = np.sort(rng.uniform(-1.5, 1.0, m))
+    targets = rng.normal(size=(m, n, 2)) * 12
+    targets[rng.random((m, n)) < 0.2] = np.nan
+    start = rng.uniform(-2.5, 1.2, n)
+    fast = propagate(p, v, a, start, times, targets, 1.0, CFG)
+    slow = propagate(p, v, a, start, times, targets, 1.0, CFG, piecewise=True)
+    for f, s in zip(fast, slow, strict=True):
+        assert np.allclose(f, s, atol=1e-9), (f, s)
