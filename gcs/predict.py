@@ -173,7 +173,9 @@ def propagate(positions: np.ndarray, speed: np.ndarray, yaw: np.ndarray, start: 
         own = velocity_of(vm, am)
         vt = own if j == 0 else targets[j - 1][model]
         vt = np.where(np.isfinite(vt).all(axis=1)[:, None], vt, own)
-        pm, vm, am = integrate_rows(pm, vm, am, vt, d, cfg, max_step)
+        go = d > 0.0  # a row this interval does not reach is left as it is
+        pm[go], vm[go], am[go] = integrate_rows(pm[go], vm[go], am[go], vt[go], d[go], cfg,
+                                                max_step)
     p[model], v[model], a[model] = pm, vm, am
     return p, v, wrap_angle(a)
 
