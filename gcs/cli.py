@@ -288,15 +288,11 @@ class Sitl:
 
 
 # ---------------------------------------------------------------------- the flight
-def _median_rtt_ms(vehicles: list) -> float | None:
-    """Median over vehicles of the smallest recent TIMESYNC round trip, ms."""
-    rtts = [v.timesync.rtt for v in vehicles if v.timesync.rtt is not None]
-    return float(np.median(rtts) * 1e3) if rtts else None
-
-
 def summary(result: FlightResult, bridge: Bridge) -> dict:
     """The figures printed after a flight."""
+    from .predict import median_rtt
     reports = result.reports
+    rtt = median_rtt(bridge.fleet.by_slot)
     out: dict[str, Any] = {
         "scenario": bridge.scenario.name, "vehicles": len(reports),
         "flew": sorted(s for s, r in reports.items() if r.flew),
@@ -309,7 +305,7 @@ def summary(result: FlightResult, bridge: Bridge) -> dict:
                                  and "Collision" in e.text),
         "interrupted": result.interrupted, "speedup": bridge.clock.speedup,
         "link_quality_min": min((v.link_quality for v in bridge.fleet.by_slot), default=None),
-        "timesync_rtt_ms_median": _median_rtt_ms(bridge.fleet.by_slot),
+        "timesync_rtt_ms_median": None if rtt is None else rtt * 1e3,
         "links": result.link_stats,
     }
     fl = result.log

@@ -43,7 +43,7 @@ from .clock import Clock
 from .errors import GcsConfigError
 from .fleet import Fleet, Vehicle
 from .guard import GuardStats, keep_clear, plan_guarded, predicted_holds, report_substitutions
-from .predict import Commanded, propagate, warm_up
+from .predict import Commanded, median_rtt, propagate, warm_up
 
 __all__ = ["VELOCITY_MASK", "ControlConfig", "FlightLog", "guard_setpoints",
            "velocity_setpoint", "FlockController"]
@@ -263,6 +263,8 @@ class FlockController:
         """The vehicles (rows) the tick being planned plans."""
         self.prediction_s: list[float] = []
         """Per tick, the median vehicle's prediction window (s): how far ahead it planned."""
+        self._inputs: tuple | None = None
+        """The last :meth:`_predicted` call's samples and setpoints (for :meth:`_nowcast`)."""
         self._stream: asyncio.Task | None = None
         self._stream_vehicles: list[Vehicle] = []
         self._stream_slots: set[int] = set()
@@ -392,11 +394,11 @@ class FlockController:
         flight through the setpoints, to ``at`` less half the median TIMESYNC round trip
         (the downlink, taken as half of it). For the log: a sample that came late is
         placed where the vehicle was, not carried from its arrival. None before a plan."""
-        if getattr(self, "_inputs", None) is None:
+        if self._inputs is None:
             return None
         fresh, pos, speed, yaw, start, times, targets = self._inputs
-        rtts = [v.timesync.rtt for v in fresh if v.timesync.rtt is not None]
-        end = at - (0.5 * float(np.median(rtts)) if rtts else 0.0)
+        rtt = median_rtt(fresh)
+        end = at - (0.5 * rtt if rtt is not None else 0.0)
         p, s, a = propagate(pos, speed, yaw, start, times, targets, end, fl)
         return p, velocity_of(s, a), s, a
 

@@ -33,7 +33,8 @@ from planner.config import FlockConfig
 from planner.dynamics import velocity_of, wrap_angle
 from planner.kernels import integrate_rows, integrate_schedule
 
-__all__ = ["TimeSync", "Commanded", "propagate", "warm_up", "MAX_WINDOW", "MAX_BACK"]
+__all__ = ["TimeSync", "Commanded", "propagate", "median_rtt", "warm_up", "MAX_WINDOW",
+           "MAX_BACK"]
 
 MAX_WINDOW = 2.0
 """Longest prediction, s: a sample older than this is flown forward only this far (the
@@ -76,6 +77,13 @@ class TimeSync:
     def rtt(self) -> float | None:
         """The smallest recent round trip, s, or None."""
         return min(self.rtts) if self.rtts else None
+
+
+def median_rtt(vehicles) -> float | None:
+    """Median over ``vehicles`` (each with a ``timesync``) of their smallest recent round
+    trip, s; None before any reply."""
+    rtts = [v.timesync.rtt for v in vehicles if v.timesync.rtt is not None]
+    return float(np.median(rtts)) if rtts else None
 
 
 class Commanded:

@@ -127,17 +127,26 @@ def test_a_missing_setpoint_keeps_the_velocity_and_the_window_is_bounded():
     assert got[1][1] == v[1]
 
 
-@settings(max_examples=60, deadline=None)
-@given(st.integers(1, 8), st.integers(0, 3), st.floats(-1.0, 3.0), st.integers(0, 10_000))
-def test_prediction_is_finite_and_within_the_speed_limits(n, m, span, seed):
+def _random_case(seed: int, n: int, m: int, yaw: float, times: tuple[float, float],
+                 target: float, start: tuple[float, float]):
+    """n samples (positions 100 m apart, speeds 0..V_max, yaw within +-``yaw``), m setpoint
+    ticks in ``times`` (targets of scale ``target`` m/s, a fifth NaN) and each sample's
+    start in ``start``: (p, v, a, start, times, targets)."""
     rng = np.random.default_rng(seed)
     p = rng.normal(size=(n, 2)) * 100
     v = rng.uniform(0.0, CFG.v_max, n)
-    a = rng.uniform(-10, 10, n)
-    times = np.sort(rng.uniform(-2.0, 1.0, m))
-    targets = rng.normal(size=(m, n, 2)) * 30
+    a = rng.uniform(-yaw, yaw, n)
+    t = np.sort(rng.uniform(*times, m))
+    targets = rng.normal(size=(m, n, 2)) * target
     targets[rng.random((m, n)) < 0.2] = np.nan
-    start = rng.uniform(-3.0, 1.0, n)
+    return p, v, a, rng.uniform(*start, n), t, targets
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 8), st.integers(0, 3), st.floats(-1.0, 3.0), st.integers(0, 10_000))
+def test_prediction_is_finite_and_within_the_speed_limits(n, m, span, seed):
+    p, v, a, start, times, targets = _random_case(seed, n, m, yaw=10.0, times=(-2.0, 1.0),
+                                                  target=30.0, start=(-3.0, 1.0))
     pp, vv, aa = propagate(p, v, a, start, times, targets, span, CFG)
     assert np.isfinite(pp).all() and np.isfinite(vv).all() and np.isfinite(aa).all()
     flown = (v >= CFG.v_min * 0.9) & (start < span)  # eq 1 integrated (not straight lines)
@@ -248,14 +257,8 @@ def test_sample_start_is_the_vehicle_stamp_less_phi_within_a_round_trip_of_arriv
 @settings(max_examples=40, deadline=None)
 @given(st.integers(1, 12), st.integers(0, 4), st.integers(0, 10_000))
 def test_the_one_call_kernel_flies_as_the_piecewise_oracle(n, m, seed):
-    rng = np.random.default_rng(seed)
-    p = rng.normal(size=(n, 2)) * 100
-    v = rng.uniform(0.0, CFG.v_max, n)
-    a = rng.uniform(-3, 3, n)
-    times = np.sort(rng.uniform(-1.5, 1.0, m))
-    targets = rng.normal(size=(m, n, 2)) * 12
-    targets[rng.random((m, n)) < 0.2] = np.nan
-    start = rng.uniform(-2.5, 1.2, n)
+    p, v, a, start, times, targets = _random_case(seed, n, m, yaw=3.0, times=(-1.5, 1.0),
+                                                  target=12.0, start=(-2.5, 1.2))
     fast = propagate(p, v, a, start, times, targets, 1.0, CFG)
     slow = propagate(p, v, a, start, times, targets, 1.0, CFG, piecewise=True)
     for f, s in zip(fast, slow, strict=True):
