@@ -119,6 +119,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="after the flock phase and on Ctrl-C (default land)")
     fl.add_argument("--setpoint-rate", type=_num(float, 1, 100), default=10.0,
                     help="setpoints per s to each vehicle (default 10)")
+    fl.add_argument("--setpoint-burst", type=_num(int, 1, 10), default=3, metavar="N",
+                    help="copies of each tick's new setpoint, 0.02 s apart, before the "
+                    "resends (default 3; 1: one)")
     fl.add_argument("--position-rate", type=_num(float, 1, 100), default=10.0,
                     help="GLOBAL_POSITION_INT rate requested, Hz (default 10)")
     fl.add_argument("--stale-after", type=_num(float, 0.05, 60), default=1.0,
@@ -288,6 +291,18 @@ class Sitl:
 
 
 # ---------------------------------------------------------------------- the flight
+def _residual_figures(residuals: list[float]) -> dict:
+    """Median, 99th percentile and largest prediction residual, m (None without any)."""
+    r = np.asarray(residuals, dtype=float)
+    r = r[np.isfinite(r)]
+    if not r.size:
+        return dict.fromkeys(("prediction_residual_m_median", "prediction_residual_m_p99",
+                              "prediction_residual_m_max"))
+    return {"prediction_residual_m_median": float(np.median(r)),
+            "prediction_residual_m_p99": float(np.percentile(r, 99)),
+            "prediction_residual_m_max": float(r.max())}
+
+
 def summary(result: FlightResult, bridge: Bridge) -> dict:
     """The figures printed after a flight."""
     from .predict import median_rtt
@@ -322,6 +337,7 @@ def summary(result: FlightResult, bridge: Bridge) -> dict:
             "missed_ticks": int(fl.missed_ticks),
             "prediction_ms_median": float(np.median(bridge.controller.prediction_s) * 1e3)
             if bridge.controller.prediction_s else None,
+            **_residual_figures(bridge.controller.residuals),
             "stale_reports": len(fl.stale_reports),
             "stale_sysids": sorted({s for _, s, _ in fl.stale_reports}),
             "latency_ms_median": float(np.median(lat) * 1e3) if lat.size else None,
@@ -413,7 +429,8 @@ async def _fly(args: argparse.Namespace) -> tuple[FlightResult, Bridge, dict]:
         duration=args.duration,
         expect_sysids=tuple(range(1, expect + 1)))
     control = ControlConfig(setpoint_rate=args.setpoint_rate, stale_after=args.stale_after,
-                            extrapolate=not args.no_extrapolate, predict=not args.no_predict)
+                            extrapolate=not args.no_extrapolate, predict=not args.no_predict,
+                            burst=args.setpoint_burst)
     signing = None
     if args.allow_unsigned and not args.signing_key:
         raise GcsConfigError("--allow-unsigned", True, "only with --signing-key")

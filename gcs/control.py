@@ -43,7 +43,7 @@ from .clock import Clock
 from .errors import GcsConfigError
 from .fleet import Fleet, Vehicle
 from .guard import GuardStats, keep_clear, plan_guarded, predicted_holds, report_substitutions
-from .predict import Commanded, median_rtt, propagate, warm_up
+from .predict import MAX_WINDOW, Commanded, median_rtt, propagate, warm_up
 
 __all__ = ["VELOCITY_MASK", "ControlConfig", "FlightLog", "guard_setpoints",
            "velocity_setpoint", "FlockController"]
@@ -59,6 +59,13 @@ class ControlConfig:
 
     setpoint_rate: float = 10.0
     """Setpoints per vehicle second to each vehicle (resends between ticks), Hz."""
+    burst: int = 3
+    """Copies of each tick's new setpoint, ``burst_gap`` apart, before the resends take
+    over (1: just the one): on a lossy link a lost copy would leave the vehicle on the
+    previous setpoint for a resend period, which the prediction does not know; three
+    copies at 30 % loss make that 2.7 % of ticks instead of 30 %."""
+    burst_gap: float = 0.02
+    """Vehicle s between the copies of a burst."""
     stale_after: float = 1.0
     """A position older than this (s) leaves its vehicle out of the plan."""
     extrapolate: bool = True
@@ -79,6 +86,10 @@ class ControlConfig:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.setpoint_rate) and 1.0 <= self.setpoint_rate <= 100.0):
             raise GcsConfigError("--setpoint-rate", self.setpoint_rate, "1 to 100 Hz")
+        if not (isinstance(self.burst, int) and 1 <= self.burst <= 10):
+            raise GcsConfigError("--setpoint-burst", self.burst, "1 to 10 copies")
+        if not (math.isfinite(self.burst_gap) and 0.0 < self.burst_gap <= 0.1):
+            raise GcsConfigError("burst_gap", self.burst_gap, "0 to 0.1 s")
         if not (math.isfinite(self.stale_after) and 0.05 <= self.stale_after <= 60.0):
             raise GcsConfigError("--stale-after", self.stale_after, "0.05 to 60 s")
         if not (math.isfinite(self.spin) and 0.0 <= self.spin <= 0.1):
@@ -155,6 +166,9 @@ class FlightLog:
     obstacles: np.ndarray
     plan_latency: np.ndarray | None = None
     """(K,) wall s inside plan_tick alone."""
+    residual: np.ndarray | None = None
+    """(K, P) m: each vehicle's prediction residual at tick k (NaN where none was
+    measured; :meth:`FlockController._residual`)."""
     setpoints_sent: int = 0
     guarded: int = 0
     """Setpoints the guard had to replace or scale."""
@@ -181,7 +195,7 @@ class FlightLog:
                    obj1=np.full((k, p), nan), obj2=np.full((k, p), nan),
                    obstacle=np.full(k + 1, -1), included=np.zeros((k + 1, p), dtype=bool),
                    latency=np.full(k, nan), obstacles=np.asarray(obstacles, float).reshape(-1, 3),
-                   plan_latency=np.full(k, nan))
+                   plan_latency=np.full(k, nan), residual=np.full((k, p), nan))
 
     def truncated(self, k: int) -> FlightLog:
         """The log up to sample ``k`` (a flight stopped early)."""
@@ -192,7 +206,8 @@ class FlightLog:
                        delta=self.delta[s1], dcore=self.dcore[s1], v_target=self.v_target[s0],
                        weights=self.weights[s0], obj1=self.obj1[s0], obj2=self.obj2[s0],
                        obstacle=self.obstacle[s1], included=self.included[s1],
-                       latency=self.latency[s0], plan_latency=self.plan_latency[s0])
+                       latency=self.latency[s0], plan_latency=self.plan_latency[s0],
+                       residual=self.residual[s0])
 
     def executed(self) -> np.ndarray:
         """Samples actually taken (a missed tick leaves its row empty), bool (K+1,)."""
@@ -265,7 +280,13 @@ class FlockController:
         """Per tick, the median vehicle's prediction window (s): how far ahead it planned."""
         self._inputs: tuple | None = None
         """The last :meth:`_predicted` call's samples and setpoints (for :meth:`_nowcast`)."""
+        self._previous: tuple[np.ndarray, ...] | None = None
+        """The samples of the tick before, dense by slot (positions (S, 2), speed, yaw,
+        start (S,), NaN start where none): what :meth:`_residual` flies forward."""
+        self.residuals: list[float] = []
+        """Every prediction residual measured (m, :meth:`_residual`)."""
         self._stream: asyncio.Task | None = None
+        self._burst: asyncio.Task | None = None
         self._stream_vehicles: list[Vehicle] = []
         self._stream_slots: set[int] = set()
         self._recent: deque[float] = deque(maxlen=20)
@@ -290,6 +311,26 @@ class FlockController:
                 if sp is not None:
                     self._send(v, sp)
 
+    def _start_burst(self, vehicles: list[Vehicle]) -> None:
+        """Send the tick's new setpoints ``burst - 1`` times more, ``burst_gap`` apart
+        (:attr:`ControlConfig.burst`); a vehicle whose setpoint has changed since (a hold,
+        the next tick) is skipped."""
+        if self.cfg.burst <= 1 or not vehicles:
+            return
+        if self._burst is not None:
+            self._burst.cancel()
+        sent = {v.slot: self.targets.get(v.slot) for v in vehicles}
+
+        async def burst() -> None:
+            t = self.clock.now()
+            for c in range(1, self.cfg.burst):
+                await self.clock.until(t + c * self.cfg.burst_gap)
+                for v in vehicles:
+                    sp = self.targets.get(v.slot)
+                    if sp is not None and sp is sent[v.slot]:
+                        self._send(v, sp)
+        self._burst = asyncio.ensure_future(burst())
+
     @property
     def streaming(self) -> bool:
         """True while the resends run."""
@@ -309,9 +350,10 @@ class FlockController:
 
     def stop_stream(self) -> None:
         """Stop the resends (the vehicles' setpoint timeouts take over)."""
-        if self._stream is not None:
-            self._stream.cancel()
-            self._stream = None
+        for task in (self._stream, self._burst):
+            if task is not None:
+                task.cancel()
+        self._stream = self._burst = None
         self.targets.clear()
 
     # ------------------------------------------------------------------ hold, resume
@@ -345,6 +387,7 @@ class FlockController:
         Returns the clock s held (the mission clock stood still)."""
         start = self.clock.now()
         self.commanded.clear()  # the vehicles fly their hold mode, not these setpoints
+        self._previous = None
         held = [v for v in participants if not v.lost]
         for v in held:
             self.targets.pop(v.slot, None)
@@ -401,6 +444,44 @@ class FlockController:
         end = at - (0.5 * rtt if rtt is not None else 0.0)
         p, s, a = propagate(pos, speed, yaw, start, times, targets, end, fl)
         return p, velocity_of(s, a), s, a
+
+    def _residual(self, fl: FlockConfig) -> np.ndarray | None:
+        """(K,) m for the last :meth:`_predicted` vehicles: how far each one's new sample
+        lies from the prediction of it, made from its sample of the tick before flown
+        through the setpoints sent to the new sample's own instant (NaN for a vehicle
+        without a new sample or an earlier one within :data:`gcs.predict.MAX_WINDOW`).
+        The predictor's error over one tick, as measured: near 0 where eq 1 is the
+        airframe and TIMESYNC the delay; it grows with a wrong delay, lost setpoints or
+        an airframe that flies otherwise. None before a plan."""
+        if self._inputs is None:
+            return None
+        fresh, pos, speed, yaw, start = self._inputs[:5]
+        slots = np.fromiter((v.slot for v in fresh), dtype=np.intp)
+        out = np.full(len(fresh), np.nan)
+        size = int(slots.max()) + 1 if len(slots) else 0
+        prev = self._previous
+        if prev is not None and len(prev[3]) < size:  # a vehicle joined: grow the arrays
+            grow = size - len(prev[3])
+            prev = (np.vstack([prev[0], np.full((grow, 2), np.nan)]),
+                    *(np.concatenate([x, np.full(grow, np.nan)]) for x in prev[1:]))
+        if prev is None:
+            prev = (np.full((size, 2), np.nan), np.full(size, np.nan), np.full(size, np.nan),
+                    np.full(size, np.nan))
+        p0, v0, a0, s0 = (x[slots] for x in prev)
+        new = np.isfinite(s0) & (start > s0 + 1e-6) & (start - s0 <= MAX_WINDOW)
+        if new.any():
+            times, targets = self.commanded.history(slots[new], since=float(s0[new].min()))
+            q, _, _ = propagate(p0[new], v0[new], a0[new], s0[new], times, targets,
+                                start[new], fl)
+            out[new] = np.hypot(*(q - pos[new]).T)
+            self.residuals.extend(out[new].tolist())
+        # a start from the arrival (before the first TIMESYNC reply) is no base to measure
+        timed = np.fromiter((v.timesync.phi is not None for v in fresh), dtype=bool,
+                            count=len(fresh))
+        for x, y in zip(prev, (pos, speed, yaw, np.where(timed, start, np.nan)), strict=True):
+            x[slots] = y
+        self._previous = prev
+        return out
 
     async def run(self, participants: list[Vehicle], t0: float, steps: int) -> FlightLog:
         """Fly ``steps`` ticks with mission time 0 at clock time ``t0``."""
@@ -501,6 +582,7 @@ class FlockController:
                     self.targets[v.slot] = sp
                     self._send(v, sp)
                 latency = time.perf_counter() - started
+                self._start_burst(fresh)
                 log.latency[k] = latency
                 now = self._nowcast(at, fl) if self.cfg.predict else None
                 if now is not None:  # after the sends: off the tick's critical path
@@ -508,6 +590,9 @@ class FlockController:
                     log.positions[k, cols], log.velocities[k, cols] = pos, vel
                     log.speed[k, cols], log.yaw[k, cols] = speed, yaw
                     data.update(positions=pos, speed=speed, yaw=yaw)
+                    residual = self._residual(fl)
+                    log.residual[k, cols] = residual
+                    data.update(residual=residual)
                 if self.cfg.lead:  # the median of the last 20: one slow tick moves nothing
                     self._recent.append(latency * self.clock.speedup)
                     self.lead = min(self.cfg.max_lead, float(np.median(self._recent)))

@@ -317,13 +317,14 @@ class Fleet:
     def sample_start(self, vehicles: list[Vehicle], slack: float = 0.05) -> np.ndarray:
         """(K,) clock s from which setpoints sent act on each vehicle's last position:
         ``time_boot - phi`` (TIMESYNC, :mod:`gcs.predict`), kept within [arrival - round
-        trip - ``slack``, arrival] (a sample cannot be older on arrival than a round trip
-        and is overtaken from its arrival at the latest, whatever an offset estimate says
-        while the clock follows a slipping simulator); the arrival time while no reply has
-        come."""
+        trip - ``slack``, arrival] (a sample cannot be much older on arrival than the
+        longest recent round trip and is overtaken from its arrival at the latest, whatever
+        an offset estimate says while the clock follows a slipping simulator; the longest,
+        not the shortest: a link whose delay grows would otherwise have its samples taken
+        for newer than they are); the arrival time while no reply has come."""
         out = np.empty(len(vehicles))
         for j, v in enumerate(vehicles):
-            phi, rtt, arrived = v.timesync.phi, v.timesync.rtt, self.t_pos[v.slot]
+            phi, rtt, arrived = v.timesync.phi, v.timesync.rtt_max, self.t_pos[v.slot]
             if phi is None or rtt is None:
                 out[j] = arrived
             else:

@@ -11,11 +11,18 @@ Clocks. A vehicle stamps a sample with its own time ``time_boot`` (s since boot)
 setpoint sent at bridge clock time ``s`` acts from vehicle time ``s + phi``, where
 ``phi`` = (vehicle clock - bridge clock) + downlink delay. MAVLink's TIMESYNC measures
 ``phi`` directly: the bridge sends ts1 = its clock, the vehicle answers with tc1 = its
-own clock on arrival, so ``phi = tc1 - ts1`` (no symmetric-delay assumption; the
-minimum over recent samples drops queueing jitter). A sample taken at vehicle time
-``tau`` is therefore overtaken by setpoints sent from bridge time ``tau - phi`` on, and
-the new setpoint, sent at ``end``, is the first that sees the state at ``end`` (bridge
-clock) - the instant :func:`propagate` predicts.
+own clock on arrival, so ``phi = tc1 - ts1`` (no symmetric-delay assumption). ``phi``
+is one way (the downlink), so its jitter is the jitter the setpoints meet too, and it
+comes in spikes no recent reply foretells: the estimate is the mean of the last 8
+replies less the largest and the smallest (one wild reply moves nothing). On the
+simulator's 200 ms links that predicted the next reply best of the filters tried (rms
+error 26-60 ms at speedup 10, 6 ms at real time) and moved least between replies; the
+minimum of the last 3, NTP's filter for a round trip's asymmetric queueing, took every
+setpoint for the fastest one (13-21 ms early) and jumped by up to 380 ms when a spike
+aged out (docs/reliability.md). A sample
+taken at vehicle time ``tau`` is therefore overtaken by setpoints sent from bridge time
+``tau - phi`` on, and the new setpoint, sent at ``end``, is the first that sees the
+state at ``end`` (bridge clock) - the instant :func:`propagate` predicts.
 
 Pure numpy, no I/O: :class:`TimeSync` keeps one vehicle's samples, :class:`Commanded`
 the setpoints sent at recent ticks, :func:`propagate` flies the model.
@@ -49,7 +56,7 @@ class TimeSync:
     """One vehicle's TIMESYNC samples: ``phi`` (s, see the module docstring) and the round
     trip (s), the last ``keep`` of each."""
 
-    keep: int = 3
+    keep: int = 8
     phis: deque = field(default_factory=deque)
     rtts: deque = field(default_factory=deque)
 
@@ -70,13 +77,22 @@ class TimeSync:
 
     @property
     def phi(self) -> float | None:
-        """The estimate of phi, s (min of the recent samples), or None before a reply."""
-        return min(self.phis) if self.phis else None
+        """The estimate of phi, s: the mean of the recent samples less the largest and the
+        smallest (from 3 samples on), or None before a reply."""
+        if not self.phis:
+            return None
+        x = sorted(self.phis)
+        return float(np.mean(x[1:-1] if len(x) >= 3 else x))
 
     @property
     def rtt(self) -> float | None:
         """The smallest recent round trip, s, or None."""
         return min(self.rtts) if self.rtts else None
+
+    @property
+    def rtt_max(self) -> float | None:
+        """The largest recent round trip, s, or None."""
+        return max(self.rtts) if self.rtts else None
 
 
 def median_rtt(vehicles) -> float | None:
@@ -129,8 +145,8 @@ class Commanded:
 
 
 def propagate(positions: np.ndarray, speed: np.ndarray, yaw: np.ndarray, start: np.ndarray,
-              times: np.ndarray, targets: np.ndarray, end: float, cfg: FlockConfig,
-              max_step: float = 0.1, piecewise: bool = False
+              times: np.ndarray, targets: np.ndarray, end: float | np.ndarray,
+              cfg: FlockConfig, max_step: float = 0.1, piecewise: bool = False
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Fly each vehicle from its own sample to ``end`` through the setpoints sent.
 
@@ -138,43 +154,42 @@ def propagate(positions: np.ndarray, speed: np.ndarray, yaw: np.ndarray, start: 
     (K,) s: bridge clock time from which setpoints sent act on each sample (``time_boot
     - phi``); ``times`` (M,) s ascending and ``targets`` (M, K, 2) m/s: setpoint
     ``targets[m]`` sent at ``times[m]``, held until ``times[m + 1]`` (the last until
-    ``end``). Before ``times[0]``, and for a NaN target, a vehicle keeps its velocity.
-    A vehicle slower than V_min (hovering, not yet flocking; eq 1 does not hold there)
-    flies straight at its sampled velocity. Each window is at most :data:`MAX_WINDOW`
-    s; a sample newer than ``end`` is carried back straight, at most :data:`MAX_BACK` s.
-    RK4 on eq 1 in steps of at most ``max_step`` s: one compiled call
-    (:func:`planner.kernels.integrate_schedule`), or with ``piecewise`` (and without
-    numba) :func:`planner.kernels.integrate_rows` once per setpoint interval, the
-    straightforward version kept as its oracle; returns (positions (K, 2), speed
-    (K,), yaw (K,)) at ``end``.
+    ``end``); ``end``: one clock time s, or (K,) one per vehicle. Before ``times[0]``,
+    and for a NaN target, a vehicle keeps its velocity. A vehicle slower than V_min
+    (hovering, not yet flocking; eq 1 does not hold there) flies straight at its sampled
+    velocity. Each window is at most :data:`MAX_WINDOW` s; a sample newer than ``end`` is
+    carried back straight, at most :data:`MAX_BACK` s. RK4 on eq 1 in steps of at most
+    ``max_step`` s: one compiled call (:func:`planner.kernels.integrate_schedule`), or with
+    ``piecewise`` (and without numba) :func:`planner.kernels.integrate_rows` once per
+    setpoint interval, the straightforward version kept as its oracle; returns (positions
+    (K, 2), speed (K,), yaw (K,)) at ``end``.
     """
     p = np.array(positions, dtype=float).reshape(-1, 2)
     v = np.array(speed, dtype=float).reshape(-1)
     a = np.array(yaw, dtype=float).reshape(-1)
+    end = np.broadcast_to(np.asarray(end, dtype=float), v.shape)
     start = np.maximum(np.asarray(start, dtype=float).reshape(-1), end - MAX_WINDOW)
     times = np.asarray(times, dtype=float).reshape(-1)
     targets = np.asarray(targets, dtype=float).reshape(len(times), len(p), 2)
     slow = v < cfg.v_min * 0.9
     back = ~slow & (start > end)
-    if slow.any():  # outside eq 1: a straight line at the sampled velocity
-        d = np.clip(end - start[slow], -MAX_BACK, None)
-        p[slow] += velocity_of(v[slow], a[slow]) * d[:, None]
-    if back.any():  # a sample newer than ``end``: carried back along its velocity
-        d = np.clip(end - start[back], -MAX_BACK, None)
-        p[back] += velocity_of(v[back], a[back]) * d[:, None]
-    model = ~slow & ~back
+    straight = slow | back  # outside eq 1 (slow), or a sample newer than ``end``
+    if straight.any():
+        d = np.clip(end[straight] - start[straight], -MAX_BACK, None)
+        p[straight] += velocity_of(v[straight], a[straight]) * d[:, None]
+    model = ~straight
     if not model.any():
         return p, v, wrap_angle(a)
     fast = None if piecewise else integrate_schedule(
-        p[model], v[model], a[model], start[model], times, targets[:, model], end, cfg,
-        max_step)
+        p[model], v[model], a[model], start[model], times, targets[:, model], end[model],
+        cfg, max_step)
     if fast is not None:
         p[model], v[model], a[model] = fast
         return p, v, wrap_angle(a)
-    pm, vm, am, s0 = p[model], v[model], a[model], start[model]
-    bounds = np.concatenate([[-math.inf], times, [end]])
+    pm, vm, am, s0, e0 = p[model], v[model], a[model], start[model], end[model]
+    bounds = np.concatenate([[-math.inf], times, [math.inf]])
     for j in range(len(bounds) - 1):
-        lo, hi = np.maximum(bounds[j], s0), min(bounds[j + 1], end)
+        lo, hi = np.maximum(bounds[j], s0), np.minimum(bounds[j + 1], e0)
         d = np.clip(hi - lo, 0.0, None)
         if not (d > 0.0).any():
             continue

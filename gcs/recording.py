@@ -12,6 +12,8 @@ Entities (2D coordinates are (North, East) m; rerun draws y downward, so East is
 * ``min_distance`` - smallest inter-UAV distance, m;
 * ``objectives/obj1``, ``objectives/obj2`` - sum over vehicles of obj1 and obj2;
 * ``setpoints/speed`` - |v*| per vehicle, m/s;
+* ``prediction/residual`` - per vehicle, m: its new sample's distance from the prediction
+  of it (``gcs.control.FlockController._residual``; with the prediction on);
 * ``events`` - TextLog: discovery, modes, arming, refusals, link losses, STATUSTEXT.
 
 Time: ``rec.set_time("mission_time", duration=t)``; events before the flock phase are held
@@ -158,6 +160,8 @@ class Recorder:
             d = np.hypot(*(pos[:, None, :] - pos[None, :, :]).transpose(2, 0, 1))
             d[np.arange(len(pos)), np.arange(len(pos))] = np.inf
             rec.log("min_distance", rr.Scalars(float(d.min())))
+        if data.get("residual") is not None:
+            rec.log("prediction/residual", rr.Scalars(full(data["residual"])))
         if not data.get("final"):
             v = data["v_target"]
             rec.log("flock/setpoints", rr.Arrows2D(origins=pos, vectors=v))

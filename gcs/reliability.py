@@ -6,10 +6,12 @@ each way; ``--latency MS``: one-way delay, simulated ms); the figures are the br
 JSON summary: CTOHA, CTOYA (s, over the vehicles present at every tick), minimum
 inter-UAV distance (the bridge's tick samples, and the simulator's truth: 3-D, every
 physics step) and obstacle clearance (m), pairs below D_II = 2 m, collisions the
-simulator detected (bodies closer than 2 m, or touching an obstacle), link losses, and
-whether the flight completed (exit 0, every vehicle flew the flock phase to its end and
-landed). CTOHA, CTOYA and the distances are over the vehicles present at every tick
-(the bridge's summary): "-" when no vehicle was (each was left out of some tick).
+simulator detected (bodies closer than 2 m, or touching an obstacle), link losses, the
+prediction's residual (99th percentile, m: how well the bridge knew where each vehicle
+was going, ``gcs.control.FlockController._residual``), and whether the flight
+completed (exit 0, every vehicle flew the flock phase to its end and landed). CTOHA,
+CTOYA and the distances are over the vehicles present at every tick (the bridge's
+summary): "-" when no vehicle was (each was left out of some tick).
 
 ```
 python -m gcs.reliability                                   # paper-5, the default levels
@@ -120,8 +122,8 @@ def table(rows: list[tuple[Level, dict]]) -> str:
     """A markdown table of the flights."""
     head = ("| link | completed | CTOHA s | CTOYA s | min dist m | sim min dist m | "
             "min clearance m | pairs < 2 m | sim collisions | link losses | "
-            "min link quality |")
-    out = [head, "|" + "---|" * 11]
+            "min link quality | residual p99 m |")
+    out = [head, "|" + "---|" * 12]
     for level, s in rows:
         sim = s.get("sim") or {}
         out.append(
@@ -130,7 +132,8 @@ def table(rows: list[tuple[Level, dict]]) -> str:
             f"{_f(s.get('min_distance_m'), 2)} | {_f(sim.get('min_distance_m'), 2)} | "
             f"{_f(s.get('min_clearance_m'), 2)} | "
             f"{_f(s.get('collisions'))} | {_f(sim.get('collisions'))} | "
-            f"{_f(s.get('link_losses'))} | {_f(s.get('link_quality_min'), 2)} |")
+            f"{_f(s.get('link_losses'))} | {_f(s.get('link_quality_min'), 2)} | "
+            f"{_f(s.get('prediction_residual_m_p99'), 2)} |")
     return "\n".join(out)
 
 

@@ -101,8 +101,8 @@ def _rk4_rows(p, v, a, vt, d, max_step, vmin, vmax, g):  # pragma: no cover - co
 
 def _rk4_schedule(p, v, a, start, times, targets, end, max_step, vmin, vmax,
                   g):  # pragma: no cover - compiled
-    # row k from start[k] to end: target targets[m, k] on [times[m], times[m + 1]) (the
-    # last until end); before times[0] or where a target is NaN, the row's own velocity
+    # row k from start[k] to end[k]: target targets[m, k] on [times[m], times[m + 1]) (the
+    # last until end[k]); before times[0] or where a target is NaN, the row's own velocity
     n = v.shape[0]
     m = times.shape[0]
     p_out = np.empty_like(p)
@@ -112,7 +112,7 @@ def _rk4_schedule(p, v, a, start, times, targets, end, max_step, vmin, vmax,
         px, py, sp, ya = p[k, 0], p[k, 1], v[k], a[k]
         for j in range(m + 1):
             lo = start[k] if j == 0 else max(times[j - 1], start[k])
-            hi = end if j == m else min(times[j], end)
+            hi = end[k] if j == m else min(times[j], end[k])
             d = hi - lo
             if d <= 0.0:
                 continue
@@ -247,26 +247,28 @@ def integrate_rows(positions: np.ndarray, speed: np.ndarray, yaw: np.ndarray,
 
 
 def integrate_schedule(positions: np.ndarray, speed: np.ndarray, yaw: np.ndarray,
-                       start: np.ndarray, times: np.ndarray, targets: np.ndarray, end: float,
-                       cfg: FlockConfig, max_step: float = 0.1
+                       start: np.ndarray, times: np.ndarray, targets: np.ndarray,
+                       end: float | np.ndarray, cfg: FlockConfig, max_step: float = 0.1
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """Eq 1 for K rows, row k from ``start[k]`` to ``end`` s through a schedule of held
-    targets: ``targets[m]`` (M, K, 2) m/s from ``times[m]`` (M,) s ascending until the
-    next (the last until ``end``); before ``times[0]``, or where a target is NaN, the
-    row's own velocity (straight flight). Each piece in equal RK4 steps of at most
-    ``max_step`` s. Returns (positions (K, 2), speed (K,), yaw (K,), not wrapped), or None
-    without numba (then :func:`integrate_rows` piece by piece is the way, and the oracle:
+    """Eq 1 for K rows, row k from ``start[k]`` to ``end`` s (one instant, or (K,) one
+    per row) through a schedule of held targets: ``targets[m]`` (M, K, 2) m/s from
+    ``times[m]`` (M,) s ascending until the next (the last until ``end``); before
+    ``times[0]``, or where a target is NaN, the row's own velocity (straight flight).
+    Each piece in equal RK4 steps of at most ``max_step`` s. Returns (positions (K, 2),
+    speed (K,), yaw (K,), not wrapped), or None without numba (then
+    :func:`integrate_rows` piece by piece is the way, and the oracle:
     :func:`gcs.predict.propagate` does exactly that)."""
     if not HAVE_NUMBA:
         return None
+    v = np.ascontiguousarray(speed, dtype=float).reshape(-1)
     return _rk4_schedule_compiled(
-        np.ascontiguousarray(positions, dtype=float).reshape(-1, 2),
-        np.ascontiguousarray(speed, dtype=float).reshape(-1),
+        np.ascontiguousarray(positions, dtype=float).reshape(-1, 2), v,
         np.ascontiguousarray(yaw, dtype=float).reshape(-1),
         np.ascontiguousarray(start, dtype=float).reshape(-1),
         np.ascontiguousarray(times, dtype=float).reshape(-1),
-        np.ascontiguousarray(targets, dtype=float).reshape(len(times), len(speed), 2),
-        float(end), float(max_step), cfg.v_min, cfg.v_max, cfg.lateral_accel_max)
+        np.ascontiguousarray(targets, dtype=float).reshape(len(times), len(v), 2),
+        np.ascontiguousarray(np.broadcast_to(np.asarray(end, dtype=float), v.shape)),
+        float(max_step), cfg.v_min, cfg.v_max, cfg.lateral_accel_max)
 
 
 def integrate_candidates(positions: np.ndarray, speed: np.ndarray, yaw: np.ndarray,

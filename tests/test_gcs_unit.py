@@ -12,7 +12,7 @@ from hypothesis.extra.numpy import arrays
 
 from gcs.commands import mode_name, mode_params
 from gcs.control import VELOCITY_MASK, guard_setpoints, velocity_setpoint
-from gcs.errors import LinkUrlError
+from gcs.errors import GcsConfigError, LinkUrlError
 from gcs.fleet import FlatEarth
 from gcs.link import parse_url
 
@@ -177,6 +177,49 @@ def test_setpoint_stream_widens_to_every_participant() -> None:
         ctl.stop_stream()
 
     asyncio.run(main())
+
+
+def test_a_tick_s_new_setpoint_is_sent_in_a_burst_of_copies() -> None:
+    """Three copies 0.02 s apart (ControlConfig.burst): at 30 % loss a lone copy would
+    leave 30 % of the vehicles on their previous setpoint for a resend period. A vehicle
+    whose setpoint changed before the burst ended gets no stale copy."""
+    import asyncio
+    from types import SimpleNamespace
+
+    from gcs.clock import Clock
+    from gcs.control import ControlConfig, FlockController
+    from planner.config import FlockConfig
+    from planner.scenario import load_scenario
+
+    sent: list[tuple[float, int, float]] = []
+
+    def vehicle(slot: int):
+        def send(msg) -> None:
+            sent.append((asyncio.get_running_loop().time(), msg.target_system, msg.vx))
+        return SimpleNamespace(slot=slot, sysid=slot + 1, compid=1, send=send, setpoint_t=0.0)
+
+    a, b = vehicle(0), vehicle(1)
+    ctl = FlockController(None, Clock(), load_scenario("paper-5"), None, FlockConfig(),
+                          ControlConfig(), np.random.default_rng(0))
+
+    async def main() -> None:
+        for v, vx in ((a, 5.0), (b, 6.0)):
+            ctl.targets[v.slot] = np.array([vx, 0.0])
+            ctl._send(v, ctl.targets[v.slot])
+        ctl._start_burst([a, b])
+        await asyncio.sleep(0.03)                  # after the first copy, before the second
+        ctl.targets[b.slot] = np.array([7.0, 0.0])  # b's next setpoint
+        await asyncio.sleep(0.1)
+
+    asyncio.run(main())
+    to_a = [(t, vx) for t, s, vx in sent if s == 1]
+    to_b = [(t, vx) for t, s, vx in sent if s == 2]
+    assert [vx for _, vx in to_a] == [5.0, 5.0, 5.0]
+    gaps = np.diff([t for t, _ in to_a])
+    assert np.all((gaps > 0.015) & (gaps < 0.06)), gaps
+    assert [vx for _, vx in to_b] == [6.0, 6.0]     # the third would have been stale
+    with pytest.raises(GcsConfigError):
+        ControlConfig(burst=0)
 
 
 class _DeafVehicle:

@@ -27,24 +27,34 @@ def test_timesync_phi_is_the_vehicle_stamp_minus_the_send_time():
     # sent at bridge 1.0 s, stamped by the vehicle at 101.25 s, back at bridge 1.4 s
     assert ts.add(101_250_000_000, 1_000_000_000, now=1.4)
     assert ts.phi == pytest.approx(100.25) and ts.rtt == pytest.approx(0.4)
-    # a later sample delayed by queueing: the minimum keeps the clean one
+    # a later sample delayed by queueing (phi 100.4): the mean of two, the smallest and
+    # the largest round trip
     assert ts.add(102_400_000_000, 2_000_000_000, now=2.5)
-    assert ts.phi == pytest.approx(100.25) and ts.rtt == pytest.approx(0.4)
+    assert ts.phi == pytest.approx(100.325) and ts.rtt == pytest.approx(0.4)
+    assert ts.rtt_max == pytest.approx(0.5)
+    # a third (phi 100.3): less the largest and the smallest, the middle one
+    assert ts.add(103_300_000_000, 3_000_000_000, now=3.4)
+    assert ts.phi == pytest.approx(100.3)
 
 
-def test_timesync_keeps_the_last_three_and_rejects_what_is_not_a_reply():
+def test_timesync_keeps_the_last_eight_and_rejects_what_is_not_a_reply():
     ts = TimeSync()
     assert not ts.add(0, 1_000_000_000, now=1.1)            # a request, not a reply
     assert not ts.add(5_000_000_000, 0, now=1.1)            # not one of ours
     assert not ts.add(5_000_000_000, 2_000_000_000, now=1.0)  # answered before it was sent
     assert not ts.add(5_000_000_000, 1_000_000_000, now=20.0)  # a 19 s round trip
     assert ts.phi is None and ts.rtt is None
-    for k, phi in enumerate([3.0, 1.0, 2.0, 2.5]):
+    phis = [9.0, 1.0, 2.0, 2.5, 2.0, 1.5, 3.0, 2.5, 2.0]
+    for k, phi in enumerate(phis):
         sent = 10.0 + k
-        ts.add(int((sent + phi) * 1e9), int(sent * 1e9), now=sent + 0.1)
-    assert ts.phi == pytest.approx(1.0) and len(ts.phis) == 3  # 3.0 has aged out
-    ts.add(int((15.0 + 2.2) * 1e9), int(15.0 * 1e9), now=15.1)
-    assert ts.phi == pytest.approx(2.0)                      # so has 1.0
+        ts.add(int((sent + phi) * 1e9), int(sent * 1e9), now=sent + 0.1 + 0.01 * k)
+    # 9.0 has aged out; of the last 8 the largest (3.0) and the smallest (1.0) are dropped
+    assert len(ts.phis) == 8 and ts.phi == pytest.approx(np.mean([2.0, 2.5, 2.0, 1.5,
+                                                                  2.5, 2.0]))
+    assert ts.rtt == pytest.approx(0.11) and ts.rtt_max == pytest.approx(0.18)
+    ts.add(int((20.0 + 50.0) * 1e9), int(20.0 * 1e9), now=20.1)  # one wild reply
+    # 1.0 has aged out: 1.5 and the wild 50.0 are dropped now
+    assert ts.phi == pytest.approx(np.mean([2.0, 2.5, 2.0, 3.0, 2.5, 2.0]))
 
 
 # ---------------------------------------------------------------------------- Commanded
@@ -252,6 +262,10 @@ def test_sample_start_is_the_vehicle_stamp_less_phi_within_a_round_trip_of_arriv
     assert fleet.sample_start([v])[0] == pytest.approx(9.7)
     v.time_boot = 100.0                              # 4.9: older than a round trip allows
     assert fleet.sample_start([v])[0] == pytest.approx(10.0 - 0.4 - 0.05)
+    v.timesync.add(int(100.2e9), int(6.0e9), now=6.9)  # phi 94.2, a 0.9 s round trip
+    assert fleet.sample_start([v])[0] == pytest.approx(10.0 - 0.9 - 0.05)  # the longest
+    v.time_boot = 104.0                              # 104.0 - median(95.1, 94.2) = 9.35
+    assert fleet.sample_start([v])[0] == pytest.approx(9.35)
 
 
 @settings(max_examples=40, deadline=None)
@@ -263,3 +277,44 @@ def test_the_one_call_kernel_flies_as_the_piecewise_oracle(n, m, seed):
     slow = propagate(p, v, a, start, times, targets, 1.0, CFG, piecewise=True)
     for f, s in zip(fast, slow, strict=True):
         assert np.allclose(f, s, atol=1e-9), (f, s)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(1, 10), st.integers(0, 4), st.integers(0, 10_000), st.booleans())
+def test_each_row_may_end_at_its_own_instant(n, m, seed, piecewise):
+    p, v, a, start, times, targets = _random_case(seed, n, m, yaw=3.0, times=(-1.5, 1.0),
+                                                  target=12.0, start=(-2.5, 1.2))
+    ends = np.random.default_rng(seed + 1).uniform(-0.5, 1.5, n)
+    got = propagate(p, v, a, start, times, targets, ends, CFG, piecewise=piecewise)
+    for i in range(n):  # the oracle: each row alone, to its own scalar end
+        want = propagate(p[i:i + 1], v[i:i + 1], a[i:i + 1], start[i:i + 1], times,
+                         targets[:, i:i + 1], float(ends[i]), CFG, piecewise=True)
+        for g, w in zip(got, want, strict=True):
+            assert np.allclose(g[i], w[0], atol=1e-9), (i, g[i], w[0])
+
+
+# ---------------------------------------------------------------------------- residual
+def test_the_residual_is_a_new_sample_s_distance_from_its_prediction():
+    """Straight north at 10 m/s, sent its own velocity: predicted 5 m on after 0.5 s; the
+    new samples lie 0.3 m east of that (residual 0.3), on it (0), or come from a vehicle
+    without TIMESYNC before (no base: NaN) or without a new sample (NaN)."""
+    from types import SimpleNamespace
+
+    from gcs.clock import Clock
+    from gcs.control import ControlConfig, FlockController
+
+    ctl = FlockController(None, Clock(), load_scenario("paper-5"), None, CFG,
+                          ControlConfig(predict=False), np.random.default_rng(0))
+    timed = [SimpleNamespace(slot=s, timesync=SimpleNamespace(phi=0.01)) for s in range(3)]
+    untimed = SimpleNamespace(slot=3, timesync=SimpleNamespace(phi=None))
+    fresh = [*timed, untimed]
+    north = np.zeros(4)
+    ctl._inputs = (fresh, np.zeros((4, 2)), np.full(4, 10.0), north, np.full(4, 1.0))
+    assert np.isnan(ctl._residual(CFG)).all()  # the first tick: nothing to compare with
+    ctl.commanded.record(1.2, range(4), np.tile([10.0, 0.0], (4, 1)))
+    new = np.array([[5.0, 0.3], [5.0, 0.0], [0.0, 0.0], [5.0, 0.0]])
+    ctl._inputs = (fresh, new, np.full(4, 10.0), north, np.array([1.5, 1.5, 1.0, 1.5]))
+    got = ctl._residual(CFG)
+    assert got[0] == pytest.approx(0.3, abs=1e-9) and got[1] == pytest.approx(0.0, abs=1e-9)
+    assert np.isnan(got[2]) and np.isnan(got[3])
+    assert ctl.residuals == pytest.approx([0.3, 0.0], abs=1e-9)
