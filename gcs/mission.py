@@ -101,11 +101,13 @@ class MissionConfig:
     """Wall seconds to wait for a COMMAND_ACK before a resend."""
     command_retries: int = 3
     """Resends of an unanswered command."""
-    stop_resend: float = 0.1
+    stop_resend: float = 0.02
     """Vehicle s between resends of a command that stops a vehicle (land, RTL, hold): a
-    vehicle that misses it flies on at flock speed while the others brake, so it is
-    resent at the setpoint period until ACKed (for as long as ``command_timeout`` x
-    (``command_retries`` + 1) in all), not after ``command_timeout``."""
+    vehicle that misses it flies on at flock speed while the others brake, closing on the
+    one ahead by 10 m/s x its lateness, so it is resent every 0.02 s until ACKed (for as
+    long as ``command_timeout`` x (``command_retries`` + 1) in all; at least 5 wall ms
+    apart), not after ``command_timeout``. At 0.1 s, 30 % loss each way and 200 ms, one
+    paper-49 landing of 67 brought a pair to 0.83 m (docs/reliability.md)."""
     duration: float | None = None
     """Flock-phase length, s (default: the scenario's t_max)."""
 

@@ -15,7 +15,8 @@ summary): "-" when no vehicle was (each was left out of some tick).
 
 ```
 python -m gcs.reliability                                   # paper-5, the default levels
-python -m gcs.reliability --scenario paper-49 --count 49 --speedup 10
+python -m gcs.reliability --scenario paper-49 --count 49    # speedup 4, the default
+python -m gcs.reliability --scenario paper-49 --count 49 --speedup 10   # a stress test
 python -m gcs.reliability --level 0.3:200 --markdown        # LOSS:LATENCY_MS
 ```
 
@@ -157,7 +158,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = _Parser(prog="python -m gcs.reliability", description=__doc__.splitlines()[0])
     p.add_argument("--scenario", default="paper-5")
     p.add_argument("--count", type=int, default=5, help="vehicles (the scenario's count)")
-    p.add_argument("--speedup", type=float, default=10.0)
+    p.add_argument("--speedup", type=float, default=4.0,
+                   help="default 4: at 10 the simulator and the bridge, sharing the "
+                   "machine, add delay spikes of up to 0.4 s to a 200 ms link "
+                   "(docs/reliability.md)")
     p.add_argument("--level", type=_level, action="append",
                    help="LOSS[:LATENCY_MS] (repeatable; default: the standard levels)")
     p.add_argument("--gcs-arg", action="append", default=[], help="extra gcs flag")

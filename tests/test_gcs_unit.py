@@ -247,10 +247,11 @@ class _DeafVehicle:
 
 @pytest.mark.parametrize("speedup", [1.0, 10.0])
 def test_a_stopping_command_is_resent_at_the_setpoint_period(speedup):
-    """Land (and hold, RTL) is resent every 0.1 vehicle s until ACKed, not after the 1 s
-    command timeout: a vehicle that missed it would fly on at flock speed while the
-    others brake (at 30 % loss the 49-UAV flock's closest pair was 2.1 m at the landing;
-    with the fast resends 4.1 m, in the flight)."""
+    """Land (and hold, RTL) is resent every 0.02 vehicle s (at least 5 wall ms) until
+    ACKed, not after the 1 s command timeout: a vehicle that missed it would fly on at
+    flock speed while the others brake (at 30 % loss the 49-UAV flock's closest pair was
+    2.1 m at the landing; with resends every 0.1 s 4.1 m, in the flight; at 30 % + 200 ms
+    0.1 s still let one landing of 67 reach 0.83 m)."""
     import asyncio
 
     from pymavlink.dialects.v20 import ardupilotmega as M
@@ -263,7 +264,8 @@ def test_a_stopping_command_is_resent_at_the_setpoint_period(speedup):
     bridge = Bridge(["udpin:127.0.0.1:0"], load_scenario("paper-5"), FixedWeights(),
                     MissionConfig(), ControlConfig(), speedup=speedup)
     every, retries = bridge.stop_timing()
-    assert every == pytest.approx(0.1 / speedup) and (retries + 1) * every >= 4.0 - 1e-9
+    assert every == pytest.approx(max(0.005, 0.02 / speedup))
+    assert (retries + 1) * every >= 4.0 - 1e-9
     v = _DeafVehicle(lost=3)
     asyncio.run(bridge._finish_one(v, "land"))
     times = [t for t, _, _ in v.sent]
