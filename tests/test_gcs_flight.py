@@ -157,8 +157,8 @@ def test_whole_flight_sequence(flight) -> None:
     assert s["flew"] == [1, 2, 3, 4, 5] and s["landed"] == [1, 2, 3, 4, 5]
     assert s["refused"] == {} and s["link_losses"] == 0 and s["interrupted"] is False
     assert s["ticks"] == 16 and s["missed_ticks"] == 0
-    # 5 vehicles x 8 s x 10 Hz resends + 16 ticks x 5
-    assert 400 <= s["setpoints_sent"] <= 520
+    # 5 vehicles x 8 s x 10 Hz resends + 16 ticks x 5 x 3 copies (ControlConfig.burst)
+    assert 560 <= s["setpoints_sent"] <= 690
     assert s["sim"]["setpoints_nonfinite"] == 0 and s["sim"]["setpoints_ignored"] == 0
     for sysid in "12345":
         for step in (f"vehicle {sysid} mode GUIDED", f"vehicle {sysid} armed",
