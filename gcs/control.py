@@ -459,14 +459,10 @@ class FlockController:
         slots = np.fromiter((v.slot for v in fresh), dtype=np.intp)
         out = np.full(len(fresh), np.nan)
         size = int(slots.max()) + 1 if len(slots) else 0
-        prev = self._previous
-        if prev is not None and len(prev[3]) < size:  # a vehicle joined: grow the arrays
-            grow = size - len(prev[3])
-            prev = (np.vstack([prev[0], np.full((grow, 2), np.nan)]),
-                    *(np.concatenate([x, np.full(grow, np.nan)]) for x in prev[1:]))
-        if prev is None:
-            prev = (np.full((size, 2), np.nan), np.full(size, np.nan), np.full(size, np.nan),
-                    np.full(size, np.nan))
+        prev = self._previous or (np.empty((0, 2)),) + (np.empty(0),) * 3
+        grow = max(0, size - len(prev[3]))  # a vehicle joined (or the first tick): NaN rows
+        prev = tuple(np.concatenate([x, np.full((grow,) + x.shape[1:], np.nan)])
+                     for x in prev)
         p0, v0, a0, s0 = (x[slots] for x in prev)
         new = np.isfinite(s0) & (start > s0 + 1e-6) & (start - s0 <= MAX_WINDOW)
         if new.any():

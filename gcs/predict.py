@@ -59,6 +59,8 @@ class TimeSync:
     keep: int = 8
     phis: deque = field(default_factory=deque)
     rtts: deque = field(default_factory=deque)
+    _phi: float | None = field(default=None, repr=False)
+    """The estimate, computed once per reply (read per vehicle on every tick)."""
 
     def add(self, tc1_ns: int, ts1_ns: int, now: float) -> bool:
         """Record a reply (tc1, ts1 in ns, ``now`` the bridge clock s on arrival). Returns
@@ -73,16 +75,17 @@ class TimeSync:
             q.append(x)
             while len(q) > self.keep:
                 q.popleft()
+        x = sorted(self.phis)
+        if len(x) >= 3:
+            x = x[1:-1]
+        self._phi = sum(x) / len(x)
         return True
 
     @property
     def phi(self) -> float | None:
         """The estimate of phi, s: the mean of the recent samples less the largest and the
         smallest (from 3 samples on), or None before a reply."""
-        if not self.phis:
-            return None
-        x = sorted(self.phis)
-        return float(np.mean(x[1:-1] if len(x) >= 3 else x))
+        return self._phi
 
     @property
     def rtt(self) -> float | None:
