@@ -67,7 +67,8 @@ def fly(scenario: str, planner: str, speedup: float, out: Path, duration: float 
     """Fly the bridge airborne against the simulator; returns its summary (JSON)."""
     cmd = [sys.executable, "-m", "gcs", "--sitl", "5", "--scenario", scenario, "--planner",
            planner, "--airborne", "--speedup", repr(speedup), "--quiet", "--no-record",
-           "--json", "--save-run", str(out)] + (["--duration", repr(duration)] if duration
+           "--json", "--save-run", str(out), "--sim-arg=--airframe=ideal"
+           ] + (["--duration", repr(duration)] if duration
                                               else []) + list(extra or [])
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     if res.returncode not in (0, 1) or not res.stdout.strip():

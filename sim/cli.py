@@ -72,6 +72,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="s before the position estimate is ready (arming refused before)")
     t.add_argument("--duration", type=float, help="stop after this many simulated s")
     t.add_argument("--body-radius", type=float, default=1.0, help="collision radius, m")
+    t.add_argument("--airframe", default=None, metavar="NAME",
+                   help="response to velocity setpoints: ideal (the paper's eqs 1-3), "
+                   "arducopter or px4 (jerk- and acceleration-limited, sim/airframe.py); "
+                   "default: the --autopilot's own (arducopter / px4)")
     t.add_argument("--tau", type=float, default=1.0,
                    help="velocity-loop time constant of the ideal airframe, s (1 = eq 3)")
     f = p.add_argument_group("faults")
@@ -160,6 +164,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         shared_bind=(args.bind, args.gcs_bind),
         tcp_base=args.tcp_base, udp_base=args.udp_base, udp_out_base=args.udp_out_base,
         bind_host=args.bind, speedup=args.speedup, airframe=airframe,
+        airframe_name=args.airframe,
         ekf_delay=args.ekf_delay, duration=args.duration, faults=faults,
         params=tuple(params),
         signing_key=load_key(args.signing_key) if args.signing_key else None)
@@ -184,7 +189,8 @@ async def _serve(sim: Simulator) -> None:
 def _describe(sim: Simulator) -> str:
     cfg = sim.cfg
     first, last = sim.vehicles[0].sysid, sim.vehicles[-1].sysid
-    parts = [f"flock-sim: {cfg.n} {cfg.autopilot} vehicles, sysids {first}..{last}"]
+    parts = [f"flock-sim: {cfg.n} {cfg.autopilot} vehicles ({sim.airframe.name} airframe), "
+             f"sysids {first}..{last}"]
     for host, port in ([cfg.gcs] if cfg.gcs else []) + list(cfg.extra_gcs):
         parts.append(f"shared udp -> {host}:{port}")
     if cfg.tcp_base is not None:

@@ -35,6 +35,7 @@ import numpy as np
 from planner.config import FlockConfig
 from planner.dynamics import derivative, integrate, speed_yaw_of, velocity_of, wrap_angle
 
+from .airframe import AirframeProfile, shape_velocity
 from .errors import SimConfigError
 
 __all__ = ["GROUND", "HOLD", "VEL", "POS", "TAKEOFF", "LAND", "MOTION_NAMES",
@@ -122,6 +123,27 @@ class Fleet:
         """(N,) forward acceleration over the last step, m/s^2."""
         self.nonfinite_steps = 0
         """Steps in which a non-finite value was computed and discarded."""
+        # Airframe profile per vehicle (sim/airframe.py); all ideal until set.
+        self.shaped = np.zeros(n, dtype=bool)
+        """(N,) True where the vehicle flies a shaped (autopilot-like) airframe."""
+        self.lag = np.zeros(n)
+        """(N,) s, the shaped airframe's lag behind its desired velocity."""
+        self.vel_lim = np.full(n, 10.0)
+        """(N,) m/s, horizontal speed limit of velocity setpoints (shaped airframes)."""
+        self.acc_lim = np.full(n, 2.5)
+        """(N,) m/s^2, horizontal acceleration limit (shaped airframes)."""
+        self.jerk_lim = np.full(n, 5.0)
+        """(N,) m/s^3, horizontal jerk limit (shaped airframes)."""
+        self.shape_vel = np.zeros((n, 2))
+        """(N, 2) m/s, the shaped (desired) velocity of the autopilot's velocity shaping."""
+        self.shape_acc = np.zeros((n, 2))
+        """(N, 2) m/s^2, its acceleration."""
+
+    def set_airframe(self, profile: AirframeProfile, rows: np.ndarray | slice = slice(None)
+                     ) -> None:
+        """Fly ``rows`` (default all) on ``profile`` (limits are set by the autopilot)."""
+        self.shaped[rows] = profile.shaped
+        self.lag[rows] = profile.lag
 
     @property
     def velocity(self) -> np.ndarray:
@@ -136,6 +158,8 @@ class Fleet:
         s, y = speed_yaw_of(np.asarray(velocity, dtype=float))
         self.speed[i] = float(s)
         self.yaw[i] = float(y) if float(s) > 0 else self.yaw[i]
+        self.shape_vel[i] = velocity_of(self.speed[i:i + 1], self.yaw[i:i + 1])[0]
+        self.shape_acc[i] = 0.0
 
     def step(self) -> None:
         """Advance every vehicle by one physics step (``airframe.dt`` s)."""
@@ -146,12 +170,17 @@ class Fleet:
         speed, yaw, pos = self.speed, self.yaw, self.pos
         ground = motion == GROUND
 
+        airborne = (self.alt > 0.3) & ~ground
+        shaped = self.shaped & (motion == VEL) & airborne
         # Ideal airframe: the paper's model, v* held over the step.
-        if af.velocity_tau == 1.0:
-            p_id, s_id, y_id = integrate(pos, speed, yaw, self.v_cmd, cfg, duration=dt)
+        if not self.shaped.all():
+            if af.velocity_tau == 1.0:
+                p_id, s_id, y_id = integrate(pos, speed, yaw, self.v_cmd, cfg, duration=dt)
+            else:
+                p_id, s_id, y_id = _integrate_tau(pos, speed, yaw, self.v_cmd, cfg, dt,
+                                                  af.velocity_tau)
         else:
-            p_id, s_id, y_id = _integrate_tau(pos, speed, yaw, self.v_cmd, cfg, dt,
-                                              af.velocity_tau)
+            p_id, s_id, y_id = pos, speed, yaw
 
         # Simple model: first-order, acceleration-limited velocity response.
         vel = velocity_of(speed, yaw)
@@ -178,12 +207,16 @@ class Fleet:
         s_simple, y_simple = speed_yaw_of(vel_new)
         y_simple = np.where(s_simple > 1e-3, y_simple, yaw)
 
-        airborne = (self.alt > 0.3) & ~ground
-        ideal = is_vel & (speed >= _ENGAGE * cfg.v_min) & airborne
+        ideal = is_vel & (speed >= _ENGAGE * cfg.v_min) & airborne & ~self.shaped
         frozen = ~airborne
         new_pos = np.where(ideal[:, None], p_id, p_simple)
         new_speed = np.where(ideal, s_id, s_simple)
         new_yaw = np.where(ideal, y_id, y_simple)
+        if shaped.any():
+            new_pos, new_speed, new_yaw = self._shaped(shaped, vel, new_pos, new_speed, new_yaw)
+        else:
+            self.shape_vel = velocity_of(new_speed, new_yaw)
+            self.shape_acc = np.zeros((self.n, 2))
         # On the ground (or below 0.3 m) nothing moves horizontally.
         new_pos = np.where(frozen[:, None], pos, new_pos)
         new_speed = np.where(frozen, 0.0, new_speed)
@@ -208,9 +241,12 @@ class Fleet:
         vz_new = np.where(ground, 0.0, vz_new)
 
         ok = (np.isfinite(new_pos).all(axis=1) & np.isfinite(new_speed) & np.isfinite(new_yaw)
-              & np.isfinite(alt_new) & np.isfinite(vz_new))
+              & np.isfinite(alt_new) & np.isfinite(vz_new)
+              & np.isfinite(self.shape_vel).all(axis=1) & np.isfinite(self.shape_acc).all(axis=1))
         if not ok.all():  # never let a non-finite value into the state
             self.nonfinite_steps += 1
+            self.shape_vel[~ok] = velocity_of(speed, yaw)[~ok]
+            self.shape_acc[~ok] = 0.0
             new_pos[~ok] = pos[~ok]
             new_speed[~ok] = 0.0
             new_yaw[~ok] = yaw[~ok]
@@ -220,6 +256,27 @@ class Fleet:
         self.accel = (new_speed - speed) / dt
         self.pos, self.speed, self.yaw = new_pos, new_speed, new_yaw
         self.alt, self.vz = alt_new, vz_new
+
+    def _shaped(self, rows: np.ndarray, vel: np.ndarray, new_pos: np.ndarray,
+                new_speed: np.ndarray, new_yaw: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The shaped airframes' step for ``rows`` (N,) bool; ``vel`` (N, 2) m/s before the
+        step; the other rows keep ``new_*`` and their shaping state restarts from their new
+        velocity. Returns (pos (N, 2), speed (N,), yaw (N,))."""
+        dt = self.airframe.dt
+        sv, sa = shape_velocity(self.v_cmd, self.shape_vel, self.shape_acc, self.vel_lim,
+                                self.acc_lim, self.jerk_lim, dt)
+        k = np.minimum(1.0, dt / np.maximum(self.lag, 1e-9))
+        v = vel + (sv - vel) * k[:, None]
+        p = self.pos + 0.5 * (vel + v) * dt
+        s, y = speed_yaw_of(v)
+        y = np.where(s > 1e-3, y, self.yaw)
+        new_pos = np.where(rows[:, None], p, new_pos)
+        new_speed = np.where(rows, s, new_speed)
+        new_yaw = np.where(rows, y, new_yaw)
+        self.shape_vel = np.where(rows[:, None], sv, velocity_of(new_speed, new_yaw))
+        self.shape_acc = np.where(rows[:, None], sa, 0.0)
+        return new_pos, new_speed, new_yaw
 
 
 def _integrate_tau(pos: np.ndarray, speed: np.ndarray, yaw: np.ndarray, v_target: np.ndarray,

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from .airframe import DEFAULT_AIRFRAME, airframe_named
 from .errors import LinkError, SimConfigError
 from .faults import FaultConfig, Faults
 from .geo import FlatEarth
@@ -101,6 +102,9 @@ class SimConfig:
     bind_host: str = "127.0.0.1"
     speedup: float = 1.0
     airframe: AirframeConfig = field(default_factory=AirframeConfig)
+    airframe_name: str | None = None
+    """Airframe profile of every vehicle (``--airframe``: ideal, arducopter, px4;
+    sim/airframe.py); None: the autopilot's own (arducopter for ardupilot, px4 for px4)."""
     autopilot_rate: float = 10.0
     """Autopilot timer updates per simulated second."""
     ekf_delay: float = 3.0
@@ -125,6 +129,7 @@ class SimConfig:
                                  f"an integer >= 0 with offset + {n} vehicles <= 250")
         if self.autopilot not in ("ardupilot", "px4"):
             raise SimConfigError("--autopilot", self.autopilot, "ardupilot or px4")
+        airframe_named(self.airframe_name or DEFAULT_AIRFRAME[self.autopilot], self.autopilot)
         lat, lon, alt = self.home
         if not (math.isfinite(lat) and -85 < lat < 85 and math.isfinite(lon)
                 and -180 <= lon <= 180 and math.isfinite(alt) and -500 < alt < 10000):
@@ -183,6 +188,10 @@ class Simulator:
         homes = np.asarray(cfg.positions, dtype=float) if cfg.positions is not None \
             else grid_positions(n, cfg.spacing)
         self.fleet = Fleet(homes, cfg.airframe)
+        self.airframe = airframe_named(cfg.airframe_name or DEFAULT_AIRFRAME[cfg.autopilot],
+                                       cfg.autopilot)
+        """The airframe profile every vehicle flies."""
+        self.fleet.set_airframe(self.airframe)
         self.obstacles = np.asarray(cfg.obstacles, dtype=float).reshape(-1, 3)
         self.steps = 0
         self.t = 0.0

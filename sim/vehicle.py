@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from .airframe import limits_si
 from .geo import FlatEarth
 from .modes import AutopilotProfile, Mode
 from .params import ParamStore, decode_value, encode_value
@@ -104,6 +105,7 @@ class Vehicle:
         }
         self._warned: dict[str, float] = {}
         self._after_ack: list[Any] = []
+        self._set_speeds()
         if self.ekf_ready:
             self._on_ekf_ready(announce=False)
 
@@ -198,6 +200,7 @@ class Vehicle:
         f, i = self.fleet, self.i
         f.climb[i] = self.params.si("climb_speed")
         f.descent[i] = self.params.si("descent_speed")
+        f.vel_lim[i], f.acc_lim[i], f.jerk_lim[i] = limits_si(self.params)
 
     # ------------------------------------------------------------------ modes
     def set_mode(self, mode: Mode) -> str | None:
