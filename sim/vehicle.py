@@ -14,7 +14,6 @@ the autopilot only writes that row's motion and targets.
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -88,7 +87,6 @@ class Vehicle:
         self.silent = False
         """A killed vehicle: no telemetry out, nothing in (fault hook)."""
         self.last_setpoint: float | None = None
-        self._setpoint_times: deque[float] = deque(maxlen=3)
         self.setpoint_expired = False
         self.target_mask = 0xFFF
         self.target_frame = M.MAV_FRAME_LOCAL_NED
@@ -236,13 +234,10 @@ class Vehicle:
         return None
 
     def _setpoint_stream(self) -> bool:
-        """PX4: a setpoint stream (two in the last second, the last within COM_OF_LOSS_T)."""
-        times = self._setpoint_times
-        if len(times) < 2 or self.last_setpoint is None:
-            return False
-        now = self.now
-        timeout = max(self.params.si("setpoint_timeout"), 0.5)
-        return now - times[-2] <= 1.0 and now - self.last_setpoint <= timeout
+        """PX4's offboard signal: the last setpoint is younger than COM_OF_LOSS_T (one
+        setpoint then the switch, as MAVSDK's offboard.start() does, is enough)."""
+        return self.last_setpoint is not None and \
+            self.now - self.last_setpoint <= self.params.si("setpoint_timeout")
 
     def _start_land(self) -> None:
         f, i = self.fleet, self.i
@@ -719,7 +714,6 @@ class Vehicle:
         self.target[:] = target
         self.target_mask = mask
         self.last_setpoint = self.now
-        self._setpoint_times.append(self.now)
         self.setpoint_expired = False
 
     def _apply_target(self) -> None:

@@ -173,6 +173,21 @@ def test_px4_offboard_needs_a_setpoint_stream():
     assert rig.v.mode.number == px4_mode(6)
 
 
+def test_px4_offboard_one_setpoint_then_switch():
+    """PX4's rule: the last setpoint younger than COM_OF_LOSS_T (1 s), however many came
+    before: MAVSDK's offboard flow (one set_velocity_ned, then offboard.start())."""
+    rig = Rig(PX4)
+    rig.setpoint(vx=0.0)
+    rig.run(0.5)
+    assert rig.command(M.MAV_CMD_DO_SET_MODE, 1, 6) == 0
+    assert rig.v.mode.name == "OFFBOARD"
+    late = Rig(PX4)
+    late.setpoint(vx=0.0)
+    late.run(1.2)  # older than COM_OF_LOSS_T: refused
+    assert late.command(M.MAV_CMD_DO_SET_MODE, 1, 6) == M.MAV_RESULT_TEMPORARILY_REJECTED
+    assert late.v.mode.name == "AUTO.LOITER"
+
+
 # ---------------------------------------------------------------------- takeoff
 def test_takeoff_refused_disarmed_and_outside_guided():
     rig = Rig()
