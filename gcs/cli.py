@@ -452,6 +452,8 @@ async def _fly(args: argparse.Namespace) -> tuple[FlightResult, Bridge, dict]:
     if not args.quiet and sys.stderr.isatty():
         from .table import FleetTable
         table = FleetTable()
+    from .progress import enable
+    enable(table is None and args.log_level != "error")  # phases and progress to the log
     bridge = Bridge(urls, scenario, planner, mission, control, sysid=args.sysid,
                     speedup=args.speedup, origin=origin, seed=args.seed, recorder=recorder,
                     table=table, follow_clock=n is not None and not args.wall_clock,

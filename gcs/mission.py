@@ -29,7 +29,7 @@ import asyncio
 import contextlib
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -38,7 +38,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from planner.config import FlockConfig
 from planner.scenario import Scenario
 
-from . import resume
+from . import progress, resume
 from .clock import Clock
 from .commands import Outcome, command, mode_name, mode_params
 from .control import ControlConfig, FlightLog, FlockController
@@ -186,27 +186,43 @@ class Bridge:
         self._tasks: list[asyncio.Task] = []
         self._streams_set: set[tuple] = set()
         self.interrupted = False
+        self.refusals = progress.RefusalLog()
+        """Refusals heard while arming, each (vehicle, reason) logged once."""
+        self.arming: set[int] = set()
+        """Sysids retrying to arm now."""
+        self.pairs = progress.PairWatch(self.flock.d_ii)
+        self.progress: progress.FlightProgress | None = None
+        self._streams_done = 0
 
     # ------------------------------------------------------------------ plumbing
     def _on_message(self, link: Any, addr: Any, msg: Any) -> None:
         v = self.fleet.handle(link, addr, msg)
         if v is not None and v.sysid not in self.reports:
             self.reports[v.sysid] = VehicleReport(v.sysid, v.autopilot)
-            self._tasks.append(asyncio.ensure_future(self._setup_streams(v)))
+            task = asyncio.ensure_future(self._setup_streams(v))
+            task.add_done_callback(self._stream_set)
+            self._tasks.append(task)
+
+    def _stream_set(self, _task: Any) -> None:
+        self._streams_done += 1
+        if self._streams_done == self.mission.expect:
+            self.fleet.event("streams", 0, f"telemetry streams set on {self._streams_done} "
+                             "vehicles")
 
     def _on_event(self, ev: Event) -> None:
-        level = {"info": logging.INFO, "warning": logging.WARNING}.get(ev.level, logging.ERROR)
-        if ev.kind == "statustext":
-            level = min(level, logging.INFO) if ev.level == "info" else level
-            if ev.level == "info":
-                level = logging.DEBUG
-        log.log(level, "%s", ev.text)
+        if ev.kind == "mode" and self.controller.running and ev.sysid in self.reports \
+                and not ev.text.endswith(mode_params(self.reports[ev.sysid].autopilot,
+                                                     "guided")[0]):
+            ev = replace(ev, level="warning")  # out of the flight's mode while flocking
+        if not progress.log_event(ev, self.refusals, self.arming):
+            return
         if ev.kind == "lost" and ev.sysid in self.reports:
             self.reports[ev.sysid].lost += 1
         if self.recorder is not None:
             self.recorder.event(ev.t, ev)
 
     def _on_tick(self, k: int, t: float, data: dict) -> None:
+        progress.watch_tick(self, k, t, data)
         if self.recorder is not None:
             self.recorder.tick(t, data, self.flock)
         if self.table is not None:
@@ -303,10 +319,11 @@ class Bridge:
         wait_until = self.clock.now() + mc.position_wait
         while not all(v.has_position for v in ready) and self.clock.now() < wait_until:
             await asyncio.sleep(0.01)
-        for v in ready:
-            if not v.has_position:
-                self.fleet.event("no-position", v.sysid, f"vehicle {v.sysid} sends no "
-                                 "position yet", "warning")
+        silent = [v.sysid for v in ready if not v.has_position]
+        if silent:  # one line for all (a fleet still warming up sends none)
+            self.fleet.event("no-position", silent[0], f"{len(silent)} of {len(ready)} "
+                             f"vehicles send no position yet: sysids {sysid_ranges(silent)}",
+                             "warning")
         return sorted(ready, key=lambda v: v.sysid)
 
     # ------------------------------------------------------------------ 3. prepare
@@ -314,10 +331,18 @@ class Bridge:
         """Guided mode (ArduPilot; PX4 switches to OFFBOARD later) and arm, both retried
         every ``arm_retry`` s until ``arm_timeout``: a vehicle not ready yet (no position
         estimate) refuses either with a STATUSTEXT reason, kept for the report."""
-        mc = self.mission
-        deadline = self.clock.now() + mc.arm_timeout
-        step, last = "arming", None
+        deadline = self.clock.now() + self.mission.arm_timeout
         guided, params = mode_params(v.autopilot, "guided")
+        self.arming.add(v.sysid)
+        try:
+            return await self._arm_retries(v, rep, deadline, guided, params)
+        finally:
+            self.arming.discard(v.sysid)
+
+    async def _arm_retries(self, v: Vehicle, rep: VehicleReport, deadline: float,
+                           guided: str, params: tuple) -> bool:
+        mc = self.mission
+        step, last = "arming", None
         while True:
             if v.autopilot != "px4" and v.mode != guided:
                 step = f"mode {guided}"
@@ -330,8 +355,9 @@ class Bridge:
                     return True
             if self.clock.now() + mc.arm_retry > deadline:
                 break
-            if rep.arm_attempts <= 1 or rep.arm_attempts % 10 == 0:
-                log.info("vehicle %d: %s %s; retrying", v.sysid, step, last.describe())
+            if self.refusals.note(v.sysid, last.reason or f"{step} {last.describe()}"):
+                progress.PROGRESS.info("vehicle %d: %s %s; retrying (repeats not shown)",
+                                       v.sysid, step, last.describe())
             await self.clock.sleep(mc.arm_retry)
             step = "arming"
         rep.failure = (f"{step} refused for {mc.arm_timeout:g} s ({rep.arm_attempts} arming "
@@ -371,8 +397,16 @@ class Bridge:
         """Mode, arm, take off every vehicle concurrently; returns those that made it."""
         mc = self.mission
         alts = {v.sysid: mc.altitude + i * mc.altitude_step for i, v in enumerate(vehicles)}
-        results = await asyncio.gather(*(self._prepare(v, alts[v.sysid]) for v in vehicles))
+        waiting = asyncio.ensure_future(progress.arm_wait(self, vehicles))
+        try:
+            results = await asyncio.gather(*(self._prepare(v, alts[v.sysid])
+                                             for v in vehicles))
+        finally:
+            waiting.cancel()
         ok = [v for v, good in zip(vehicles, results, strict=True) if good]
+        self.fleet.event("airborne", 0, f"airborne: {len(ok)} of {len(vehicles)} vehicles "
+                         f"at {mc.altitude:g} m" + (f" (+{mc.altitude_step:g} m each)"
+                                                   if mc.altitude_step else ""))
         for v, good in zip(vehicles, results, strict=True):
             if not good:
                 self.fleet.event("refused", v.sysid, f"vehicle {v.sysid} will not fly: "
@@ -433,6 +467,8 @@ class Bridge:
         """``on_exit`` for every vehicle, then wait for them to disarm (land, rtl)."""
         how = self.mission.on_exit
         self.controller.stop_stream()
+        doing = {"land": "landing", "rtl": "returning to launch"}.get(how, "holding")
+        self.fleet.event("landing", 0, f"{doing} {len(vehicles)} vehicles")
         for v in vehicles:
             if v.lost:
                 self.fleet.event("not-commanded", v.sysid, f"vehicle {v.sysid} is lost: "
@@ -452,12 +488,14 @@ class Bridge:
             if v.armed:
                 self.fleet.event("not-landed", v.sysid, f"vehicle {v.sysid} still armed "
                                  f"after {self.mission.land_timeout:g} s", "error")
+        self.fleet.event("landed-all", 0, f"landed: {sum(not v.armed for v in vehicles)} of "
+                         f"{len(vehicles)} vehicles disarmed")
 
     # ------------------------------------------------------------------ the flight
     async def fly(self) -> FlightResult:
         """The whole sequence (links must be open)."""
         vehicles = await self.discover()
-        self.fleet.event("discovered-all", 0, f"{len(vehicles)} vehicles: sysids "
+        self.fleet.event("discovered-all", 0, f"discovered {len(vehicles)} vehicles: sysids "
                          f"{sysid_ranges(v.sysid for v in vehicles)}")
         if self.recorder is not None:
             self.recorder.setup(self.scenario, [v.sysid for v in vehicles])
@@ -494,6 +532,7 @@ class Bridge:
             steps = int(math.ceil(duration / self.scenario.ts - 1e-9))
             self.fleet.event("flock", 0, f"flocking {len(flying)} vehicles for {duration:g} s "
                              f"({steps} ticks of {self.scenario.ts:g} s)")
+            self.progress = progress.FlightProgress(duration)
             ids = [v.sysid for v in vehicles]  # the flight's, grounded ones included
             resume.save(state_file, self, flying, self.t0, ids)
 
