@@ -303,6 +303,14 @@ def _residual_figures(residuals: list[float]) -> dict:
             "prediction_residual_m_max": float(r.max())}
 
 
+def _stream_figures(vehicles: list) -> dict:
+    """Median messages/s per vehicle once unused streams were off, and the ids turned off
+    (gcs/streams.py)."""
+    rates = [v.quiet_rate for v in vehicles if math.isfinite(v.quiet_rate)]
+    return {"telemetry_msgs_per_s_median": float(np.median(rates)) if rates else None,
+            "streams_turned_off": sorted({m for v in vehicles for m in v.silenced})}
+
+
 def summary(result: FlightResult, bridge: Bridge) -> dict:
     """The figures printed after a flight."""
     from .predict import median_rtt
@@ -322,6 +330,7 @@ def summary(result: FlightResult, bridge: Bridge) -> dict:
         "link_quality_min": min((v.link_quality for v in bridge.fleet.by_slot), default=None),
         "timesync_rtt_ms_median": None if rtt is None else rtt * 1e3,
         "links": result.link_stats,
+        **_stream_figures(bridge.fleet.by_slot),
     }
     fl = result.log
     if fl is not None and len(fl.t) > 1:

@@ -29,6 +29,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from .clock import Clock
 from .predict import TimeSync
+from .statustext import CHUNK, Reassembler
 
 __all__ = ["FlatEarth", "Vehicle", "Fleet", "Event", "EARTH_RADIUS", "autopilot_name",
            "sysid_ranges"]
@@ -110,7 +111,15 @@ class Vehicle:
     boot_offset: float = math.inf
     """min over samples of (arrival clock time - time_boot): the vehicle's boot, clock s."""
     texts: deque = field(default_factory=lambda: deque(maxlen=20))
-    """(clock time, severity, text) of the latest STATUSTEXTs."""
+    """(clock time, severity, text) of the latest STATUSTEXTs (chunks reassembled)."""
+    chunks: Reassembler = field(default_factory=Reassembler)
+    msg_ids: dict = field(default_factory=dict)
+    """message id -> messages received (what it streams: :mod:`gcs.streams`)."""
+    quiet_rate: float = float("nan")
+    """Messages/s received from it once its unused streams were turned off."""
+    silenced: list = field(default_factory=list)
+    """Message ids the bridge asked it to stop streaming."""
+    """Its chunked STATUSTEXTs being put together (:mod:`gcs.statustext`)."""
     rx: int = 0
     """Messages received."""
     expected: int = 0
@@ -223,6 +232,7 @@ class Fleet:
         v.expected += 1 if v.last_seq < 0 else ((seq - v.last_seq) & 0xFF) or 1
         v.last_seq = seq
         v.rx += 1
+        v.msg_ids[mid] = v.msg_ids.get(mid, 0) + 1
         # any message shows the link is up: on a lossy link (30 %) three 1 Hz HEARTBEATs
         # in a row are often lost while positions still arrive at 10 Hz
         self.t_seen[v.slot] = self.clock.now()
@@ -299,10 +309,18 @@ class Fleet:
 
     def _statustext(self, v: Vehicle, msg: Any) -> None:
         text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
-        text = text.split("\x00", 1)[0].strip()
-        v.texts.append((self.clock.now(), msg.severity, text))
-        level = "error" if msg.severity <= M.MAV_SEVERITY_ERROR else \
-            "warning" if msg.severity <= M.MAV_SEVERITY_WARNING else "info"
+        text = text.split("\x00", 1)[0]
+        for severity, whole in v.chunks.add(self.clock.now(), msg.severity, text,
+                                            int(getattr(msg, "id", 0) or 0),
+                                            int(getattr(msg, "chunk_seq", 0) or 0),
+                                            len(text) >= CHUNK):
+            self._text(v, severity, whole.strip())
+
+    def _text(self, v: Vehicle, severity: int, text: str) -> None:
+        """A whole STATUSTEXT of ``v``: kept in ``v.texts`` and logged as an event."""
+        v.texts.append((self.clock.now(), severity, text))
+        level = "error" if severity <= M.MAV_SEVERITY_ERROR else \
+            "warning" if severity <= M.MAV_SEVERITY_WARNING else "info"
         self.event("statustext", v.sysid, f"vehicle {v.sysid}: {text}", level)
 
     def _extended_sys_state(self, v: Vehicle, msg: Any) -> None:
@@ -342,6 +360,8 @@ class Fleet:
         now = self.clock.now()
         out = []
         for v in self.by_slot:
+            for severity, text in v.chunks.expire(now):  # a chunk that never came
+                self._text(v, severity, text.strip())
             if not v.lost and now - self.t_seen[v.slot] > self.lost_after:
                 v.lost = True
                 out.append(v)

@@ -92,6 +92,14 @@ def new_parser() -> Any:
     return parser
 
 
+def _unknown_id(msg: Any) -> int:
+    """The message id of an UNKNOWN_<id> message (pymavlink's type name), -1 if none."""
+    try:
+        return int(msg.get_type().rsplit("_", 1)[1])
+    except (IndexError, ValueError):
+        return -1
+
+
 class _Datagram(asyncio.DatagramProtocol):
     def __init__(self, link: Link) -> None:
         self.link = link
@@ -132,7 +140,12 @@ class Link:
         self.tx = 0
         """Messages sent."""
         self.bad = 0
-        """BAD_DATA frames received."""
+        """BAD_DATA frames received (corrupt: bad CRC, truncated, garbage)."""
+        self.unknown = 0
+        """Well-formed frames with a message id our dialect does not know (newer messages,
+        e.g. PX4's EVENT 410): counted apart from corrupt ones."""
+        self.unknown_ids: dict[int, int] = {}
+        """Those frames by message id."""
         self.errors = 0
         """Socket errors (ICMP unreachable, send failures)."""
         self.closed = False
@@ -258,8 +271,14 @@ class Link:
             self.parsers.pop(addr, None)
             return
         for msg in msgs:
-            if msg.get_msgId() < 0:  # BAD_DATA
-                self.bad += 1
+            mid = msg.get_msgId()
+            if mid < 0:
+                if mid == mavlink2.MAVLINK_MSG_ID_UNKNOWN:
+                    self.unknown += 1
+                    real = _unknown_id(msg)
+                    self.unknown_ids[real] = self.unknown_ids.get(real, 0) + 1
+                else:  # BAD_DATA
+                    self.bad += 1
                 continue
             self.rx += 1
             self.on_message(self, addr, msg)
@@ -332,5 +351,5 @@ class LinkManager:
 
     def stats(self) -> dict[str, dict[str, int]]:
         """Counters per link name."""
-        return {lk.name: {"rx": lk.rx, "tx": lk.tx, "bad": lk.bad, "errors": lk.errors}
-                for lk in self.links}
+        return {lk.name: {"rx": lk.rx, "tx": lk.tx, "bad": lk.bad, "unknown": lk.unknown,
+                          "errors": lk.errors} for lk in self.links}

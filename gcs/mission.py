@@ -45,6 +45,7 @@ from .control import ControlConfig, FlightLog, FlockController
 from .errors import GcsConfigError, VehiclesMissingError
 from .fleet import Event, Fleet, Vehicle, sysid_ranges
 from .link import LinkManager
+from .streams import silence_unused
 
 __all__ = ["MissionConfig", "VehicleReport", "FlightResult", "Bridge", "STREAMS"]
 
@@ -297,6 +298,7 @@ class Bridge:
                         v.sysid, v.compid, stream, int(round(rate)), 1))
                 return
             first = False
+        await silence_unused(v, self._command, self.clock.sleep, self.clock.now)
 
     # ------------------------------------------------------------------ 1. discover
     async def discover(self) -> list[Vehicle]:

@@ -30,7 +30,7 @@ from .modes import profile_named
 from .params import ParamStore
 from .physics import GROUND, AirframeConfig, Fleet, contacts
 from .signing import KEY_BYTES, SigningGate, signing_time
-from .telemetry import StreamTable, Telemetry
+from .telemetry import StreamTable, Telemetry, default_rates
 from .vehicle import Vehicle
 
 __all__ = ["SimConfig", "Simulator", "parse_udp_address", "grid_positions"]
@@ -129,7 +129,11 @@ class SimConfig:
                                  f"an integer >= 0 with offset + {n} vehicles <= 250")
         if self.autopilot not in ("ardupilot", "px4"):
             raise SimConfigError("--autopilot", self.autopilot, "ardupilot or px4")
-        airframe_named(self.airframe_name or DEFAULT_AIRFRAME[self.autopilot], self.autopilot)
+        shaped = airframe_named(self.airframe_name or DEFAULT_AIRFRAME[self.autopilot],
+                                self.autopilot).shaped
+        if shaped and self.airframe.velocity_tau != 1.0:
+            raise SimConfigError("--tau", self.airframe.velocity_tau,
+                                 "1 unless --airframe ideal (it sets the ideal airframe's loop)")
         lat, lon, alt = self.home
         if not (math.isfinite(lat) and -85 < lat < 85 and math.isfinite(lon)
                 and -180 <= lon <= 180 and math.isfinite(alt) and -500 < alt < 10000):
@@ -263,7 +267,8 @@ class Simulator:
 
     def _new_channel(self, vehicle: Vehicle, name: str, write: Any) -> Channel:
         phase = (vehicle.index * _GOLDEN) % 1.0
-        streams = StreamTable(phase, self.telemetry.supported, self._clock)
+        streams = StreamTable(phase, self.telemetry.supported, self._clock,
+                              default_rates(self.cfg.autopilot))
         ch = Channel(vehicle, name, write, self.faults, streams)
         if self.cfg.signing_key is not None:
             sig = ch.mav.signing

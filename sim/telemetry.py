@@ -14,6 +14,7 @@ alt m AMSL, climb m/s up.
 from __future__ import annotations
 
 import math
+import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -25,8 +26,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from .geo import FlatEarth
 from .physics import GRAVITY, Fleet
 
-__all__ = ["DEFAULT_RATES", "STREAM_GROUPS", "Snapshot", "StreamTable", "Telemetry",
-           "SENSORS"]
+__all__ = ["DEFAULT_RATES", "PX4_RATES", "STREAM_GROUPS", "Snapshot", "StreamTable",
+           "Telemetry", "SENSORS", "EVENT_ID", "default_rates", "statustext_messages"]
 
 M = mavlink2
 MSG = {
@@ -41,7 +42,12 @@ MSG = {
     "EXTENDED_SYS_STATE": M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
     "POSITION_TARGET_LOCAL_NED": M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
     "SYSTEM_TIME": M.MAVLINK_MSG_ID_SYSTEM_TIME,
+    "ATTITUDE_TARGET": M.MAVLINK_MSG_ID_ATTITUDE_TARGET,
+    "SERVO_OUTPUT_RAW": M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
 }
+EVENT_ID = 410
+"""EVENT (common.xml, PX4's events interface): newer than the ardupilotmega dialect of
+pymavlink 2.4.50, so a receiver on that dialect cannot decode it (it is not corrupt)."""
 
 DEFAULT_RATES: dict[int, float] = {
     MSG["HEARTBEAT"]: 1.0,
@@ -55,7 +61,26 @@ DEFAULT_RATES: dict[int, float] = {
     MSG["EXTENDED_SYS_STATE"]: 1.0,
     MSG["POSITION_TARGET_LOCAL_NED"]: 4.0,
 }
-"""Default stream rates, Hz, by message id (SYSTEM_TIME: on request only)."""
+"""Default stream rates, Hz, by message id (SYSTEM_TIME: on request only): ArduPilot's."""
+
+PX4_RATES: dict[int, float] = {
+    **DEFAULT_RATES,
+    MSG["GPS_RAW_INT"]: 1.0,
+    MSG["GLOBAL_POSITION_INT"]: 5.0,
+    MSG["LOCAL_POSITION_NED"]: 50.0,
+    MSG["POSITION_TARGET_LOCAL_NED"]: 50.0,
+    MSG["ATTITUDE_TARGET"]: 50.0,
+    MSG["SERVO_OUTPUT_RAW"]: 50.0,
+    EVENT_ID: 2.0,
+}
+"""PX4's defaults (its onboard link as PX4 1.15 SITL streams it: about 225 messages/s per
+vehicle, LOCAL_POSITION_NED, POSITION_TARGET_LOCAL_NED, ATTITUDE_TARGET and
+SERVO_OUTPUT_RAW at 50 Hz, EVENTs now and then)."""
+
+
+def default_rates(autopilot: str) -> dict[int, float]:
+    """The default stream rates of ``autopilot`` (``ardupilot`` or ``px4``), Hz by id."""
+    return PX4_RATES if autopilot == "px4" else DEFAULT_RATES
 
 STREAM_GROUPS: dict[int, tuple[int, ...]] = {
     M.MAV_DATA_STREAM_EXTENDED_STATUS: (MSG["SYS_STATUS"], MSG["GPS_RAW_INT"],
@@ -87,14 +112,18 @@ class StreamTable:
     """
 
     def __init__(self, phase: float = 0.0, supported: set[int] | None = None,
-                 clock: Callable[[], float] | None = None) -> None:
+                 clock: Callable[[], float] | None = None,
+                 defaults: dict[int, float] | None = None) -> None:
+        self.defaults = DEFAULT_RATES if defaults is None else defaults
+        """Default rates, Hz by message id (what MAV_CMD_SET_MESSAGE_INTERVAL 0 restores)."""
         self.supported = (set(DEFAULT_RATES) | {MSG["SYSTEM_TIME"]}) if supported is None \
             else set(supported)
         self.clock = clock or (lambda: 0.0)
         self.phase = phase % 1.0
         """Fraction of each interval by which this table's messages are staggered."""
         now = self.clock()
-        self.intervals: dict[int, float] = {k: 1.0 / v for k, v in DEFAULT_RATES.items()}
+        self.intervals: dict[int, float] = {k: 1.0 / v for k, v in self.defaults.items()
+                                            if k in self.supported}
         self.next_due: dict[int, float] = {k: now + self.phase * iv
                                            for k, iv in self.intervals.items()}
         self.earliest = min(self.next_due.values(), default=math.inf)
@@ -115,7 +144,7 @@ class StreamTable:
         if interval_us < 0:
             iv = None
         elif interval_us == 0:
-            rate = DEFAULT_RATES.get(msgid)
+            rate = self.defaults.get(msgid)
             iv = None if rate is None else 1.0 / rate
         else:
             iv = max(interval_us * 1e-6, 1e-4)
@@ -222,6 +251,9 @@ class Telemetry:
             MSG["EXTENDED_SYS_STATE"]: self.extended_sys_state,
             MSG["POSITION_TARGET_LOCAL_NED"]: self.position_target_local_ned,
             MSG["SYSTEM_TIME"]: self.system_time,
+            MSG["ATTITUDE_TARGET"]: self.attitude_target,
+            MSG["SERVO_OUTPUT_RAW"]: self.servo_output_raw,
+            EVENT_ID: self.event,
         }
 
     @property
@@ -321,6 +353,25 @@ class Telemetry:
         return _m(M.MAVLink_attitude_message, s.time_boot_ms, s.roll[i], s.pitch[i], s.yaw[i],
                                           0.0, 0.0, s.yaw_rate[i])
 
+    def attitude_target(self, v: Any, s: Snapshot) -> Any:
+        i = v.index
+        cr, sr = math.cos(s.roll[i] / 2), math.sin(s.roll[i] / 2)
+        cp, sp = math.cos(s.pitch[i] / 2), math.sin(s.pitch[i] / 2)
+        cy, sy = math.cos(s.yaw[i] / 2), math.sin(s.yaw[i] / 2)
+        q = [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+             cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
+        return _m(M.MAVLink_attitude_target_message, s.time_boot_ms, 0b111, q, 0.0, 0.0,
+                  s.yaw_rate[i], 0.5 if v.flying else 0.0)
+
+    def servo_output_raw(self, v: Any, s: Snapshot) -> Any:
+        pwm = 1500 if v.flying else (1100 if v.armed else 900)
+        return _m(M.MAVLink_servo_output_raw_message, s.time_boot_ms * 1000, 0,
+                  pwm, pwm, pwm, pwm, 0, 0, 0, 0)
+
+    def event(self, v: Any, s: Snapshot) -> Any:
+        return _m(EventMessage, 0, 0, 0x10000 + v.sysid, s.time_boot_ms, s.step & 0xFFFF,
+                  0x66, bytes(40))
+
     def vfr_hud(self, v: Any, s: Snapshot) -> Any:
         i = v.index
         throttle = 0 if not v.armed else (15 if not v.flying else 50)
@@ -355,3 +406,52 @@ class Telemetry:
 
 def _m(cls: type, *args: Any) -> tuple[type, tuple]:
     return cls, args
+
+
+def statustext_messages(text: str, severity: int, chunked: bool, last_id: int
+                        ) -> tuple[int, list[Any]]:
+    """STATUSTEXT message(s) of ``text``: (the id used, the messages).
+
+    ``chunked`` (PX4): a text longer than 50 bytes goes out in 50-byte chunks with the
+    MAVLink 2 extension ``id`` (``last_id`` + 1, 1..65535, never 0) and ``chunk_seq``
+    0, 1, ...; a chunk shorter than 50 bytes (null-padded on the wire) ends the text.
+    Otherwise (ArduPilot here) the text is cut at 50 bytes, ``id`` 0.
+    """
+    raw = text.encode()
+    if len(raw) <= 50 or not chunked:
+        return last_id, [M.MAVLink_statustext_message(severity, raw[:50])]
+    tid = last_id % 65535 + 1
+    return tid, [M.MAVLink_statustext_message(severity, raw[k:k + 50], tid, k // 50)
+                 for k in range(0, len(raw), 50)]
+
+
+class EventMessage(M.MAVLink_message):
+    """EVENT (id 410, common.xml), which pymavlink 2.4.50's dialect lacks: framed by
+    pymavlink's own MAVLink 2 code with EVENT's CRC_EXTRA (160), so a parser that knows
+    EVENT decodes it and one that does not reports an unknown message id."""
+
+    id = EVENT_ID
+    msgname = "EVENT"
+    fieldnames = ["destination_component", "destination_system", "id", "event_time_boot_ms",
+                  "sequence", "log_levels", "arguments"]
+    ordered_fieldnames = ["id", "event_time_boot_ms", "sequence", "destination_component",
+                          "destination_system", "log_levels", "arguments"]
+    array_lengths = [0, 0, 0, 0, 0, 0, 40]
+    crc_extra = 160
+    unpacker = struct.Struct("<IIHBBB40s")
+
+    def __init__(self, destination_component: int, destination_system: int, event_id: int,
+                 event_time_boot_ms: int, sequence: int, log_levels: int,
+                 arguments: bytes) -> None:
+        super().__init__(EVENT_ID, "EVENT")
+        self._fieldnames = self.fieldnames
+        self.destination_component, self.destination_system = destination_component, \
+            destination_system
+        self.event_id, self.event_time_boot_ms, self.sequence = event_id, \
+            event_time_boot_ms, sequence
+        self.log_levels, self.arguments = log_levels, arguments
+
+    def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(
+            self.event_id, self.event_time_boot_ms, self.sequence, self.destination_component,
+            self.destination_system, self.log_levels, self.arguments), force_mavlink1)

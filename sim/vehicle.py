@@ -25,6 +25,7 @@ from .geo import FlatEarth
 from .modes import AutopilotProfile, Mode
 from .params import ParamStore, decode_value, encode_value
 from .physics import GROUND, HOLD, LAND, POS, TAKEOFF, VEL, Fleet
+from .telemetry import statustext_messages
 
 __all__ = ["Vehicle", "FORCE_MAGIC", "SetpointRejected"]
 
@@ -102,6 +103,8 @@ class Vehicle:
             "commands": 0, "commands_refused": 0, "collisions": 0, "setpoint_timeouts": 0,
         }
         self._warned: dict[str, float] = {}
+        self._text_id = 0
+        """Id of the last chunked STATUSTEXT (PX4)."""
         self._after_ack: list[Any] = []
         self._set_speeds()
         if self.ekf_ready:
@@ -163,7 +166,11 @@ class Vehicle:
         self._emit(msg)
 
     def statustext(self, text: str, severity: int = M.MAV_SEVERITY_INFO) -> None:
-        self.emit(M.MAVLink_statustext_message(severity, text.encode()[:50]))
+        """Send ``text`` (PX4 chunks a long one, ArduPilot truncates it: telemetry.py)."""
+        self._text_id, msgs = statustext_messages(text, severity, self.profile.name == "px4",
+                                                  self._text_id)
+        for m in msgs:
+            self.emit(m)
 
     def _warn_once(self, key: str, text: str, severity: int = M.MAV_SEVERITY_WARNING) -> None:
         last = self._warned.get(key)
@@ -281,8 +288,11 @@ class Vehicle:
                 return None
             checks = self.params.si("arming_check") != 0 if ardu else True
             if not self.ekf_ready and checks and not force:
-                return "PreArm: Need Position Estimate" if ardu else \
-                    "Arming denied: no position estimate"
+                if ardu:
+                    return "PreArm: Need Position Estimate"
+                self.statustext("Preflight Fail: no position estimate",
+                                M.MAV_SEVERITY_CRITICAL)
+                return "Arming denied: Resolve system health failures first"  # 51: 2 chunks
             if not self.mode.armable:
                 return "Arm: Mode not armable" if ardu else \
                     "Arming denied: not possible in this mode"

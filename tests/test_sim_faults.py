@@ -56,7 +56,8 @@ def test_kill_silences_a_vehicle_at_its_time():
 def test_velocity_tau_slows_the_response():
     def speed_after(tau: float) -> float:
         cfg = SimConfig(gcs=None, positions=((0.0, 0.0),), velocities=((6.0, 0.0),),
-                        airborne=True, airframe=AirframeConfig(velocity_tau=tau))
+                        airborne=True, airframe=AirframeConfig(velocity_tau=tau),
+                        airframe_name="ideal")
         sim = Simulator(cfg)
         sim.fleet.v_cmd[0] = [12.0, 0.0]
         _run(sim, 1.0)

@@ -155,7 +155,8 @@ def test_arm_takeoff_velocity_setpoints_and_timeout(start):
         c.heartbeat()
         time.sleep(0.02)
     m = c.latest("LOCAL_POSITION_NED", 1)
-    assert (m.vx, m.vy) == pytest.approx((10.0, 5.0), abs=0.2)
+    # the arducopter airframe flies it along its direction at WPNAV_SPEED (10 m/s)
+    assert (m.vx, m.vy) == pytest.approx((4 * 5 ** 0.5, 2 * 5 ** 0.5), abs=0.2)
     assert m.z == pytest.approx(-10.0, abs=0.3)  # vz = 0: altitude held
     tgt = c.latest("POSITION_TARGET_LOCAL_NED", 1)
     assert (tgt.vx, tgt.vy) == pytest.approx((10.0, 5.0)) and tgt.type_mask & 0b111 == 0b111

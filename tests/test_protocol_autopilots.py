@@ -1,0 +1,185 @@
+"""The protocol as the autopilots speak it (issue 14, item 4): chunked STATUSTEXTs,
+message ids newer than the dialect, PX4's default streams, and the bridge's answers to
+them (reassembly, unknown ids counted apart, unused streams turned off)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+from gcs.fleet import Fleet
+from gcs.link import Endpoint, Link
+from gcs.statustext import Reassembler
+from gcs.streams import unused_streams
+from sim.simulator import SimConfig, Simulator
+from sim.telemetry import EVENT_ID, PX4_RATES, EventMessage, statustext_messages
+
+LONG = "Arming denied: Resolve system health failures first"  # 51 bytes, PX4's text
+
+
+class FakeClock:
+    speedup = 1.0
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def now(self) -> float:
+        return self.t
+
+    def observe(self, vehicle_time: float) -> None:
+        assert math.isfinite(vehicle_time)
+
+
+def _frame(msg, src=1, seq=0):
+    mav = M.MAVLink(None, srcSystem=src, srcComponent=1)
+    mav.seq = seq
+    return msg.pack(mav)
+
+
+def _text(m) -> str:
+    return m.text.decode() if isinstance(m.text, bytes) else m.text
+
+
+def _fleet():
+    clock = FakeClock()
+    fleet = Fleet(clock, origin=(-35.363261, 149.165230))
+    link = Link(Endpoint(url="udpin:127.0.0.1:0", kind="udpin", host="127.0.0.1"), 255,
+                lambda lk, addr, msg: fleet.handle(lk, addr, msg))
+    link.feed(_frame(M.MAVLink_heartbeat_message(2, M.MAV_AUTOPILOT_PX4, 89, 0, 4, 3)),
+              ("h", 1))
+    return clock, fleet, link
+
+
+# ---------------------------------------------------------------------- STATUSTEXT chunks
+def test_px4_sends_a_long_text_in_chunks_and_ardupilot_cuts_it():
+    last, msgs = statustext_messages(LONG, M.MAV_SEVERITY_CRITICAL, True, 0)
+    assert last == 1 and [(_text(m), m.id, m.chunk_seq) for m in msgs] == [
+        (LONG[:50], 1, 0), ("t", 1, 1)]
+    last, msgs = statustext_messages(LONG, 2, True, 65535)
+    assert last == 1  # wraps past 65535, never 0
+    _, msgs = statustext_messages(LONG, 2, False, 0)
+    assert len(msgs) == 1 and _text(msgs[0]) == LONG[:50] and msgs[0].id == 0
+
+
+def test_simulated_px4_arming_refusal_reaches_the_bridge_whole():
+    """PX4 before its position estimate: the refusal's 51-byte text in two chunks; the
+    bridge's fleet hands it on whole (issue 14 saw "...failures firs" and "t")."""
+    sim = Simulator(SimConfig(count=1, gcs=None, autopilot="px4", ekf_delay=30.0))
+    clock, fleet, link = _fleet()
+    sent = []
+    sim.vehicles[0]._emit = sent.append
+    msg = M.MAVLink_command_long_message(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                         1, 0, 0, 0, 0, 0, 0)
+    msg.pack(M.MAVLink(None, srcSystem=255, srcComponent=190))
+
+    class Channel:
+        streams = None
+
+        def send(self, m):
+            sent.append(m)
+
+    sim.vehicles[0].handle(msg, Channel())
+    texts = [m for m in sent if m.get_type() == "STATUSTEXT"]
+    assert [m.chunk_seq for m in texts if m.id] == [0, 1]
+    for k, m in enumerate(texts):
+        link.feed(_frame(m, 1, k + 1), ("h", 1))
+    got = [t for _, _, t in fleet.by_slot[0].texts]
+    assert LONG in got and "t" not in got and LONG[:50] not in got
+    assert "Preflight Fail: no position estimate" in got
+
+
+def test_reassembler_hand_cases():
+    r = Reassembler(timeout=1.0)
+    assert r.add(0.0, 6, "one message", 0, 0, False) == [(6, "one message")]
+    a, b, c = "x" * 50, "y" * 50, "end"
+    assert r.add(0.0, 4, b, 7, 1, True) == []  # out of order
+    assert r.add(0.1, 2, c, 7, 2, False) == []
+    assert r.add(0.2, 4, a, 7, 0, True) == [(2, a + b + c)]  # most severe wins
+    # a lost middle chunk: handed on at the timeout, the gap marked
+    assert r.add(1.0, 6, a, 9, 0, True) == []
+    assert r.add(1.1, 6, "z", 9, 2, False) == []
+    assert r.expire(1.9) == [] and r.expire(2.0) == [(6, a + "..." + "z")]
+    # exactly 100 bytes: no short chunk ever ends it, the timeout does
+    assert r.add(3.0, 6, a, 11, 0, True) == [] and r.add(3.1, 6, b, 11, 1, True) == []
+    assert r.expire(4.0) == [(6, a + b)]
+    with pytest.raises(ValueError):
+        Reassembler(timeout=float("nan"))
+
+
+@settings(max_examples=60, deadline=None)
+@given(text=st.text(st.characters(min_codepoint=32, max_codepoint=126), min_size=51,
+                    max_size=400), seed=st.randoms(use_true_random=False),
+       other=st.text(st.characters(min_codepoint=32, max_codepoint=126), max_size=50))
+def test_chunks_in_any_order_give_the_text_back(text, seed, other):
+    """Invariant: PX4's chunks of any text longer than 50 bytes, shuffled and interleaved
+    with a one-message text, come out as exactly that text once (the last chunk shorter
+    than 50 bytes; a text of a multiple of 50 ends by the timeout)."""
+    _, msgs = statustext_messages(text, 4, True, 41)
+    order = list(range(len(msgs)))
+    seed.shuffle(order)
+    r = Reassembler(timeout=5.0)
+    out = r.add(0.0, 6, other, 0, 0, False)
+    for k in order:
+        m = msgs[k]
+        chunk = _text(m)
+        out += r.add(0.01 * k, 4, chunk, m.id, m.chunk_seq, len(chunk) >= 50)
+    out += r.expire(10.0)
+    assert sorted(out) == sorted([(6, other), (4, text)])
+
+
+# ---------------------------------------------------------------------- unknown ids
+def test_unknown_message_ids_counted_apart_from_corrupt_frames():
+    _, fleet, link = _fleet()
+    event = _frame(EventMessage(0, 0, 7, 1000, 1, 0x66, bytes(40)), 1, 1)
+    good = _frame(M.MAVLink_heartbeat_message(2, 12, 89, 0, 4, 3), 1, 2)
+    corrupt = bytearray(good)
+    corrupt[-1] ^= 0xFF  # bad CRC
+    link.feed(event + good + bytes(corrupt), ("h", 1))
+    assert link.unknown == 1 and link.unknown_ids == {EVENT_ID: 1}
+    assert link.bad == 1 and link.rx == 2  # the first HEARTBEAT and this one
+
+
+# ---------------------------------------------------------------------- streams
+def test_px4_default_streams():
+    """About 225 messages/s per vehicle, four streams at 50 Hz, EVENTs now and then."""
+    assert sum(PX4_RATES.values()) == pytest.approx(225.5)
+    for name in ("LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED", "ATTITUDE_TARGET",
+                 "SERVO_OUTPUT_RAW"):
+        assert PX4_RATES[getattr(M, "MAVLINK_MSG_ID_" + name)] == 50.0
+    assert 0 < PX4_RATES[EVENT_ID] <= 5
+
+
+def test_unused_streams_hand_case():
+    before = {0: 1, 33: 10, 83: 50}
+    after = {0: 2, 33: 20, 83: 100, 36: 50, 253: 3, 77: 1, 31: 4, -2: 9}
+    # ATTITUDE_TARGET 83 and SERVO_OUTPUT_RAW 36 and ATTITUDE_QUATERNION 31 go; HEARTBEAT,
+    # GLOBAL_POSITION_INT (used), STATUSTEXT and COMMAND_ACK (replies) stay
+    assert unused_streams(before, after) == [31, 36, 83]
+    assert unused_streams(before, after, {83}) == [31, 36]
+
+
+def test_bridge_turns_off_px4_streams_and_reassembles_its_refusal():
+    """Two PX4 vehicles whose position estimate never comes: the bridge turns off the 50 Hz
+    streams it does not use, then receives a few messages/s per vehicle (measured, by
+    rate); the refusal reaches the summary whole; EVENTs are counted apart, not as bad."""
+    res = subprocess.run(
+        [sys.executable, "-m", "gcs", "--sitl", "2", "--autopilot", "px4", "--planner",
+         "fixed", "--speedup", "5", "--arm-timeout", "4", "--no-record", "--json", "--quiet",
+         "--sim-arg=--ekf-delay=1000"], capture_output=True, text=True, timeout=180)
+    lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
+    assert lines, res.stderr[-2000:]
+    out = json.loads(lines[-1])
+    assert {M.MAVLINK_MSG_ID_ATTITUDE_TARGET, M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW} <= \
+        set(out["streams_turned_off"])
+    assert out["telemetry_msgs_per_s_median"] < 30.0  # from about 225
+    assert all("Resolve system health failures first" in why
+               for why in out["refused"].values()) and len(out["refused"]) == 2
+    [stats] = out["links"].values()
+    assert stats["unknown"] > 0 and stats["bad"] == 0
