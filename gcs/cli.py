@@ -569,17 +569,11 @@ def _plain(x: Any) -> Any:
 
 
 def _review(argv: list[str]) -> int:
-    if len(argv) != 1 or argv[0].startswith("-"):
-        raise _UsageError("usage: gcs review FILE.rrd")
-    path = Path(argv[0])
-    if not path.is_file():
-        raise GcsConfigError("FILE", str(path), "an existing .rrd recording")
-    exe = Path(sys.executable).with_name("rerun")
-    cmd = [str(exe) if exe.exists() else "rerun", str(path)]
+    from .review import main as review_main
     try:
-        return subprocess.call(cmd)
-    except OSError as exc:
-        raise GcsError(f"cannot start the rerun viewer ({cmd[0]}): {exc}") from None
+        return review_main(argv)
+    except ValueError as exc:  # its arguments
+        raise _UsageError(f"gcs review: {exc}") from None
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -7,7 +7,8 @@ that names what was wrong, and :mod:`gcs.cli` prints it and exits with status 2.
 from __future__ import annotations
 
 __all__ = ["GcsError", "GcsConfigError", "LinkUrlError", "LinkOpenError",
-           "VehiclesMissingError", "PlannerLoadError", "SitlError"]
+           "VehiclesMissingError", "PlannerLoadError", "SitlError", "RecordingError",
+           "ViewerError"]
 
 
 class GcsError(Exception):
@@ -79,3 +80,21 @@ class SitlError(GcsError):
     def __init__(self, reason: str) -> None:
         self.reason = reason
         super().__init__(f"flock-sim: {reason}")
+
+
+class RecordingError(GcsError):
+    """A recording cannot be reviewed (missing, truncated, not a rerun file).
+    Attributes: ``path``, ``reason``."""
+
+    def __init__(self, path: str, reason: str) -> None:
+        self.path = path
+        self.reason = reason
+        super().__init__(f"{path}: {reason}")
+
+
+class ViewerError(GcsError):
+    """The rerun viewer cannot start or answer. Attribute: ``reason`` (with what to do)."""
+
+    def __init__(self, reason: str) -> None:
+        self.reason = reason
+        super().__init__(f"rerun viewer: {reason}")
