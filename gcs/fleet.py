@@ -29,6 +29,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from .clock import Clock
 from .predict import TimeSync
+from .speedlimit import param_name
 from .statustext import CHUNK, Reassembler
 
 __all__ = ["FlatEarth", "Vehicle", "Fleet", "Event", "EARTH_RADIUS", "autopilot_name",
@@ -119,6 +120,8 @@ class Vehicle:
     """Messages/s received from it once its unused streams were turned off."""
     silenced: list = field(default_factory=list)
     """Message ids the bridge asked it to stop streaming."""
+    params: dict = field(default_factory=dict)
+    """name -> (value as PARAM_VALUE carries it, clock time heard) of parameters heard."""
     """Its chunked STATUSTEXTs being put together (:mod:`gcs.statustext`)."""
     rx: int = 0
     """Messages received."""
@@ -323,6 +326,10 @@ class Fleet:
             "warning" if severity <= M.MAV_SEVERITY_WARNING else "info"
         self.event("statustext", v.sysid, f"vehicle {v.sysid}: {text}", level)
 
+    def _param_value(self, v: Vehicle, msg: Any) -> None:
+        if math.isfinite(msg.param_value):
+            v.params[param_name(msg.param_id)] = (float(msg.param_value), self.clock.now())
+
     def _extended_sys_state(self, v: Vehicle, msg: Any) -> None:
         v.landed_state = msg.landed_state
 
@@ -404,6 +411,7 @@ _HANDLERS: dict[int, Callable[[Fleet, Vehicle, Any], None]] = {
     M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: Fleet._extended_sys_state,
     M.MAVLINK_MSG_ID_COMMAND_ACK: Fleet._command_ack,
     M.MAVLINK_MSG_ID_TIMESYNC: Fleet._timesync,
+    M.MAVLINK_MSG_ID_PARAM_VALUE: Fleet._param_value,
 }
 
 

@@ -45,6 +45,7 @@ from .control import ControlConfig, FlightLog, FlockController
 from .errors import GcsConfigError, VehiclesMissingError
 from .fleet import Event, Fleet, Vehicle, sysid_ranges
 from .link import LinkManager
+from .speedlimit import SpeedLimits
 from .streams import silence_unused
 
 __all__ = ["MissionConfig", "VehicleReport", "FlightResult", "Bridge", "STREAMS"]
@@ -192,6 +193,8 @@ class Bridge:
         self.arming: set[int] = set()
         """Sysids retrying to arm now."""
         self.pairs = progress.PairWatch(self.flock.d_ii)
+        self.limits = SpeedLimits(self.clock.now, self.clock.sleep)
+        """Speed limit parameters raised for the flight and put back (gcs/speedlimit.py)."""
         self.progress: progress.FlightProgress | None = None
         self._streams_done = 0
 
@@ -526,6 +529,8 @@ class Bridge:
                     self.fleet.event("abort", 0, "no vehicle is ready to fly", "error")
                     return self._result(None)
                 self.t0 = self.clock.now() + 0.05
+            for line in await self.limits.raise_all(flying, self.flock.v_max):
+                self.fleet.event("speed-limit", 0, line, "warning")
             for v in flying:
                 self.reports[v.sysid].flew = True
             if self.recorder is not None:
@@ -556,6 +561,8 @@ class Bridge:
             if airborne:
                 with contextlib.suppress(asyncio.CancelledError):
                     await self.finish(airborne)
+            with contextlib.suppress(asyncio.CancelledError):  # Ctrl-C too
+                await self.limits.restore_all([v for v in vehicles if not v.lost])
         return self._result(flight_log)
 
     def _result(self, flight_log: FlightLog | None) -> FlightResult:

@@ -1,0 +1,154 @@
+"""Each vehicle's horizontal speed limit raised to the scenario's V_max, and put back.
+
+The paper's flock flies 5-15 m/s; ArduCopter caps GUIDED velocity setpoints at
+WPNAV_SPEED (1000 cm/s by default) and PX4 offboard ones at MPC_XY_VEL_MAX (12 m/s). Before
+the flock phase :class:`SpeedLimits` reads each vehicle's limit parameter (PARAM_REQUEST_READ,
+answered by PARAM_VALUE), raises one below V_max with PARAM_SET and confirms it by the
+PARAM_VALUE the autopilot sends back (an autopilot that refuses answers with the value
+unchanged); a vehicle that stays below is reported with the limit it keeps. When the flight
+ends (Ctrl-C included) every value changed is set back to what it was.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+__all__ = ["LIMIT_PARAM", "LimitChange", "SpeedLimits", "param_name"]
+
+M = mavlink2
+LIMIT_PARAM: dict[str, tuple[str, float]] = {
+    "ardupilot": ("WPNAV_SPEED", 0.01),
+    "px4": ("MPC_XY_VEL_MAX", 1.0),
+}
+"""Autopilot -> (horizontal speed limit parameter, m/s per unit of it)."""
+
+
+def param_name(raw: Any) -> str:
+    """PARAM_VALUE's param_id as a str (bytes or str, null padded)."""
+    text = raw.decode("ascii", "replace") if isinstance(raw, bytes) else str(raw)
+    return text.split("\x00", 1)[0]
+
+
+@dataclass
+class LimitChange:
+    """What was done to one vehicle's speed limit."""
+
+    sysid: int
+    name: str
+    """The parameter."""
+    before: float | None
+    """Its value before (parameter units), None if never read."""
+    after: float | None
+    """Its value confirmed after the raise (parameter units), None if not confirmed."""
+    scale: float
+    """m/s per parameter unit."""
+    restored: bool = False
+    """The value before was set back and confirmed."""
+
+    @property
+    def settled(self) -> bool:
+        """Nothing left to put back (unchanged, or restored)."""
+        return self.restored or self.after is None or self.after == self.before
+
+    @property
+    def limit_ms(self) -> float | None:
+        """The limit the flight flew with, m/s (None: unknown)."""
+        value = self.after if self.after is not None else self.before
+        return None if value is None else value * self.scale
+
+
+class SpeedLimits:
+    """Raise and restore the speed limit parameter of a fleet's vehicles.
+
+    ``now`` is the bridge's clock (s); ``timeout`` wall-ish seconds of that clock to wait
+    for a PARAM_VALUE, ``retries`` resends.
+    """
+
+    def __init__(self, now: Callable[[], float], sleep: Callable[[float], Any],
+                 timeout: float = 1.0, retries: int = 3) -> None:
+        self.now, self.sleep = now, sleep
+        self.timeout, self.retries = float(timeout), int(retries)
+        self.changes: dict[int, LimitChange] = {}
+        """sysid -> what was done (raised or not)."""
+
+    async def _exchange(self, v: Any, name: str, send: Callable[[], None],
+                        want: float | None = None) -> float | None:
+        """Send (PARAM_REQUEST_READ or PARAM_SET), wait for a PARAM_VALUE of ``name``
+        newer than the send; with ``want``, resend until one carries it or retries run
+        out. Returns the last value heard (None: nothing)."""
+        value = None
+        for _ in range(self.retries + 1):
+            t0 = self.now()
+            send()
+            while self.now() - t0 < self.timeout:
+                got = v.params.get(name)
+                if got is not None and got[1] >= t0:
+                    value = got[0]
+                    if want is None or math.isclose(value, want, rel_tol=1e-6):
+                        return value
+                    break  # answered with another value: refused (or a stale echo)
+                await self.sleep(0.01)
+        return value
+
+    async def raise_one(self, v: Any, v_max: float) -> LimitChange | None:
+        """Raise ``v``'s limit to ``v_max`` m/s if below; None for an unknown autopilot."""
+        spec = LIMIT_PARAM.get(v.autopilot)
+        if spec is None:
+            return None
+        name, scale = spec
+        pid = name.encode()
+        before = await self._exchange(v, name, lambda: v.send(
+            M.MAVLink_param_request_read_message(v.sysid, v.compid, pid, -1)))
+        change = LimitChange(v.sysid, name, before, None, scale)
+        self.changes[v.sysid] = change
+        if before is None or before * scale >= v_max - 1e-6:
+            change.after = before
+            return change
+        target = float(v_max / scale)
+        got = await self._exchange(v, name, lambda: v.send(M.MAVLink_param_set_message(
+            v.sysid, v.compid, pid, target, M.MAV_PARAM_TYPE_REAL32)), want=target)
+        change.after = got if got is not None and math.isclose(got, target, rel_tol=1e-6) \
+            else None
+        return change
+
+    async def raise_all(self, vehicles: list[Any], v_max: float) -> list[str]:
+        """Raise every vehicle's limit (concurrently); returns one line per vehicle that
+        stays below ``v_max``."""
+        changes = await asyncio.gather(*(self.raise_one(v, v_max) for v in vehicles))
+        out = []
+        for c in changes:
+            if c is None:
+                continue
+            lim = c.limit_ms
+            if lim is None:
+                out.append(f"vehicle {c.sysid}: {c.name} not read; its speed limit is unknown")
+            elif lim < v_max - 1e-6:
+                out.append(f"vehicle {c.sysid}: speed limit stays at {lim:g} m/s ({c.name} "
+                           f"= {c.before:g}; the flock needs {v_max:g} m/s)")
+        return out
+
+    async def restore_all(self, vehicles: list[Any]) -> list[int]:
+        """Set back every value raised; returns the sysids confirmed restored."""
+        by_sysid = {v.sysid: v for v in vehicles}
+        todo = [(by_sysid[s], c) for s, c in self.changes.items()
+                if s in by_sysid and c.before is not None and c.after is not None
+                and c.after != c.before and not c.restored]
+
+        async def one(v: Any, c: LimitChange) -> int | None:
+            before = float(c.before)  # type: ignore[arg-type]
+            got = await self._exchange(v, c.name, lambda: v.send(M.MAVLink_param_set_message(
+                v.sysid, v.compid, c.name.encode(), before, M.MAV_PARAM_TYPE_REAL32)),
+                want=before)
+            if got is not None and math.isclose(got, before, rel_tol=1e-6):
+                c.restored = True
+                return v.sysid
+            return None
+
+        done = await asyncio.gather(*(one(v, c) for v, c in todo))
+        return sorted(s for s in done if s is not None)

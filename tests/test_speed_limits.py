@@ -1,0 +1,131 @@
+"""Speed limits on the way in (issue 14, item 2): the bridge raises each vehicle's speed
+limit parameter to V_max, confirms it by the PARAM_VALUE echoed, reports a vehicle that
+stays below, and puts back what it changed."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+from gcs.speedlimit import SpeedLimits, param_name
+from sim.simulator import SimConfig, Simulator
+
+
+class Bridged:
+    """The bridge's view of one vehicle (gcs.fleet.Vehicle's fields the limits use), wired
+    in process to a simulated autopilot: what it sends is handled by the autopilot, the
+    PARAM_VALUEs it answers land in ``params`` as gcs.fleet records them."""
+
+    compid = 1
+
+    def __init__(self, autopilot: str, clock) -> None:
+        self.sim = Simulator(SimConfig(count=1, gcs=None, autopilot=autopilot, airborne=True))
+        self.autopilot, self.sysid, self.clock = autopilot, 1, clock
+        self.params: dict = {}
+        self.sim.vehicles[0]._emit = self._heard
+
+    def _heard(self, msg) -> None:
+        if msg.get_type() == "PARAM_VALUE":
+            self.params[param_name(msg.param_id)] = (float(msg.param_value), self.clock())
+
+    def send(self, msg) -> None:
+        msg.pack(M.MAVLink(None, srcSystem=255, srcComponent=190))
+        self.sim.vehicles[0].handle(msg, self._Reply(self._heard))  # a read's answer
+
+    class _Reply:
+        streams = None
+
+        def __init__(self, heard) -> None:
+            self.send = heard
+
+    def value(self, name: str) -> float:
+        return self.sim.vehicles[0].params.values[name]
+
+
+def _run(autopilot: str, v_max: float):
+    t = [0.0]
+
+    async def sleep(dt: float) -> None:
+        t[0] += dt
+
+    async def go():
+        v = Bridged(autopilot, lambda: t[0])
+        limits = SpeedLimits(lambda: t[0], sleep)
+        lines = await limits.raise_all([v], v_max)
+        during = dict(v.sim.vehicles[0].params.values)
+        fleet = v.sim.fleet
+        flown = float(fleet.vel_lim[0])
+        restored = await limits.restore_all([v])
+        return v, limits, lines, during, flown, restored
+
+    return asyncio.run(go())
+
+
+@pytest.mark.parametrize("autopilot,name,before,raised", [
+    ("ardupilot", "WPNAV_SPEED", 1000.0, 1500.0), ("px4", "MPC_XY_VEL_MAX", 12.0, 15.0)])
+def test_raised_to_v_max_and_put_back(autopilot, name, before, raised):
+    v, limits, lines, during, flown, restored = _run(autopilot, 15.0)
+    assert lines == []
+    assert during[name] == raised and flown == 15.0  # the airframe flies the new limit
+    c = limits.changes[1]
+    assert (c.before, c.after, c.limit_ms) == (before, raised, 15.0)
+    assert restored == [1] and v.value(name) == before and c.settled
+    assert v.sim.fleet.vel_lim[0] == before * c.scale
+
+
+@pytest.mark.parametrize("autopilot,name,before", [
+    ("ardupilot", "WPNAV_SPEED", 1000.0), ("px4", "MPC_XY_VEL_MAX", 12.0)])
+def test_a_limit_the_autopilot_refuses_is_reported(autopilot, name, before):
+    """25 m/s is beyond both parameters' ranges (2000 cm/s, 20 m/s): PARAM_VALUE comes back
+    unchanged, the vehicle keeps its limit and is reported in one line."""
+    v, limits, lines, during, flown, restored = _run(autopilot, 25.0)
+    assert during[name] == before and limits.changes[1].after is None
+    assert len(lines) == 1 and "stays at" in lines[0] and name in lines[0]
+    assert restored == [] and limits.changes[1].settled
+
+
+def test_an_autopilot_already_fast_enough_is_left_alone():
+    v, limits, lines, during, flown, restored = _run("px4", 10.0)  # 12 >= 10
+    assert lines == [] and limits.changes[1].after == 12.0 and restored == []
+
+
+def test_a_vehicle_that_never_answers_is_reported():
+    class Mute:
+        autopilot, sysid, compid = "ardupilot", 4, 1
+        params: dict = {}
+        sent: list = []
+
+        def send(self, msg):
+            self.sent.append(msg)
+
+    t = [0.0]
+
+    async def sleep(dt):
+        t[0] += dt
+
+    mute = Mute()
+    lines = asyncio.run(SpeedLimits(lambda: t[0], sleep, timeout=0.5, retries=2)
+                        .raise_all([mute], 15.0))
+    assert lines == ["vehicle 4: WPNAV_SPEED not read; its speed limit is unknown"]
+    assert len(mute.sent) == 3  # the read, resent twice
+
+
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_a_flight_raises_and_restores(autopilot):
+    """A real flight (processes on 127.0.0.1): the limits the vehicles flew with and their
+    restoration, as the summary reports them."""
+    res = subprocess.run(
+        [sys.executable, "-m", "gcs", "--sitl", "2", "--autopilot", autopilot, "--planner",
+         "fixed", "--speedup", "10", "--duration", "3", "--no-record", "--json", "--quiet"],
+        capture_output=True, text=True, timeout=180)
+    lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
+    assert lines, res.stderr[-2000:]
+    out = json.loads(lines[-1])
+    assert out["flew"] == [1, 2]
+    assert out["speed_limits_ms"] == {"1": 15.0, "2": 15.0}
+    assert out["speed_limits_restored"] is True
