@@ -31,8 +31,10 @@ def bench_one(count: int, speedup: float, duration: float, planner: str,
               scenario: str | None, extra: list[str] | None = None) -> dict:
     """One flight (``extra``: more gcs flags); returns its figures."""
     from .cli import _fly, build_parser, summary
+    record = any(a.startswith("--record") for a in extra or ())  # --gcs-arg=--record=F
     argv = ["--sitl", str(count), "--airborne", "--speedup", repr(speedup), "--duration",
-            repr(duration), "--planner", planner, "--quiet", "--no-record", *(extra or ())]
+            repr(duration), "--planner", planner, "--quiet",
+            *([] if record else ["--no-record"]), *(extra or ())]
     if scenario:
         argv += ["--scenario", scenario]
     args = build_parser().parse_args(argv)
