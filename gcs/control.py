@@ -43,7 +43,8 @@ from .clock import Clock
 from .errors import GcsConfigError
 from .fleet import Fleet, Vehicle
 from .guard import GuardStats, keep_clear, plan_guarded, predicted_holds, report_substitutions
-from .predict import MAX_WINDOW, Commanded, median_rtt, propagate, warm_up
+from .predict import MAX_WINDOW, Commanded, median_rtt, warm_up
+from .response import ResponseModels
 
 __all__ = ["VELOCITY_MASK", "ControlConfig", "FlightLog", "guard_setpoints",
            "velocity_setpoint", "FlockController"]
@@ -272,6 +273,8 @@ class FlockController:
         """Planner faults substituted (:mod:`gcs.guard`)."""
         self.commanded = Commanded()
         """The setpoints of the recent ticks (:mod:`gcs.predict`)."""
+        self.response = ResponseModels()
+        """Each vehicle's response model, identified online (:mod:`gcs.response`)."""
         if cfg.predict:
             warm_up(self.flock)  # compile the predictor now, not at the first tick
         self.tick_vehicles: list[Vehicle] = []
@@ -427,8 +430,14 @@ class FlockController:
                                                 since=float(start.min()) if len(start) else 0.0)
         self.prediction_s.append(float(np.median(np.clip(at - start, 0.0, None))))
         self._inputs = (fresh, pos, speed, yaw, start, times, targets)
-        p, s, a = propagate(pos, speed, yaw, start, times, targets, at, fl)
+        p, s, a = self._fly(fresh, pos, speed, yaw, start, times, targets, at, fl)
         return p, velocity_of(s, a), s, a
+
+    def _fly(self, vehicles: list[Vehicle], *args: Any) -> tuple[np.ndarray, ...]:
+        """:func:`gcs.predict.propagate` with each vehicle's own response model."""
+        return self.response.propagate(np.fromiter((v.slot for v in vehicles), dtype=np.intp,
+                                                   count=len(vehicles)),
+                                       [getattr(v, "autopilot", "") for v in vehicles], *args)
 
     def _nowcast(self, at: float, fl: FlockConfig
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
@@ -442,7 +451,7 @@ class FlockController:
         fresh, pos, speed, yaw, start, times, targets = self._inputs
         rtt = median_rtt(fresh)
         end = at - (0.5 * rtt if rtt is not None else 0.0)
-        p, s, a = propagate(pos, speed, yaw, start, times, targets, end, fl)
+        p, s, a = self._fly(fresh, pos, speed, yaw, start, times, targets, end, fl)
         return p, velocity_of(s, a), s, a
 
     def _residual(self, fl: FlockConfig) -> np.ndarray | None:
@@ -467,10 +476,16 @@ class FlockController:
         new = np.isfinite(s0) & (start > s0 + 1e-6) & (start - s0 <= MAX_WINDOW)
         if new.any():
             times, targets = self.commanded.history(slots[new], since=float(s0[new].min()))
-            q, _, _ = propagate(p0[new], v0[new], a0[new], s0[new], times, targets,
+            movers = [v for v, k in zip(fresh, new, strict=True) if k]
+            q, _, _ = self._fly(movers, p0[new], v0[new], a0[new], s0[new], times, targets,
                                 start[new], fl)
             out[new] = np.hypot(*(q - pos[new]).T)
             self.residuals.extend(out[new].tolist())
+            self.response.observe(slots[new], [getattr(v, "autopilot", "") for v in movers],
+                                  p0[new],
+                                  velocity_of(v0[new], a0[new]), s0[new],
+                                  velocity_of(speed[new], yaw[new]), start[new], times,
+                                  targets, fl.v_max)
         # a start from the arrival (before the first TIMESYNC reply) is no base to measure
         timed = np.fromiter((v.timesync.phi is not None for v in fresh), dtype=bool,
                             count=len(fresh))
