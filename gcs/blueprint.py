@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Frame", "DRAW", "map_xy", "uav_colors", "frame", "frame_of_scenario",
+__all__ = ["Frame", "DRAW", "MAP_ASPECT", "map_xy", "uav_colors", "frame", "frame_of_scenario",
            "circle", "grid_lines", "blueprint"]
 
 DRAW = {"grid": 0.0, "envelopes": 1.0, "trajectories": 2.0, "tracks": 3.0,
@@ -67,9 +67,16 @@ def uav_colors(n: int) -> np.ndarray:
     return out
 
 
-def frame(ne: np.ndarray, margin: float = 0.08, pad: float = 30.0) -> Frame:
+MAP_ASPECT = 0.6
+"""Width / height of panel (a) in the default layout (the viewer fits a frame's width
+and crops its height, so a frame is widened to this before it is sent)."""
+
+
+def frame(ne: np.ndarray, margin: float = 0.08, pad: float = 30.0,
+          aspect: float | None = None) -> Frame:
     """The box around the finite (North, East) points ``ne`` (any shape (..., 2)), with
-    ``margin`` of its size and at least ``pad`` m on every side."""
+    ``margin`` of its size and at least ``pad`` m on every side; widened (or heightened)
+    about its centre to ``aspect`` = width / height if given."""
     p = np.asarray(ne, dtype=float).reshape(-1, 2)
     p = p[np.isfinite(p).all(axis=1)]
     if not len(p):
@@ -78,6 +85,11 @@ def frame(ne: np.ndarray, margin: float = 0.08, pad: float = 30.0) -> Frame:
     lo, hi = xy.min(axis=0), xy.max(axis=0)
     grow = np.maximum(pad, margin * (hi - lo))
     lo, hi = lo - grow, hi + grow
+    if aspect is not None:
+        size = hi - lo
+        want = np.array([max(size[0], aspect * size[1]), max(size[1], size[0] / aspect)])
+        mid = 0.5 * (lo + hi)
+        lo, hi = mid - want / 2, mid + want / 2
     return Frame((float(lo[0]), float(hi[0])), (float(lo[1]), float(hi[1])))
 
 
@@ -91,7 +103,7 @@ def frame_of_scenario(scenario: Any) -> Frame:
         vel = getattr(scenario, "initial_velocities", None)
         vel = np.zeros((1, 2)) if vel is None else np.asarray(vel, dtype=float).reshape(-1, 2)
         pts += [start, start + vel.mean(axis=0) * float(scenario.t_max)]
-    return frame(np.concatenate(pts))
+    return frame(np.concatenate(pts), aspect=MAP_ASPECT)
 
 
 def circle(center: tuple[float, float], r: float, k: int = 48) -> np.ndarray:

@@ -44,6 +44,7 @@ import numpy as np
 from .blueprint import (
     DESIRED_COLOR,
     DRAW,
+    MAP_ASPECT,
     blueprint,
     circle,
     frame,
@@ -269,7 +270,7 @@ class Recorder:
                     draw_order=DRAW["trajectories"]))
                 obst = np.asarray(log.obstacles, dtype=float).reshape(-1, 3)[:, :2]
                 self._map_furniture(frame(np.concatenate([log.positions.reshape(-1, 2),
-                                                          obst])))
+                                                          obst]), aspect=MAP_ASPECT))
                 rec.send_blueprint(blueprint(self.frame, float(log.t[-1])))
         # a viewer that never came up (--view without a display) must not hang the exit
         try:

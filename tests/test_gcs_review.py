@@ -43,6 +43,10 @@ def test_frame_hand_worked() -> None:
     f = frame(np.array([[0.0, 85.0], [600.0, 145.0], [np.nan, np.nan]]))
     # x = East 85..145 (60 m: margin 4.8 < pad 30), y = -North -600..0 (margin 48)
     assert f.x == (55.0, 175.0) and f.y == (-648.0, 48.0)
+    wide = frame(np.array([[0.0, 85.0], [600.0, 145.0]]), aspect=0.5)  # 696 m tall
+    assert wide.x == (115.0 - 174.0, 115.0 + 174.0) and wide.y == f.y
+    # 1000 m east: x -80..1080 (8 % margin), 1160 m wide at aspect 0.5 is 2320 m tall
+    assert frame(np.array([[0.0, 0.0], [0.0, 1000.0]]), aspect=0.5).height == 2320.0
 
 
 @given(st.lists(st.tuples(st.floats(-5e3, 5e3), st.floats(-5e3, 5e3)), min_size=1,
