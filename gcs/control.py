@@ -42,7 +42,14 @@ from planner.scenario import Scenario
 from .clock import Clock
 from .errors import GcsConfigError
 from .fleet import Fleet, Vehicle
-from .guard import GuardStats, keep_clear, plan_guarded, predicted_holds, report_substitutions
+from .guard import (
+    GuardStats,
+    keep_clear,
+    plan_guarded,
+    predicted_holds,
+    report_cleared,
+    report_substitutions,
+)
 from .predict import MAX_WINDOW, Commanded, median_rtt, warm_up
 from .response import ResponseModels
 
@@ -587,6 +594,7 @@ class FlockController:
                 report_substitutions(self.fleet, fresh, guarded.source, t_k, self.guard_stats)
                 safe, cleared = keep_clear(safe, ppos, predicted_holds(self.fleet, stale, at))
                 self.guard_stats.cleared += int(cleared.sum())
+                report_cleared(self.fleet, fresh, cleared, t_k, self.guard_stats)
                 self.commanded.record(self.clock.now(), [v.slot for v in fresh], safe)
                 for j, v in enumerate(fresh):
                     sp = safe[j]

@@ -35,7 +35,8 @@ from planner.weights import FixedWeights
 from .errors import GcsConfigError
 
 __all__ = ["GuardConfig", "GuardStats", "GuardedTick", "plan_guarded", "faulty_rows",
-           "report_substitutions", "predicted_holds", "keep_clear", "SETPOINT_TIMEOUT",
+           "report_substitutions", "report_cleared", "predicted_holds", "keep_clear",
+           "SETPOINT_TIMEOUT",
            "BRAKE_DECEL"]
 
 
@@ -185,6 +186,17 @@ def report_substitutions(fleet: Any, vehicles: list, source: np.ndarray, t: floa
         law = "the fixed-weight law" if src == "fixed" else "hold (its measured velocity)"
         fleet.event("planner-guard", v.sysid, f"vehicle {v.sysid}: planner output not "
                     f"finite or out of range at t = {t:.1f} s{why}; sending {law}", "warning")
+
+
+def report_cleared(fleet: Any, vehicles: list, cleared: np.ndarray, t: float,
+                   stats: GuardStats) -> None:
+    """One warning event the first time each vehicle's setpoint is turned away from a
+    silent vehicle's predicted stop (:func:`keep_clear`); the count is ``stats.cleared``."""
+    for v, c in zip(vehicles, cleared, strict=True):
+        if c and (v.sysid, "clear") not in stats.reported:
+            stats.reported.add((v.sysid, "clear"))
+            fleet.event("planner-guard", v.sysid, f"vehicle {v.sysid}: setpoint turned away "
+                        f"from a silent vehicle's predicted stop at t = {t:.1f} s", "warning")
 
 
 # ---------------------------------------------------------------------- silent vehicles

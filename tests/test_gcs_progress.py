@@ -156,3 +156,20 @@ def test_flight_log_without_a_terminal_tells_what_happens(tmp_path) -> None:
     assert re.search(r"t = [\d.]+ of 60 s: 5 vehicles, min distance [\d.]+ m, tick latency "
                      r"median [\d.]+ ms, max [\d.]+ ms", err), err
     assert len(err.splitlines()) < 40, err  # not hundreds
+
+
+def test_setpoint_turned_away_is_one_warning_per_vehicle() -> None:
+    from types import SimpleNamespace
+
+    from gcs.guard import GuardStats, report_cleared
+    events = []
+    fleet = SimpleNamespace(event=lambda *a: events.append(a))
+    vs = [SimpleNamespace(sysid=s) for s in (4, 5, 6)]
+    stats = GuardStats()
+    report_cleared(fleet, vs, np.array([True, False, True]), 12.0, stats)
+    report_cleared(fleet, vs, np.array([True, True, False]), 12.5, stats)
+    assert [(e[0], e[1], e[3]) for e in events] == [("planner-guard", 4, "warning"),
+                                                     ("planner-guard", 6, "warning"),
+                                                     ("planner-guard", 5, "warning")]
+    assert events[0][2] == ("vehicle 4: setpoint turned away from a silent vehicle's "
+                            "predicted stop at t = 12.0 s")
