@@ -19,8 +19,10 @@ Only :mod:`gcs.cli` exits; everything here raises.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -98,6 +100,13 @@ def _map_span(reader: Any) -> FlightSpan | None:
 
 
 def _rerun_exe() -> str:
+    """The viewer binary itself (the ``rerun`` script on PATH is a Python wrapper that
+    starts it as a child: ending the wrapper would leave the viewer running)."""
+    with contextlib.suppress(ImportError):
+        import rerun_cli
+        exe = Path(rerun_cli.__file__).with_name("rerun")
+        if exe.exists():
+            return str(exe)
     exe = Path(sys.executable).with_name("rerun")
     return str(exe) if exe.exists() else (shutil.which("rerun") or "rerun")
 
@@ -128,14 +137,16 @@ class _Viewer:
         cmd = [_rerun_exe(), "--port", str(self.port), "--hide-welcome-screen", *args]
         try:
             self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=self.log,
-                                         stderr=subprocess.STDOUT, env=env)
+                                         stderr=subprocess.STDOUT, env=env,
+                                         start_new_session=True)  # its own group: see close
         except OSError as exc:
             raise ViewerError(f"cannot start {cmd[0]}: {exc}") from None
         deadline = time.monotonic() + timeout  # a hang guard, not the expected wait
         while True:
             if self.proc.poll() is not None:
-                raise ViewerError(f"exited with status {self.proc.returncode} at start: "
-                                  f"{self.last_error()}")
+                why = self.last_error()
+                self.close()
+                raise ViewerError(f"exited with status {self.proc.returncode} at start: {why}")
             try:
                 self.client = rr.Viewer(f"rerun+http://127.0.0.1:{self.port}/proxy")
                 self.client.get_state()
@@ -155,14 +166,17 @@ class _Viewer:
         return text[-300:]
 
     def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
+        """End the viewer and anything it started (its process group)."""
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(self.proc.pid, sig)
             try:
                 self.proc.wait(10.0)
+                break
             except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(10.0)
-        self.log.close()
+                continue
+        if not self.log.closed:
+            self.log.close()
 
 
 def open_window(path: Path, span: FlightSpan | None, timeout: float = 60.0) -> None:
@@ -178,8 +192,10 @@ def open_window(path: Path, span: FlightSpan | None, timeout: float = 60.0) -> N
     except Exception as exc:
         viewer.close()
         raise ViewerError(f"cannot show {path}: {str(exc).splitlines()[0]}") from None
-    viewer.proc.wait()  # until the user closes the window
-    viewer.close()
+    try:
+        viewer.proc.wait()  # until the user closes the window
+    finally:
+        viewer.close()
 
 
 def screenshot(path: Path, png: Path, span: FlightSpan | None, at: float | None = None,
