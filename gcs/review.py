@@ -127,7 +127,7 @@ class _Viewer:
     """A ``rerun`` viewer process we started (its output in a temporary file) and the
     SDK's control connection to it."""
 
-    def __init__(self, args: list[str], timeout: float) -> None:
+    def __init__(self, args: list[str], timeout: float, hint: str = "") -> None:
         import rerun as rr
         self.port = _free_port()
         self.log = tempfile.TemporaryFile()
@@ -146,7 +146,8 @@ class _Viewer:
             if self.proc.poll() is not None:
                 why = self.last_error()
                 self.close()
-                raise ViewerError(f"exited with status {self.proc.returncode} at start: {why}")
+                raise ViewerError(f"exited with status {self.proc.returncode} at start: "
+                                  f"{why}{hint}")
             try:
                 self.client = rr.Viewer(f"rerun+http://127.0.0.1:{self.port}/proxy")
                 self.client.get_state()
@@ -202,7 +203,9 @@ def screenshot(path: Path, png: Path, span: FlightSpan | None, at: float | None 
                size: str = "1600x1000", timeout: float = 180.0) -> Path:
     """What a headless viewer shows of ``path`` at mission time ``at`` (default: the
     middle of the flock phase), saved to ``png``."""
-    viewer = _Viewer(["--headless", "--window-size", size], timeout)
+    viewer = _Viewer(["--headless", "--window-size", size], timeout,
+                     hint="; a headless viewer needs a Vulkan driver (Debian: "
+                     "apt-get install mesa-vulkan-drivers)")
     try:
         return _shoot(viewer, path, png, span, at, timeout)
     finally:

@@ -244,3 +244,15 @@ def test_screenshot_shows_six_panels_with_data(tmp_path: Path, flight: Path) -> 
         (map_px[..., 1] > map_px[..., 0]) | (map_px[..., 2] > map_px[..., 0]))
     assert uav_px.sum() > 150, int(uav_px.sum())
     assert str(png) in res.stdout
+
+
+def test_screenshot_viewer_that_cannot_start_is_one_line(tmp_path: Path, flight: Path) -> None:
+    """No usable Vulkan driver (the loader pointed at none): one line saying so, exit 2."""
+    env = dict(os.environ, VK_ICD_FILENAMES=str(tmp_path / "none.json"))
+    res = subprocess.run([sys.executable, "-m", "gcs", "review", str(flight), "--screenshot",
+                          str(tmp_path / "x.png")], env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 2, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "rerun viewer" in lines[0] and "Vulkan" in lines[0], lines
+    assert not (tmp_path / "x.png").exists()
