@@ -121,7 +121,7 @@ class Vehicle:
     silenced: list = field(default_factory=list)
     """Message ids the bridge asked it to stop streaming."""
     params: dict = field(default_factory=dict)
-    """name -> (value as PARAM_VALUE carries it, clock time heard) of parameters heard."""
+    """name -> (value as PARAM_VALUE carries it, how many PARAM_VALUEs of it were heard)."""
     """Its chunked STATUSTEXTs being put together (:mod:`gcs.statustext`)."""
     rx: int = 0
     """Messages received."""
@@ -328,7 +328,8 @@ class Fleet:
 
     def _param_value(self, v: Vehicle, msg: Any) -> None:
         if math.isfinite(msg.param_value):
-            v.params[param_name(msg.param_id)] = (float(msg.param_value), self.clock.now())
+            name = param_name(msg.param_id)
+            v.params[name] = (float(msg.param_value), v.params.get(name, (0.0, 0))[1] + 1)
 
     def _extended_sys_state(self, v: Vehicle, msg: Any) -> None:
         v.landed_state = msg.landed_state

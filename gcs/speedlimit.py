@@ -71,7 +71,7 @@ class SpeedLimits:
     """
 
     def __init__(self, now: Callable[[], float], sleep: Callable[[float], Any],
-                 timeout: float = 1.0, retries: int = 3) -> None:
+                 timeout: float = 3.0, retries: int = 3) -> None:
         self.now, self.sleep = now, sleep
         self.timeout, self.retries = float(timeout), int(retries)
         self.changes: dict[int, LimitChange] = {}
@@ -80,15 +80,16 @@ class SpeedLimits:
     async def _exchange(self, v: Any, name: str, send: Callable[[], None],
                         want: float | None = None) -> float | None:
         """Send (PARAM_REQUEST_READ or PARAM_SET), wait for a PARAM_VALUE of ``name``
-        newer than the send; with ``want``, resend until one carries it or retries run
-        out. Returns the last value heard (None: nothing)."""
+        heard after the send (``v.params[name]`` = (value, count heard)); with ``want``,
+        resend until one carries it or retries run out. Returns the last value heard
+        (None: nothing)."""
         value = None
         for _ in range(self.retries + 1):
-            t0 = self.now()
+            t0, n0 = self.now(), v.params.get(name, (0.0, 0))[1]
             send()
             while self.now() - t0 < self.timeout:
                 got = v.params.get(name)
-                if got is not None and got[1] >= t0:
+                if got is not None and got[1] > n0:
                     value = got[0]
                     if want is None or math.isclose(value, want, rel_tol=1e-6):
                         return value

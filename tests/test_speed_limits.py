@@ -30,8 +30,9 @@ class Bridged:
         self.sim.vehicles[0]._emit = self._heard
 
     def _heard(self, msg) -> None:
-        if msg.get_type() == "PARAM_VALUE":
-            self.params[param_name(msg.param_id)] = (float(msg.param_value), self.clock())
+        if msg.get_type() == "PARAM_VALUE":  # as gcs.fleet records it
+            name = param_name(msg.param_id)
+            self.params[name] = (float(msg.param_value), self.params.get(name, (0, 0))[1] + 1)
 
     def send(self, msg) -> None:
         msg.pack(M.MAVLink(None, srcSystem=255, srcComponent=190))
