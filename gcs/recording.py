@@ -8,7 +8,8 @@ rerun's 2D y axis points down; :mod:`gcs.blueprint`; each UAV has one colour eve
 * ``flock/grid`` (static) - 100 m grid lines with their labels, ``flock/scale`` a 100 m
   scale bar and a north arrow;
 * ``flock/uavs`` - Points2D of every vehicle now, labelled by sysid, one batch per tick;
-* ``flock/tracks`` - LineStrips2D, each vehicle's last ``TRACK_S`` s, one batch per tick;
+* ``flock/tracks`` - LineStrips2D, each vehicle's last ``TRACK_S`` s (every other tick's
+  position back from the current one), one batch per tick;
 * ``flock/setpoints`` - Arrows2D, v* as sent (m/s drawn as m: where it heads in 1 s);
 * ``flock/trajectories`` - LineStrips2D of the whole flight, logged at its end;
 * ``airspeed/uav`` - Scalars, one series per vehicle (|V|); ``airspeed/desired`` one
@@ -214,7 +215,7 @@ class Recorder:
         self._ring[-1, cols] = xy
         tracks, track_colors = [], []
         for j in range(n):
-            p = self._ring[:, j]
+            p = self._ring[::-2, j][::-1]  # every other tick back from now (half the size)
             p = p[np.isfinite(p).all(axis=1)]
             if len(p) > 1:
                 tracks.append(p)

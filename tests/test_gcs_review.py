@@ -93,8 +93,8 @@ def test_recorder_hand_worked(tmp_path: Path) -> None:
     rec.setup(scen, [7, 9])
     rec.start(0.0)
     flock = SimpleNamespace(v_e_xy=10.0)
-    log = FlightLog.empty([7, 9], 1, scen.obstacles, 0.5)
-    for k, north in enumerate((0.0, 5.0)):
+    log = FlightLog.empty([7, 9], 2, scen.obstacles, 0.5)
+    for k, north in enumerate((0.0, 5.0, 10.0)):
         pos = np.array([[north, 0.0], [north + 3.0, 4.0]])  # 5 m apart
         log.positions[k] = pos
         rec.tick(0.5 * k, {"cols": np.array([0, 1]), "positions": pos,
@@ -115,13 +115,13 @@ def test_recorder_hand_worked(tmp_path: Path) -> None:
     desired = [r["Scalars:scalars"] for r in rows["/yaw/desired"] if r.get("Scalars:scalars")]
     assert len(desired[0]) == 1 and math.isclose(abs(desired[0][0]), 180.0, abs_tol=1e-6)
     speeds = [r["Scalars:scalars"] for r in rows["/airspeed/desired"] if r.get("Scalars:scalars")]
-    assert speeds == [[10.0], [10.0]]
+    assert speeds == [[10.0], [10.0], [10.0]]
     dist = [r["Scalars:scalars"] for r in rows["/min_distance"] if r.get("Scalars:scalars")]
-    assert dist == [[5.0], [5.0]]
+    assert dist == [[5.0], [5.0], [5.0]]
     tracks = {r["mission_time"].total_seconds(): r["LineStrips2D:strips"]
               for r in rows["/flock/tracks"] if r.get("LineStrips2D:strips") is not None}
-    assert not tracks.get(0.0)  # one sample: no strip yet
-    assert tracks[0.5] == [[[0.0, 0.0], [0.0, -5.0]], [[4.0, -3.0], [4.0, -8.0]]]
+    assert not tracks.get(0.0) and not tracks.get(0.5)  # every other tick: 1 sample yet
+    assert tracks[1.0] == [[[0.0, 0.0], [0.0, -10.0]], [[4.0, -3.0], [4.0, -13.0]]]
     body = next(r for r in rows["/flock/obstacles"] if r.get("Points2D:positions"))
     assert body["Points2D:positions"] == [[40.0, -100.0]]
     margin = next(r for r in rows["/flock/envelopes"] if r.get("LineStrips2D:strips"))
