@@ -158,8 +158,9 @@ def log_event(ev: Any, refusals: RefusalLog, arming: Container[int]) -> bool:
         if ev.level == "info":
             log.debug("%s", ev.text)
             return True
-        if ev.sysid in arming:  # not ready yet: said once per reason, at INFO
-            if not refusals.note(ev.sysid, ev.text.split(": ", 1)[-1]):
+        text = ev.text.split(": ", 1)[-1]
+        if ev.sysid in arming or text.startswith(_PREFIXES):  # not ready yet (ArduPilot
+            if not refusals.note(ev.sysid, text):  # repeats PreArm every 30 s): once
                 return False
             PROGRESS.info("%s (not ready to arm; retrying, repeats not shown)", ev.text)
             return True

@@ -109,17 +109,25 @@ def test_log_event_repeated_refusal_while_arming_is_one_info_line(caplog) -> Non
     with caplog.at_level(logging.DEBUG, logger="gcs"):
         assert log_event(ev, refusals, {3}) is True
         assert log_event(again, refusals, {3}) is False  # not logged, not recorded
-        assert log_event(ev, refusals, set()) is True  # not arming any more: an ERROR
+        crash = Event(2.5, "statustext", 3, "vehicle 3: Crash: Disarming", "error")
+        assert log_event(crash, refusals, set()) is True  # not a refusal: an ERROR
         assert log_event(Event(3.0, "flock", 0, "flocking 5 vehicles"), refusals, set())
         assert log_event(Event(3.0, "statustext", 3, "vehicle 3: EKF3 IMU0 is using GPS"),
                          refusals, {3})
+        # before (or after) its arming attempts: a PreArm repeat is still not an ERROR
+        assert log_event(Event(4.0, "statustext", 4, "vehicle 4: PreArm: Gyros not healthy",
+                               "error"), refusals, set())
+        assert not log_event(Event(34.0, "statustext", 4, "vehicle 4: PreArm: Gyros not "
+                                   "healthy", "error"), refusals, set())
     recs = [(r.name, r.levelname, r.getMessage()) for r in caplog.records]
     assert recs == [
         ("gcs.progress", "INFO", "vehicle 3: PreArm: Need Position Estimate (not ready to "
          "arm; retrying, repeats not shown)"),
-        ("gcs", "ERROR", "vehicle 3: PreArm: Need Position Estimate"),
+        ("gcs", "ERROR", "vehicle 3: Crash: Disarming"),
         ("gcs.progress", "INFO", "flocking 5 vehicles"),
         ("gcs", "DEBUG", "vehicle 3: EKF3 IMU0 is using GPS"),
+        ("gcs.progress", "INFO", "vehicle 4: PreArm: Gyros not healthy (not ready to arm; "
+         "retrying, repeats not shown)"),
     ]
     assert PROGRESS.parent.name == "gcs"
 
