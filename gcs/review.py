@@ -232,8 +232,8 @@ def _shoot(viewer: _Viewer, path: Path, png: Path, span: FlightSpan | None, at: 
             except Exception as exc:
                 raise ViewerError(f"screenshot failed: {str(exc).splitlines()[0]}; "
                                   f"{viewer.last_error()}") from None
-            data = shot.read_bytes()
-            if data == last or time.monotonic() > deadline:
+            data = shot.read_bytes()  # the first shot only starts the loading of chunks
+            if (i >= 2 and data == last) or time.monotonic() > deadline:
                 break
             last = data
             time.sleep(1.0)
