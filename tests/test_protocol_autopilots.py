@@ -5,7 +5,6 @@ them (reassembly, unknown ids counted apart, unused streams turned off)."""
 from __future__ import annotations
 
 import json
-import math
 import subprocess
 import sys
 
@@ -13,6 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as M
+from test_reliability_fuzz import FakeClock
 
 from gcs.fleet import Fleet
 from gcs.link import Endpoint, Link
@@ -22,19 +22,6 @@ from sim.simulator import SimConfig, Simulator
 from sim.telemetry import EVENT_ID, PX4_RATES, EventMessage, statustext_messages
 
 LONG = "Arming denied: Resolve system health failures first"  # 51 bytes, PX4's text
-
-
-class FakeClock:
-    speedup = 1.0
-
-    def __init__(self) -> None:
-        self.t = 0.0
-
-    def now(self) -> float:
-        return self.t
-
-    def observe(self, vehicle_time: float) -> None:
-        assert math.isfinite(vehicle_time)
 
 
 def _frame(msg, src=1, seq=0):
