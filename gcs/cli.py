@@ -331,7 +331,7 @@ def summary(result: FlightResult, bridge: Bridge) -> dict:
         "timesync_rtt_ms_median": None if rtt is None else rtt * 1e3,
         "links": result.link_stats,
         **_stream_figures(bridge.fleet.by_slot),
-        "speed_limits_ms": {str(s): c.limit_ms for s, c in sorted(bridge.limits.changes.items())},
+        "speed_limits_ms": {str(s): v for s, v in bridge.limits.speed_limits().items()},
         "speed_limits_restored": all(c.settled for c in bridge.limits.changes.values()),
     }
     fl = result.log

@@ -1,12 +1,15 @@
-"""Each vehicle's horizontal speed limit raised to the scenario's V_max, and put back.
+"""Each vehicle's horizontal speed limit raised to the scenario's V_max (and its
+acceleration and jerk limits to what the flock needs), and put back.
 
 The paper's flock flies 5-15 m/s; ArduCopter caps GUIDED velocity setpoints at
 WPNAV_SPEED (1000 cm/s by default) and PX4 offboard ones at MPC_XY_VEL_MAX (12 m/s). Before
 the flock phase :class:`SpeedLimits` reads each vehicle's limit parameter (PARAM_REQUEST_READ,
 answered by PARAM_VALUE), raises one below V_max with PARAM_SET and confirms it by the
 PARAM_VALUE the autopilot sends back (an autopilot that refuses answers with the value
-unchanged); a vehicle that stays below is reported with the limit it keeps. When the flight
-ends (Ctrl-C included) every value changed is set back to what it was.
+unchanged); a vehicle that stays below is reported with the limit it keeps. The
+acceleration and jerk limits (WPNAV_ACCEL, PSC_JERK_XY; MPC_ACC_HOR, MPC_JERK_AUTO) are
+raised the same way to :data:`FLOCK_ACCEL` and :data:`FLOCK_JERK`. When the flight ends
+(Ctrl-C included) every value changed is set back to what it was.
 """
 
 from __future__ import annotations
@@ -19,14 +22,28 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-__all__ = ["LIMIT_PARAM", "LimitChange", "SpeedLimits", "param_name"]
+__all__ = ["LIMIT_PARAM", "LIMITS", "FLOCK_ACCEL", "FLOCK_JERK", "LimitChange", "SpeedLimits",
+           "param_name"]
 
 M = mavlink2
-LIMIT_PARAM: dict[str, tuple[str, float]] = {
-    "ardupilot": ("WPNAV_SPEED", 0.01),
-    "px4": ("MPC_XY_VEL_MAX", 1.0),
+LIMITS: dict[str, tuple[tuple[str, str, float], ...]] = {
+    "ardupilot": (("speed", "WPNAV_SPEED", 0.01), ("accel", "WPNAV_ACCEL", 0.01),
+                  ("jerk", "PSC_JERK_XY", 1.0)),
+    "px4": (("speed", "MPC_XY_VEL_MAX", 1.0), ("accel", "MPC_ACC_HOR", 1.0),
+            ("jerk", "MPC_JERK_AUTO", 1.0)),
 }
+"""Autopilot -> (kind, horizontal limit parameter, SI units per unit of it) for the speed
+(m/s), acceleration (m/s^2) and jerk (m/s^3) limits of velocity control."""
+LIMIT_PARAM: dict[str, tuple[str, float]] = {k: v[0][1:] for k, v in LIMITS.items()}
 """Autopilot -> (horizontal speed limit parameter, m/s per unit of it)."""
+FLOCK_ACCEL = 5.0
+"""m/s^2 the flock needs: with ArduCopter's default 2.5 m/s^2 (PSC_JERK_XY 5 m/s^3) the
+paper-49 obstacle crossing flown on the simulator's truth with no link (python -m
+sim.closedloop) brought two UAVs to 0.16 m and one into an obstacle (-2.56 m clearance);
+at 5 m/s^2 and 20 m/s^3 (WPNAV_ACCEL's and PSC_JERK_XY's maxima) the closest pair kept
+2.35 m and the clearance 6.51 m (docs/reliability.md)."""
+FLOCK_JERK = 20.0
+"""m/s^3 the flock needs (see :data:`FLOCK_ACCEL`)."""
 
 
 def param_name(raw: Any) -> str:
@@ -74,8 +91,13 @@ class SpeedLimits:
                  timeout: float = 3.0, retries: int = 3) -> None:
         self.now, self.sleep = now, sleep
         self.timeout, self.retries = float(timeout), int(retries)
-        self.changes: dict[int, LimitChange] = {}
-        """sysid -> what was done (raised or not)."""
+        self.changes: dict[tuple[int, str], LimitChange] = {}
+        """(sysid, parameter) -> what was done (raised or not)."""
+
+    def speed_limits(self) -> dict[int, float | None]:
+        """sysid -> the speed limit flown with, m/s (None: unknown)."""
+        speed = {p[0] for p in LIMIT_PARAM.values()}
+        return {s: c.limit_ms for (s, n), c in sorted(self.changes.items()) if n in speed}
 
     async def _exchange(self, v: Any, name: str, send: Callable[[], None],
                         want: float | None = None) -> float | None:
@@ -98,20 +120,27 @@ class SpeedLimits:
         return value
 
     async def raise_one(self, v: Any, v_max: float) -> LimitChange | None:
-        """Raise ``v``'s limit to ``v_max`` m/s if below; None for an unknown autopilot."""
-        spec = LIMIT_PARAM.get(v.autopilot)
+        """Raise ``v``'s limits (speed to ``v_max`` m/s, acceleration and jerk to
+        :data:`FLOCK_ACCEL`, :data:`FLOCK_JERK`) where below; returns the speed's change,
+        None for an unknown autopilot."""
+        spec = LIMITS.get(v.autopilot)
         if spec is None:
             return None
-        name, scale = spec
+        want = {"speed": v_max, "accel": FLOCK_ACCEL, "jerk": FLOCK_JERK}
+        out = [await self._raise(v, name, scale, want[kind]) for kind, name, scale in spec]
+        return out[0]
+
+    async def _raise(self, v: Any, name: str, scale: float, goal: float) -> LimitChange:
+        """Raise parameter ``name`` of ``v`` to ``goal`` (SI) if below."""
         pid = name.encode()
         before = await self._exchange(v, name, lambda: v.send(
             M.MAVLink_param_request_read_message(v.sysid, v.compid, pid, -1)))
         change = LimitChange(v.sysid, name, before, None, scale)
-        self.changes[v.sysid] = change
-        if before is None or before * scale >= v_max - 1e-6:
+        self.changes[(v.sysid, name)] = change
+        if before is None or before * scale >= goal - 1e-6:
             change.after = before
             return change
-        target = float(v_max / scale)
+        target = float(goal / scale)
         got = await self._exchange(v, name, lambda: v.send(M.MAVLink_param_set_message(
             v.sysid, v.compid, pid, target, M.MAV_PARAM_TYPE_REAL32)), want=target)
         change.after = got if got is not None and math.isclose(got, target, rel_tol=1e-6) \
@@ -137,7 +166,7 @@ class SpeedLimits:
     async def restore_all(self, vehicles: list[Any]) -> list[int]:
         """Set back every value raised; returns the sysids confirmed restored."""
         by_sysid = {v.sysid: v for v in vehicles}
-        todo = [(by_sysid[s], c) for s, c in self.changes.items()
+        todo = [(by_sysid[s], c) for (s, _), c in self.changes.items()
                 if s in by_sysid and c.before is not None and c.after is not None
                 and c.after != c.before and not c.restored]
 
@@ -152,4 +181,4 @@ class SpeedLimits:
             return None
 
         done = await asyncio.gather(*(one(v, c) for v, c in todo))
-        return sorted(s for s in done if s is not None)
+        return sorted({s for s in done if s is not None})

@@ -67,16 +67,25 @@ def _run(autopilot: str, v_max: float):
     return asyncio.run(go())
 
 
-@pytest.mark.parametrize("autopilot,name,before,raised", [
-    ("ardupilot", "WPNAV_SPEED", 1000.0, 1500.0), ("px4", "MPC_XY_VEL_MAX", 12.0, 15.0)])
-def test_raised_to_v_max_and_put_back(autopilot, name, before, raised):
+@pytest.mark.parametrize("autopilot,name,before,raised,others", [
+    ("ardupilot", "WPNAV_SPEED", 1000.0, 1500.0,
+     {"WPNAV_ACCEL": (250.0, 500.0), "PSC_JERK_XY": (5.0, 20.0)}),
+    ("px4", "MPC_XY_VEL_MAX", 12.0, 15.0,
+     {"MPC_ACC_HOR": (3.0, 5.0), "MPC_JERK_AUTO": (4.0, 20.0)})])
+def test_raised_to_v_max_and_put_back(autopilot, name, before, raised, others):
     v, limits, lines, during, flown, restored = _run(autopilot, 15.0)
     assert lines == []
     assert during[name] == raised and flown == 15.0  # the airframe flies the new limit
-    c = limits.changes[1]
+    c = limits.changes[(1, name)]
     assert (c.before, c.after, c.limit_ms) == (before, raised, 15.0)
+    assert limits.speed_limits() == {1: 15.0}
+    for other, (was, now) in others.items():  # acceleration and jerk: 5 m/s^2, 20 m/s^3
+        assert during[other] == now and v.value(other) == was
     assert restored == [1] and v.value(name) == before and c.settled
     assert v.sim.fleet.vel_lim[0] == before * c.scale
+    # and the airframe flies its own limits again (m/s^2, m/s^3)
+    expect = {"ardupilot": (2.5, 5.0), "px4": (3.0, 4.0)}[autopilot]
+    assert (v.sim.fleet.acc_lim[0], v.sim.fleet.jerk_lim[0]) == expect
 
 
 @pytest.mark.parametrize("autopilot,name,before", [
@@ -85,14 +94,16 @@ def test_a_limit_the_autopilot_refuses_is_reported(autopilot, name, before):
     """25 m/s is beyond both parameters' ranges (2000 cm/s, 20 m/s): PARAM_VALUE comes back
     unchanged, the vehicle keeps its limit and is reported in one line."""
     v, limits, lines, during, flown, restored = _run(autopilot, 25.0)
-    assert during[name] == before and limits.changes[1].after is None
+    assert during[name] == before and limits.changes[(1, name)].after is None
     assert len(lines) == 1 and "stays at" in lines[0] and name in lines[0]
-    assert restored == [] and limits.changes[1].settled
+    assert restored == [1]  # the acceleration and jerk limits it did raise
+    assert all(c.settled for c in limits.changes.values())
 
 
 def test_an_autopilot_already_fast_enough_is_left_alone():
     v, limits, lines, during, flown, restored = _run("px4", 10.0)  # 12 >= 10
-    assert lines == [] and limits.changes[1].after == 12.0 and restored == []
+    assert lines == [] and limits.changes[(1, "MPC_XY_VEL_MAX")].after == 12.0
+    assert limits.changes[(1, "MPC_XY_VEL_MAX")].before == 12.0 and restored == [1]
 
 
 def test_a_vehicle_that_never_answers_is_reported():
@@ -113,7 +124,7 @@ def test_a_vehicle_that_never_answers_is_reported():
     lines = asyncio.run(SpeedLimits(lambda: t[0], sleep, timeout=0.5, retries=2)
                         .raise_all([mute], 15.0))
     assert lines == ["vehicle 4: WPNAV_SPEED not read; its speed limit is unknown"]
-    assert len(mute.sent) == 3  # the read, resent twice
+    assert len(mute.sent) == 9  # three reads (speed, acceleration, jerk), each resent twice
 
 
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
