@@ -360,16 +360,40 @@ def summary(result: FlightResult, bridge: Bridge) -> dict:
             "collisions": None,
         })
         if len(fl.survivors()):
-            from planner.metrics import pair_distance_series, summarise
+            from planner.metrics import pair_distance_series, phase_settling, summarise
             run = fl.as_run()
             m = summarise(run, bridge.flock)
             pd = pair_distance_series(run["positions"])
+            phases = phase_settling(run["t"], run["speed"], run["yaw"], run["delta"],
+                                    bridge.scenario.segments(), bridge.flock)
             out.update({
                 "ctoha_s": m.ctoha, "ctoya_s": m.ctoya, "min_distance_m": m.min_distance,
                 "min_clearance_m": m.min_clearance,
                 "collisions": int(np.triu(pd < bridge.flock.d_ii, 1).any(axis=0).sum()),
+                "phases": [p.as_dict() for p in phases],
             })
+    clips = _network_clips(bridge.controller.planner)
+    if clips is not None:
+        out["network_clips"] = clips
     return out
+
+
+def _network_clips(planner: Any) -> dict | None:
+    """The network's clip counts (outputs clipped to the weight bounds), None for another
+    planner."""
+    from planner.nn import NNWeights
+
+    return planner.clips.as_dict() if isinstance(planner, NNWeights) else None
+
+
+_PHASE_NAMES = {"track": "tracking", "avoid": "obstacle crossing"}
+
+
+def _settled(at: float, start: float) -> str:
+    """A phase's settling time for the summary: "67.5 s (+17.5)", "never" or "-"."""
+    if at is None or not math.isfinite(at):
+        return "never" if at is not None and math.isinf(at) else "-"
+    return f"{at:.1f} s (+{at - start:.1f})"
 
 
 def _print_summary(s: dict) -> None:
@@ -385,6 +409,9 @@ def _print_summary(s: dict) -> None:
         lines += [
             f"  CTOHA                {f(s['ctoha_s'], ' s')}",
             f"  CTOYA                {f(s['ctoya_s'], ' s')}",
+            *(f"  {_PHASE_NAMES.get(p['mode'], p['mode']):<21}{p['start']:.0f}-{p['end']:.0f} s:"
+              f" speed settles {_settled(p['speed_s'], p['start'])}, yaw "
+              f"{_settled(p['yaw_s'], p['start'])}" for p in s.get("phases", [])),
             f"  min inter-UAV dist   {f(s['min_distance_m'], ' m')}",
             f"  min obstacle clear.  {f(s['min_clearance_m'], ' m')}",
             f"  collisions           {f(s['collisions'])} pairs below D_II "

@@ -15,7 +15,7 @@ import numpy as np
 
 from .config import FlockConfig, MopsoConfig
 from .errors import PlannerError
-from .metrics import Metrics, save_run, summarise
+from .metrics import Metrics, phase_settling, save_run, summarise
 from .runner import run
 from .scenario import Scenario, load_scenario, scenario_names
 from .weights import FixedWeights, MopsoWeights, WeightPlanner
@@ -53,6 +53,16 @@ def _positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return value
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}")
     return value
 
 
@@ -156,7 +166,21 @@ def _metrics_lines(scen: str, planner: str, m: Metrics) -> list[str]:
     return lines
 
 
+def phase_lines(phases) -> list[str]:
+    """Terminal lines of :func:`planner.metrics.phase_settling`: one per mission part."""
+    def fmt(at: float, start: float) -> str:
+        if not math.isfinite(at):
+            return "never" if math.isinf(at) else "-"
+        return f"{at:.1f} s (+{at - start:.1f})"
+
+    names = {"track": "tracking", "avoid": "obstacle crossing"}
+    return [f"{names.get(p.mode, p.mode):>17} {p.start:5.0f}-{p.end:<5.0f} speed settles "
+            f"{fmt(p.speed_s, p.start):>16}, yaw {fmt(p.yaw_s, p.start):>16}" for p in phases]
+
+
 def cmd_run(args: argparse.Namespace) -> int:
+    from .nn import NNWeights
+
     _check_model(args)
     scen = _scenario(args)
     planner = make_planner(args.planner, args)
@@ -169,14 +193,26 @@ def cmd_run(args: argparse.Namespace) -> int:
         result = run(scen, planner, cfg, np.random.default_rng(args.seed))
     result.meta["seed"] = args.seed
     metrics = summarise(result, cfg)
+    phases = phase_settling(result.t, result.speed, result.yaw, result.delta,
+                            scen.segments(), cfg)
+    result.meta["phases"] = [p.as_dict() for p in phases]
+    if isinstance(planner, NNWeights):
+        result.meta["network_clips"] = planner.clips.as_dict()
     if args.out:
         save_run(args.out, result, metrics)
     if args.json:
-        print(json.dumps(dict(metrics.as_dict(), scenario=scen.name, planner=planner.name)))
+        extra = {k: result.meta[k] for k in ("phases", "network_clips") if k in result.meta}
+        print(json.dumps(dict(metrics.as_dict(), scenario=scen.name, planner=planner.name,
+                              **extra)))
     else:
         print(f"{scen.name}, {planner.name}, seed {args.seed}: {scen.n} UAVs, "
               f"{scen.steps} ticks of {scen.ts} s")
         print("\n".join(_metrics_lines(scen.name, planner.name, metrics)))
+        print("\n".join(phase_lines(phases)))
+        if isinstance(planner, NNWeights):
+            c = planner.clips
+            print(f"network outputs clipped to the weight bounds: {c.clipped} of {c.outputs}"
+                  + (f" (largest by {c.largest:.3g})" if c.clipped else ""))
         if args.out:
             print(f"time series written to {args.out}")
     return 0

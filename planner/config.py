@@ -117,6 +117,10 @@ class MopsoConfig:
     """Bounds of W^i_i, the self (flocking-velocity) weight."""
     other_weight: tuple[float, float] = field(default=(0.0, 1.0))
     """Bounds of W^i_j, j != i, the neighbour weights."""
+    snap_prediction: bool = True
+    """Apply eq 2's snapping to the predicted next state the objectives score (MODEL.md's
+    reading). False scores the unsnapped state, as an airframe that does not snap flies it
+    (a departure, used for the default network's labels: docs/network.md, "Labels")."""
 
     def __post_init__(self) -> None:
         for name in ("particles", "generations"):
@@ -129,3 +133,5 @@ class MopsoConfig:
             lo, hi = getattr(self, name)
             if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
                 raise ConfigError(name, (lo, hi), "two finite numbers lo < hi")
+        if not isinstance(self.snap_prediction, bool):
+            raise ConfigError("snap_prediction", self.snap_prediction, "True or False")

@@ -33,15 +33,18 @@ __all__ = ["generate_run", "generate", "parts_dir"]
 
 
 def generate_run(scenario: str, seed: int, runs: int, index: int,
-                 mopso: MopsoConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Samples of run ``index``: inputs (T, 6k) and labels (T, k*k)."""
+                 mopso: MopsoConfig, repeats: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Samples of run ``index``: inputs (T, 6k) and labels (T, k*k).
+
+    ``mopso.snap_prediction`` False and ``repeats`` > 1 make the default network's labels
+    (docs/network.md, "Labels"); the run flies the labels it records."""
     scen = load_scenario(scenario)
     child = np.random.SeedSequence(seed).spawn(runs)[index]
     rng = np.random.default_rng(child)
     # the labels are the paper's: MOPSO weights of MODEL.md's literal law (no separation
     # term), so the shipped network stays what these commands regenerate
     cfg = FlockConfig(ts=scen.ts, c_s=0.0)
-    result = run(scen, MopsoWeights(mopso), cfg, rng)
+    result = run(scen, MopsoWeights(mopso, repeats=repeats), cfg, rng)
     k = result.positions.shape[1]
     pos, vel = result.positions[:-1], result.velocities[:-1]
     efv = cfg.v_e_xy * np.stack([np.cos(result.delta[:-1]), np.sin(result.delta[:-1])], -1)
@@ -55,15 +58,15 @@ def parts_dir(out: str | os.PathLike[str]) -> Path:
 
 
 def _work(args: tuple) -> tuple[int, str]:
-    scenario, seed, runs, index, mopso, folder = args
-    x, y = generate_run(scenario, seed, runs, index, mopso)
+    scenario, seed, runs, index, mopso, repeats, folder = args
+    x, y = generate_run(scenario, seed, runs, index, mopso, repeats)
     path = atomic_write(Path(folder) / f"run-{index:05d}.npz",
                         lambda tmp: np.savez(tmp, inputs=x, labels=y), ".tmp.npz")
     return index, str(path)
 
 
 def generate(out: str | os.PathLike[str], *, runs: int = 100, seed: int = 0,
-             scenario: str = "train", mopso: MopsoConfig | None = None,
+             scenario: str = "train", mopso: MopsoConfig | None = None, repeats: int = 1,
              workers: int | None = None, resume: bool = False,
              progress: Callable[[int, int], None] | None = None) -> dict:
     """Generate ``runs`` MOPSO runs into ``out``; returns the provenance written."""
@@ -72,9 +75,12 @@ def generate(out: str | os.PathLike[str], *, runs: int = 100, seed: int = 0,
     meta_path = folder / "provenance.json"
     provenance = {"scenario": scenario, "seed": seed, "runs": runs, "planner": "mopso",
                   "particles": mopso.particles, "generations": mopso.generations,
+                  "snap_prediction": mopso.snap_prediction, "repeats": repeats,
                   "package": "flockbridge", "version": __version__,
                   "input": "eq 17: (P_x, P_y, V_x, V_y, efv_x, efv_y) per UAV, UAV order",
-                  "label": "eq 18: MOPSO weights, row i = W^i, row-major"}
+                  "label": "eq 18: MOPSO weights, row i = W^i, row-major"
+                  + ("" if repeats == 1 else f", mean of {repeats} MOPSO runs per state")
+                  + ("" if mopso.snap_prediction else ", objectives on the unsnapped state")}
     if folder.exists() and not resume:
         raise PlannerError(f"{folder} exists (an earlier, unfinished generation): "
                            "pass --resume to continue it or remove it")
@@ -92,7 +98,7 @@ def generate(out: str | os.PathLike[str], *, runs: int = 100, seed: int = 0,
     finished = len(done)
     if progress:
         progress(finished, runs)
-    jobs = [(scenario, seed, runs, i, mopso, str(folder)) for i in todo]
+    jobs = [(scenario, seed, runs, i, mopso, repeats, str(folder)) for i in todo]
     if jobs:
         with ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
             futures = [pool.submit(_work, j) for j in jobs]

@@ -291,12 +291,15 @@ def integrate_candidates(positions: np.ndarray, speed: np.ndarray, yaw: np.ndarr
     return p.reshape(n, c, 2), v.reshape(n, c), wrap_angle(a.reshape(n, c))
 
 
-def objectives_fast(snap, v_target: np.ndarray, cfg: FlockConfig) -> np.ndarray | None:
+def objectives_fast(snap, v_target: np.ndarray, cfg: FlockConfig,
+                    snapping: bool = True) -> np.ndarray | None:
     """(N, C, 2) objectives of candidate targets ``v_target`` (N, C, 2) for the snapshot
     ``snap`` (a :class:`planner.objectives.Snapshot`), fused in one compiled loop; None
-    without numba (callers then use the numpy path, which is this one's test oracle)."""
+    without numba (callers then use the numpy path, which is this one's test oracle).
+    ``snapping`` False scores the unsnapped state (zero tolerances never snap)."""
     if not HAVE_NUMBA:
         return None
+    v_tol, yaw_tol = (cfg.v_tol, cfg.yaw_tol) if snapping else (0.0, 0.0)
     others = snap.positions + cfg.ts * snap.velocities
     f = np.ascontiguousarray
     return _objectives_compiled(
@@ -304,4 +307,4 @@ def objectives_fast(snap, v_target: np.ndarray, cfg: FlockConfig) -> np.ndarray 
         f(snap.speed, dtype=float), f(snap.yaw, dtype=float), f(snap.delta, dtype=float),
         f(snap.efv, dtype=float), f(snap.tracking, dtype=np.bool_), f(others, dtype=float),
         f(v_target, dtype=float), cfg.ts / cfg.substeps, cfg.substeps, cfg.v_min, cfg.v_max,
-        cfg.lateral_accel_max, cfg.v_e_xy, cfg.v_tol, cfg.yaw_tol, cfg.d_c, cfg.d_d)
+        cfg.lateral_accel_max, cfg.v_e_xy, v_tol, yaw_tol, cfg.d_c, cfg.d_d)

@@ -17,7 +17,8 @@ from .config import FlockConfig
 from .dynamics import wrap_angle
 from .errors import PlannerError
 
-__all__ = ["Metrics", "convergence_time", "ctoha", "ctoya", "min_pair_distance",
+__all__ = ["Metrics", "PhaseSettling", "convergence_time", "ctoha", "ctoya",
+           "phase_settling", "min_pair_distance",
            "min_obstacle_clearance", "pair_distance_series", "summarise", "save_run",
            "load_run"]
 
@@ -40,6 +41,57 @@ def ctoha(t: np.ndarray, speed: np.ndarray, cfg: FlockConfig) -> float:
 def ctoya(t: np.ndarray, yaw: np.ndarray, delta: np.ndarray, cfg: FlockConfig) -> float:
     """CTOYA, s: every |wrap(phi_i - delta_i)| < phi^l from then to the end."""
     return convergence_time(t, np.abs(wrap_angle(yaw - delta)) < cfg.yaw_tol)
+
+
+@dataclass(frozen=True)
+class PhaseSettling:
+    """When speed and yaw settle within one part of the mission (issue 12, item 4)."""
+
+    mode: str
+    """``"track"`` (velocity tracking) or ``"avoid"`` (obstacle crossing)."""
+    start: float
+    """Part start, s (samples with start < t <= end count; the first part includes t = 0)."""
+    end: float
+    """Part end, s."""
+    speed_s: float
+    """Earliest mission time from which every |V_xy - V^e_xy| < V^l until the part's end,
+    s; inf if the part's last sample fails (no sample: nan)."""
+    yaw_s: float
+    """The same for |wrap(phi_i - delta_i)| < phi^l, s."""
+
+    @property
+    def speed_after(self) -> float:
+        """speed_s measured from the part's start, s."""
+        return self.speed_s - self.start
+
+    @property
+    def yaw_after(self) -> float:
+        """yaw_s measured from the part's start, s."""
+        return self.yaw_s - self.start
+
+    def as_dict(self) -> dict:
+        """Plain dict with the times from the part's start as well."""
+        return dict(asdict(self), speed_after=self.speed_after, yaw_after=self.yaw_after)
+
+
+def phase_settling(t: np.ndarray, speed: np.ndarray, yaw: np.ndarray, delta: np.ndarray,
+                   segments, cfg: FlockConfig) -> list[PhaseSettling]:
+    """:class:`PhaseSettling` of each ``(mode, start, end)`` in ``segments`` (from
+    :meth:`planner.scenario.Scenario.segments`): :func:`convergence_time` over the samples
+    of that part alone. t (K+1,) s; speed, yaw, delta (K+1, N)."""
+    t = np.asarray(t, dtype=float)
+    ok_v = np.abs(np.asarray(speed) - cfg.v_e_xy) < cfg.v_tol
+    ok_a = np.abs(wrap_angle(np.asarray(yaw) - np.asarray(delta))) < cfg.yaw_tol
+    out = []
+    for i, (mode, start, end) in enumerate(segments):
+        sel = (t <= end + 1e-9) & ((t > start + 1e-9) | (i == 0))
+        if not sel.any():
+            out.append(PhaseSettling(mode, start, end, float("nan"), float("nan")))
+            continue
+        out.append(PhaseSettling(mode, float(start), float(end),
+                                 convergence_time(t[sel], ok_v[sel]),
+                                 convergence_time(t[sel], ok_a[sel])))
+    return out
 
 
 def _segment_min(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -118,7 +118,8 @@ def optimise_flock(snapshot: Snapshot, flock: FlockConfig, cfg: MopsoConfig,
                    rng: np.random.Generator) -> MopsoResult:
     """:func:`optimise` for the flocking objectives of ``snapshot``, each generation in
     compiled code (:mod:`planner.swarm_kernels`); the same draws and the same result as
-    ``optimise(n, candidate_objectives(snapshot, flock), cfg, rng)``, its oracle."""
+    ``optimise(n, candidate_objectives(snapshot, flock, cfg.snap_prediction), cfg, rng)``,
+    its oracle."""
     from . import swarm_kernels as sk
     from .control import interaction_terms, repulsion_term
 
@@ -126,8 +127,9 @@ def optimise_flock(snapshot: Snapshot, flock: FlockConfig, cfg: MopsoConfig,
     if not sk.HAVE_NUMBA:  # pragma: no cover
         from .weights import candidate_objectives
 
-        return optimise(n, candidate_objectives(snapshot, flock), cfg, rng)
+        return optimise(n, candidate_objectives(snapshot, flock, cfg.snap_prediction), cfg, rng)
     f = flock
+    v_tol, yaw_tol = (f.v_tol, f.yaw_tol) if cfg.snap_prediction else (0.0, 0.0)
     inter = interaction_terms(snapshot.positions, snapshot.velocities, f)
     coll = repulsion_term(snapshot.positions, f)
     others = snapshot.positions + f.ts * snapshot.velocities
@@ -137,7 +139,7 @@ def optimise_flock(snapshot: Snapshot, flock: FlockConfig, cfg: MopsoConfig,
             c(snapshot.yaw, dtype=float), c(snapshot.delta, dtype=float),
             c(snapshot.efv, dtype=float), c(snapshot.tracking, dtype=np.bool_), c(others),
             f.c_vf, f.ts / f.substeps, f.substeps, f.v_min, f.v_max, f.lateral_accel_max,
-            f.v_e_xy, f.v_tol, f.yaw_tol, f.d_c, f.d_d)
+            f.v_e_xy, v_tol, yaw_tol, f.d_c, f.d_d)
     lo, hi = weight_bounds(n, cfg)
     lo3, span3 = lo[:, None, :], (hi - lo)[:, None, :]
     shape = (n, npart, n)

@@ -6,7 +6,13 @@ weights (MODEL.md, "Neural network"):
 - input (eq 17): ``6k`` values, per UAV slot ``(P_x, P_y, V_x, V_y, efv_x, efv_y)``
   (metres, m/s, m/s), slots row-major;
 - 4 hidden layers of ``6k`` tanh ("tansig") units, linear ("purelin") output of ``k*k``
-  values, row-major: row ``i`` is ``W^i``.
+  values, row-major: row ``i`` is ``W^i``. ``head="tanh"`` (the default network's, a
+  departure) puts a tanh on the output in normalised units, with the targets' range set to
+  the weight bounds, so no output can leave the bounds.
+- ``layout="ego"`` (the default network's, a departure; :mod:`planner.ego`): the input is
+  one UAV's neighbourhood, itself in slot 1 and its k-1 nearest neighbours by distance,
+  positions relative to it; the output is its own row only (``k`` values: self weight, then
+  the neighbours by rank). ``"flock"`` is the paper's (``k*k`` outputs, all rows).
 
 Inputs and targets are each mapped to ``[-1, 1]`` column by column with MATLAB's
 ``mapminmax`` semantics (:class:`MinMax`), and the ranges are stored with the model.
@@ -55,8 +61,13 @@ __all__ = [
 
 FORMAT = "flockbridge.weight_model"
 """Value of the ``"format"`` key of a model file."""
-FORMAT_VERSION = 1
-"""Value of the ``"format_version"`` key this code writes and reads."""
+FORMAT_VERSION = 2
+"""Value of the ``"format_version"`` key this code writes (it reads 1 and 2; version 1,
+the first pipeline's, has no ``"head"`` entry and means the linear head)."""
+HEADS = ("linear", "tanh")
+"""Output heads: the paper's linear ("purelin") one, or tanh in normalised units."""
+LAYOUTS = ("flock", "ego")
+"""Input/output layouts: the paper's whole flock (k*k outputs), or one UAV's own row."""
 
 HIDDEN_LAYERS = 4
 """Number of hidden tanh layers (paper section 4.2)."""
@@ -157,11 +168,13 @@ class MinMax:
 # --------------------------------------------------------------------------- architecture
 
 
-def layer_sizes_for(k: int, hidden_layers: int = HIDDEN_LAYERS) -> tuple[int, ...]:
-    """Layer widths ``(6k, 6k x hidden_layers, k*k)``; k = 5 gives 30-30-30-30-30-25."""
+def layer_sizes_for(k: int, hidden_layers: int = HIDDEN_LAYERS,
+                    layout: str = "flock") -> tuple[int, ...]:
+    """Layer widths ``(6k, 6k x hidden_layers, k*k)`` (``layout="ego"``: ``k`` outputs);
+    k = 5 gives 30-30-30-30-30-25 (ego: 30-30-30-30-30-5)."""
     if not isinstance(k, int) or k < 1:
         raise ValueError(f"k must be an integer >= 1, got {k!r}")
-    return (6 * k, *([6 * k] * hidden_layers), k * k)
+    return (6 * k, *([6 * k] * hidden_layers), k if layout == "ego" else k * k)
 
 
 def init_layers(
@@ -195,8 +208,10 @@ def init_layers(
     return layers
 
 
-def build_module(layers: Sequence[tuple[np.ndarray, np.ndarray]]) -> torch.nn.Sequential:
-    """A float64 ``torch.nn.Sequential`` (Linear, Tanh, ..., Linear) holding ``layers``."""
+def build_module(layers: Sequence[tuple[np.ndarray, np.ndarray]],
+                 head: str = "linear") -> torch.nn.Sequential:
+    """A float64 ``torch.nn.Sequential`` (Linear, Tanh, ..., Linear[, Tanh]) holding
+    ``layers``; ``head="tanh"`` ends it with a Tanh."""
     mods: list[torch.nn.Module] = []
     for i, (w, b) in enumerate(layers):
         lin = torch.nn.Linear(w.shape[1], w.shape[0], dtype=torch.float64)
@@ -204,7 +219,7 @@ def build_module(layers: Sequence[tuple[np.ndarray, np.ndarray]]) -> torch.nn.Se
             lin.weight.copy_(torch.from_numpy(np.array(w, dtype=np.float64)))
             lin.bias.copy_(torch.from_numpy(np.array(b, dtype=np.float64)))
         mods.append(lin)
-        if i < len(layers) - 1:
+        if i < len(layers) - 1 or head == "tanh":
             mods.append(torch.nn.Tanh())
     return torch.nn.Sequential(*mods)
 
@@ -228,6 +243,7 @@ class WeightModel:
     - ``k``: UAVs per input; ``sizes``: layer widths ``(6k, ..., k*k)``.
     - ``layers``: ``[(W (out, in), b (out,)), ...]`` float64, read-only.
     - ``x_norm``: :class:`MinMax` of the ``6k`` inputs; ``y_norm``: of the ``k*k`` targets.
+    - ``head``: ``"linear"`` (the paper's) or ``"tanh"`` (outputs within ``y_norm``'s range).
     - ``metadata``: plain python (str/int/float/bool/None, lists, dicts): ``provenance``
       (the data set's), ``seed``, ``versions``, ``training`` (a :class:`TrainReport` as
       a dict), anything else the producer adds.
@@ -244,8 +260,15 @@ class WeightModel:
         y_norm: MinMax,
         metadata: Mapping[str, Any] | None = None,
         *,
+        head: str = "linear",
+        layout: str = "flock",
         source: str = "<memory>",
     ) -> None:
+        if head not in HEADS:
+            raise ModelError(source, f"head {head!r} is not one of {', '.join(HEADS)}")
+        if layout not in LAYOUTS:
+            raise ModelError(source, f"layout {layout!r} is not one of {', '.join(LAYOUTS)}")
+        self.head, self.layout = head, layout
         frozen = []
         for w, b in layers:
             w = np.array(w, dtype=np.float64)
@@ -258,7 +281,7 @@ class WeightModel:
         self.y_norm = y_norm
         self.metadata: dict[str, Any] = dict(metadata or {})
         self.sizes = _check_structure(self.layers, x_norm, y_norm, source)
-        self.k = _k_from_sizes(self.sizes, source)
+        self.k = _k_from_sizes(self.sizes, source, layout)
         # Pre-folded first and last layers for the numpy path: normalisation is affine,
         # so fold x -> (x - xoffset) * gain + ymin into W1, b1 (and likewise reverse).
         w1, b1 = self.layers[0]
@@ -267,6 +290,7 @@ class WeightModel:
         self._b1 = b1 + w1 @ (xy - xo * xg)
         self._mid = tuple((np.ascontiguousarray(w.T), b) for w, b in self.layers[1:-1])
         wl, bl = self.layers[-1]
+        self._wl_raw = (np.ascontiguousarray(wl.T), bl)
         inv = 1.0 / y_norm.gain
         self._wlt = np.ascontiguousarray((wl * inv[:, None]).T)
         self._bl = (bl - y_norm.ymin) * inv + y_norm.xoffset
@@ -278,11 +302,14 @@ class WeightModel:
         y_norm: MinMax,
         seed: int | np.random.Generator,
         metadata: Mapping[str, Any] | None = None,
+        head: str = "linear",
+        layout: str = "flock",
     ) -> WeightModel:
         """A new model with MATLAB-default initial weights (:func:`init_layers`)."""
-        k = int(round(math.sqrt(y_norm.size)))
+        k = x_norm.size // 6
         rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-        return cls(init_layers(layer_sizes_for(k), rng), x_norm, y_norm, metadata)
+        return cls(init_layers(layer_sizes_for(k, layout=layout), rng), x_norm, y_norm,
+                   metadata, head=head, layout=layout)
 
     @property
     def n_params(self) -> int:
@@ -293,11 +320,12 @@ class WeightModel:
         """A copy whose metadata has ``changes`` merged in."""
         meta = dict(self.metadata)
         meta.update(changes)
-        return WeightModel(self.layers, self.x_norm, self.y_norm, meta)
+        return WeightModel(self.layers, self.x_norm, self.y_norm, meta, head=self.head,
+                           layout=self.layout)
 
     def to_module(self) -> torch.nn.Sequential:
         """A fresh float64 torch module holding these weights (normalised units in and out)."""
-        return build_module(self.layers)
+        return build_module(self.layers, self.head)
 
     def forward(self, inputs: np.ndarray) -> np.ndarray:
         """Raw weights ``(B, k*k)`` float64 for raw inputs ``(B, 6k)`` (numpy path).
@@ -309,6 +337,9 @@ class WeightModel:
         h = np.tanh(x @ self._w1t + self._b1)
         for wt, b in self._mid:
             h = np.tanh(h @ wt + b)
+        if self.head == "tanh":
+            wt, b = self._wl_raw
+            return self.y_norm.reverse(np.tanh(h @ wt + b))
         return h @ self._wlt + self._bl
 
     def forward_normalised(self, xn: np.ndarray) -> np.ndarray:
@@ -316,7 +347,7 @@ class WeightModel:
         h = np.asarray(xn, dtype=np.float64)
         for i, (w, b) in enumerate(self.layers):
             h = h @ w.T + b
-            if i < len(self.layers) - 1:
+            if i < len(self.layers) - 1 or self.head == "tanh":
                 h = np.tanh(h)
         return h
 
@@ -337,10 +368,10 @@ class WeightModel:
         return self.y_norm.reverse(yn)
 
 
-def _k_from_sizes(sizes: Sequence[int], source: str) -> int:
+def _k_from_sizes(sizes: Sequence[int], source: str, layout: str = "flock") -> int:
     n_out = sizes[-1]
-    k = int(round(math.sqrt(n_out)))
-    if k < 1 or k * k != n_out:
+    k = n_out if layout == "ego" else int(round(math.sqrt(n_out)))
+    if k < 1 or (layout != "ego" and k * k != n_out):
         raise ModelError(source, f"output width {n_out} is not k*k for an integer k")
     if sizes[0] != 6 * k:
         raise ModelError(source, f"input width {sizes[0]} does not match k = {k} "
@@ -392,8 +423,9 @@ def save_model(path: str | os.PathLike[str], model: WeightModel) -> Path:
 
     Layout (a dict, read with ``torch.load(path, weights_only=True)``)::
 
-        {"format": "flockbridge.weight_model", "format_version": 1,
-         "k": int, "layer_sizes": [int, ...],
+        {"format": "flockbridge.weight_model", "format_version": 2,
+         "k": int, "layer_sizes": [int, ...], "head": "linear" | "tanh",
+         "layout": "flock" | "ego",
          "weights": [tensor (out, in) float64, ...], "biases": [tensor (out,), ...],
          "x_min", "x_max", "y_min", "y_max": tensor float64 (input / target ranges),
          "norm_range": [-1.0, 1.0],
@@ -411,6 +443,8 @@ def save_model(path: str | os.PathLike[str], model: WeightModel) -> Path:
         "format_version": FORMAT_VERSION,
         "k": model.k,
         "layer_sizes": list(model.sizes),
+        "head": model.head,
+        "layout": model.layout,
         "weights": [torch.from_numpy(w.copy()) for w, _ in model.layers],
         "biases": [torch.from_numpy(b.copy()) for _, b in model.layers],
         "x_min": torch.from_numpy(model.x_norm.xmin.copy()),
@@ -476,9 +510,16 @@ def _from_blob(blob: Any, source: str) -> WeightModel:
     if not isinstance(blob, dict) or blob.get("format") != FORMAT:
         raise ModelError(source, f"not a flockbridge weight model (no format = {FORMAT!r})")
     version = blob.get("format_version")
-    if version != FORMAT_VERSION:
+    if version not in (1, FORMAT_VERSION) or isinstance(version, bool):
         raise ModelError(source, f"format_version {version!r} is not supported "
-                                 f"(this code reads {FORMAT_VERSION})")
+                                 f"(this code reads 1 and {FORMAT_VERSION})")
+    head = blob.get("head", "linear") if version >= 2 else "linear"
+    layout = blob.get("layout", "flock") if version >= 2 else "flock"
+    for key in ("head", "layout"):
+        if version >= 2 and key not in blob:
+            raise ModelError(source, f"missing entry {key!r} (format_version 2)")
+    if layout not in LAYOUTS:
+        raise ModelError(source, f"layout {layout!r} is not one of {', '.join(LAYOUTS)}")
     for key in ("k", "layer_sizes", "weights", "biases", "x_min", "x_max", "y_min", "y_max",
                 "norm_range", "metadata"):
         if key not in blob:
@@ -486,13 +527,14 @@ def _from_blob(blob: Any, source: str) -> WeightModel:
     k = blob["k"]
     if not isinstance(k, int) or isinstance(k, bool) or k < 1:
         raise ModelError(source, f"k = {k!r} is not an integer >= 1")
+    n_out = k if layout == "ego" else k * k
     sizes = blob["layer_sizes"]
     if not (isinstance(sizes, (list, tuple)) and all(isinstance(s, int) for s in sizes)
             and len(sizes) >= 2):
         raise ModelError(source, "layer_sizes is not a list of at least two integers")
-    if sizes[0] != 6 * k or sizes[-1] != k * k:
+    if sizes[0] != 6 * k or sizes[-1] != n_out:
         raise ModelError(source, f"k = {k} but layer sizes {list(sizes)} (expected input "
-                                 f"{6 * k} and output {k * k})")
+                                 f"{6 * k} and output {n_out})")
     ws, bs = blob["weights"], blob["biases"]
     if not (isinstance(ws, (list, tuple)) and isinstance(bs, (list, tuple))
             and len(ws) == len(bs) == len(sizes) - 1):
@@ -513,7 +555,7 @@ def _from_blob(blob: Any, source: str) -> WeightModel:
             and all(isinstance(v, (int, float)) for v in rng)):
         raise ModelError(source, "norm_range is not two numbers")
     norms = []
-    for lo_key, hi_key, n in (("x_min", "x_max", 6 * k), ("y_min", "y_max", k * k)):
+    for lo_key, hi_key, n in (("x_min", "x_max", 6 * k), ("y_min", "y_max", n_out)):
         lo, hi = blob[lo_key], blob[hi_key]
         if not (isinstance(lo, torch.Tensor) and isinstance(hi, torch.Tensor)):
             raise ModelError(source, f"{lo_key}/{hi_key} are not tensors")
@@ -528,4 +570,5 @@ def _from_blob(blob: Any, source: str) -> WeightModel:
     meta = blob["metadata"]
     if not isinstance(meta, dict):
         raise ModelError(source, "metadata is not a dict")
-    return WeightModel(layers, norms[0], norms[1], meta, source=source)
+    return WeightModel(layers, norms[0], norms[1], meta, head=head, layout=layout,
+                       source=source)

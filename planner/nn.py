@@ -57,6 +57,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 
 from .config import FlockConfig, MopsoConfig
+from .ego import ego_encode
 from .network import WeightModel, load_model
 
 if TYPE_CHECKING:
@@ -71,11 +72,15 @@ __all__ = [
     "pad_virtual",
     "prepare_inputs",
     "NNWeights",
+    "ClipCount",
     "DEFAULT_MODEL",
+    "LITERAL_MODEL",
 ]
 
-DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "paper-k5.pt"
-"""Where the shipped k = 5 model is looked for when no path is given."""
+DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "flock-k5.pt"
+"""The shipped default k = 5 network (docs/network.md), used when no path is given."""
+LITERAL_MODEL = Path(__file__).resolve().parent / "models" / "paper-k5.pt"
+"""The network of the paper's pipeline as printed (MODEL.md's labels, linear head)."""
 
 INPUT_CLIP = 10.0
 """Normalised inputs are clipped to [-INPUT_CLIP, INPUT_CLIP] before the forward pass."""
@@ -226,6 +231,12 @@ def prepare_inputs(
         raise ValueError(f"mode must be 'auto', 'fixed' or 'neighbourhood', got {mode!r}")
     if n < k:
         p, v, e = pad_virtual(p, v, e, k, flock)
+    if model.layout == "ego":  # every UAV its own neighbourhood, relative positions
+        index = neighbourhood_indices(p, k)[:n]
+        x = ego_encode(p[index], v[index], e[index])
+        clip_lo, clip_hi = _input_clip_bounds(model)
+        x = np.minimum(np.maximum(np.where(np.isnan(x), 0.0, x), clip_lo), clip_hi)
+        return x, index, n
     if mode == "fixed":
         index = None
         pos = p[None]  # (1, k, 2)
@@ -255,6 +266,7 @@ def predict_weights(
     translate: Translate = "outside",
     flock: FlockConfig = _DEFAULT_FLOCK,
     mopso: MopsoConfig = _DEFAULT_MOPSO,
+    clips: ClipCount | None = None,
 ) -> np.ndarray:
     """Weights ``W`` ``(N, N)`` float64 for a flock of N >= 1 UAVs.
 
@@ -263,25 +275,58 @@ def predict_weights(
     weights over all N UAVs: ``W[i, i]`` in ``mopso.self_weight``, ``W[i, j]`` in
     ``mopso.other_weight`` for j in i's neighbourhood, 0 outside it (N > k). See the
     module docstring for the N vs k handling, the translation rule and the clipping.
+    ``clips``, when given, counts the outputs used and those clipped to the bounds.
     """
     x, index, n = prepare_inputs(model, positions, velocities, efv, mode=mode,
                                  translate=translate, flock=flock)
     k = model.k
-    out = model.forward(x).reshape(-1, k, k)
+    out = None if model.layout == "ego" else model.forward(x).reshape(-1, k, k)
     s_lo, s_hi = mopso.self_weight
     o_lo, o_hi = mopso.other_weight
     if index is None:
-        w = out[0]
+        raw = out[0]
         diag = np.eye(k, dtype=bool)
-        w = np.where(diag, np.clip(w, s_lo, s_hi), np.clip(w, o_lo, o_hi))
+        w = np.where(diag, np.clip(raw, s_lo, s_hi), np.clip(raw, o_lo, o_hi))
+        if clips is not None:
+            clips.add(w[:n, :n], raw[:n, :n])
         return np.ascontiguousarray(w[:n, :n])
     m = index.shape[0]
-    row = out[:, 0, :]  # (M, k): UAV i's weights over its slots
-    row = np.clip(row, o_lo, o_hi)
-    row[:, 0] = np.clip(out[:, 0, 0], s_lo, s_hi)
-    w = np.zeros((m, m))
+    # (M, k): UAV i's weights over its slots (an ego model gives only that row)
+    raw = model.forward(x) if model.layout == "ego" else out[:, 0, :]
+    row = np.clip(raw, o_lo, o_hi)
+    row[:, 0] = np.clip(raw[:, 0], s_lo, s_hi)
+    if clips is not None:  # the outputs over real UAVs (not a padded flock's virtual ones)
+        real = index[:n] < n
+        clips.add(row[:n][real], raw[:n][real])
+    size = max(m, int(index.max()) + 1)  # an ego model of a padded flock: m = N rows
+    w = np.zeros((size, size))
     w[np.arange(m)[:, None], index] = row
     return w[:n, :n]
+
+
+@dataclass
+class ClipCount:
+    """Network outputs used, and how many of them lay outside the weight bounds (and were
+    clipped to them before use). The tanh head keeps ``clipped`` at 0."""
+
+    outputs: int = 0
+    """Weights taken from the network so far."""
+    clipped: int = 0
+    """Of those, the ones that had to be clipped."""
+    largest: float = 0.0
+    """Largest distance of a clipped output from its bound, weight units."""
+
+    def add(self, used: np.ndarray, raw: np.ndarray) -> None:
+        """Count ``raw`` outputs against the ``used`` (clipped) ones, same shape."""
+        gap = np.abs(np.asarray(raw) - np.asarray(used))
+        self.outputs += int(gap.size)
+        self.clipped += int(np.count_nonzero(gap > 0))
+        if gap.size:
+            self.largest = max(self.largest, float(gap.max()))
+
+    def as_dict(self) -> dict:
+        """Plain dict (JSON)."""
+        return {"outputs": self.outputs, "clipped": self.clipped, "largest": self.largest}
 
 
 @dataclass(frozen=True, eq=False)
@@ -294,6 +339,8 @@ class NNWeights:
     config: MopsoConfig = field(default_factory=MopsoConfig)
     """Only its weight bounds are used."""
     name: str = "nn"
+    clips: ClipCount = field(default_factory=ClipCount)
+    """Outputs used and clipped so far (reported in run metadata and the bridge summary)."""
 
     @classmethod
     def load(cls, path: str | os.PathLike[str] | None = None, **options: object) -> NNWeights:
@@ -306,4 +353,4 @@ class NNWeights:
         """``(N, N)`` weights for ``snapshot``; deterministic, ``rng`` is not used."""
         return predict_weights(self.model, snapshot.positions, snapshot.velocities,
                                snapshot.efv, mode=self.mode, translate=self.translate,
-                               flock=cfg, mopso=self.config)
+                               flock=cfg, mopso=self.config, clips=self.clips)

@@ -51,33 +51,35 @@ def tracking_flags(efv: np.ndarray, avoiding: bool, cfg: FlockConfig) -> np.ndar
     return off | bool(avoiding)
 
 
-def predict(snap_: Snapshot, v_target: np.ndarray, cfg: FlockConfig
+def predict(snap_: Snapshot, v_target: np.ndarray, cfg: FlockConfig, snapping: bool = True
             ) -> tuple[np.ndarray, np.ndarray]:
     """Predicted next state of UAV i for each candidate target ``v_target`` (N, C, 2).
 
-    Returns P' (N, C, 2) m and V' (N, C, 2) m/s.
+    Returns P' (N, C, 2) m and V' (N, C, 2) m/s; ``snapping`` False leaves out eq 2's snap.
     """
     p, v, a = integrate_candidates(snap_.positions, snap_.speed, snap_.yaw, v_target, cfg)
-    v, a = snap(v, a, snap_.delta[:, None], cfg)
+    if snapping:
+        v, a = snap(v, a, snap_.delta[:, None], cfg)
     return p, velocity_of(v, a)
 
 
-def objectives(snap_: Snapshot, v_target: np.ndarray, cfg: FlockConfig
+def objectives(snap_: Snapshot, v_target: np.ndarray, cfg: FlockConfig, snapping: bool = True
                ) -> tuple[np.ndarray, np.ndarray]:
     """(obj1, obj2), each (N, C), for candidate targets ``v_target`` (N, C, 2).
 
+    ``snapping`` False scores the unsnapped predicted state (``MopsoConfig.snap_prediction``).
     Uses the compiled kernel when numba is present, else :func:`objectives_numpy`."""
-    fused = objectives_fast(snap_, v_target, cfg)
+    fused = objectives_fast(snap_, v_target, cfg, snapping)
     if fused is None:
-        return objectives_numpy(snap_, v_target, cfg)
+        return objectives_numpy(snap_, v_target, cfg, snapping)
     return fused[..., 0], fused[..., 1]
 
 
-def objectives_numpy(snap_: Snapshot, v_target: np.ndarray, cfg: FlockConfig
-                     ) -> tuple[np.ndarray, np.ndarray]:
+def objectives_numpy(snap_: Snapshot, v_target: np.ndarray, cfg: FlockConfig,
+                     snapping: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """:func:`objectives` in plain numpy broadcasting (the compiled kernel's oracle)."""
     n = snap_.n
-    p_next, v_next = predict(snap_, v_target, cfg)
+    p_next, v_next = predict(snap_, v_target, cfg, snapping)
     efv = snap_.efv[:, None, :]
     efv_norm = np.linalg.norm(snap_.efv, axis=-1)[:, None]
     track = -(v_next * efv).sum(-1) / (2.0 * efv_norm)

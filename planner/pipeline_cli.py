@@ -8,34 +8,22 @@ import contextlib
 from importlib import resources
 from pathlib import Path
 
-import numpy as np
-
 from .errors import PlannerError
 
-__all__ = ["add_commands", "default_model_path", "augment_permutations", "DEFAULT_MODEL"]
+__all__ = ["add_commands", "default_model_path", "DEFAULT_MODEL", "LABEL_REPEATS"]
 
-DEFAULT_MODEL = "paper-k5.pt"
-"""The shipped network (k = 5), in ``planner/models``."""
+LABEL_REPEATS = {"paper": 1, "unsnapped": 4}
+"""MOPSO runs per state of each label rule of ``flock-planner datagen --labels``."""
+
+DEFAULT_MODEL = "flock-k5.pt"
+"""The shipped default network (k = 5), in ``planner/models`` (docs/network.md)."""
+LITERAL_MODEL = "paper-k5.pt"
+"""The network of the paper's pipeline as printed, in ``planner/models``."""
 
 
 def default_model_path(name: str = DEFAULT_MODEL) -> Path:
     """Path of a network shipped in the package."""
     return Path(str(resources.files("planner") / "models" / name))
-
-
-def augment_permutations(inputs: np.ndarray, labels: np.ndarray, copies: int,
-                         rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """Add ``copies`` randomly reordered copies of every sample (inputs (S, 6k), labels
-    (S, k*k)): slots permuted in the input, rows and columns alike in the label."""
-    s, k = len(inputs), int(round(np.sqrt(labels.shape[1])))
-    xs, ys = [inputs], [labels]
-    x3, y3 = inputs.reshape(s, k, 6), labels.reshape(s, k, k)
-    rows = np.arange(s)[:, None]
-    for _ in range(copies):
-        perm = np.argsort(rng.random((s, k)), axis=1)
-        xs.append(x3[rows, perm].reshape(s, 6 * k))
-        ys.append(y3[rows[:, :, None], perm[:, :, None], perm[:, None, :]].reshape(s, k * k))
-    return np.concatenate(xs), np.concatenate(ys)
 
 
 def _progress_bar(label: str, quiet: bool):
@@ -49,14 +37,13 @@ def cmd_datagen(args: argparse.Namespace) -> int:
     from .datagen import generate
 
     bar, update = _progress_bar("datagen runs", args.quiet)
-    mopso = MopsoConfig(particles=args.particles, generations=args.generations)
-    if bar is not None:
-        with bar:
-            prov = generate(args.out, runs=args.runs, seed=args.seed, mopso=mopso,
-                            workers=args.workers, resume=args.resume, progress=update)
-    else:
+    mopso = MopsoConfig(particles=args.particles, generations=args.generations,
+                        snap_prediction=args.labels == "paper")
+    repeats = args.repeats if args.repeats is not None else LABEL_REPEATS[args.labels]
+    with bar if bar is not None else contextlib.nullcontext():
         prov = generate(args.out, runs=args.runs, seed=args.seed, mopso=mopso,
-                        workers=args.workers, resume=args.resume)
+                        repeats=repeats, workers=args.workers, resume=args.resume,
+                        progress=update)
     print(f"{prov['samples']} samples from {args.runs} MOPSO runs written to {args.out}")
     return 0
 
@@ -67,8 +54,6 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     x, y, prov = load_dataset(args.data)
     if args.augment_permutations:
-        x, y = augment_permutations(x, y, args.augment_permutations,
-                                    np.random.default_rng(args.seed))
         prov = dict(prov, augmented_permutations=args.augment_permutations)
     bar, update = _progress_bar(f"train {args.optimizer}", args.quiet)
 
@@ -82,10 +67,51 @@ def cmd_train(args: argparse.Namespace) -> int:
     hook = progress if (update is not None or args.log_epochs) else None
     with bar if bar is not None else contextlib.nullcontext():
         model, report = train(x, y, seed=args.seed, optimizer=args.optimizer,
-                              max_epochs=args.max_epochs, provenance=prov, progress=hook)
+                              max_epochs=args.max_epochs, head=args.head,
+                              layout=args.layout, augment=args.augment_permutations,
+                              provenance=prov,
+                              progress=hook)
+    model = model.with_metadata(made_by={
+        "data": str(args.data), "data_provenance": prov, "datagen_command": _datagen_command(
+            prov), "command": " ".join(
+            ["flock-planner train", str(args.data), "--out", str(args.out), "--head",
+             args.head, "--layout", args.layout,
+             "--augment-permutations", str(args.augment_permutations),
+             "--optimizer", args.optimizer, "--max-epochs", str(args.max_epochs),
+             "--seed", str(args.seed)]),
+        "epochs": report.epochs, "best_epoch": report.best_epoch})
     save_model(args.out, model)
     print(report.summary())
     print(f"model written to {args.out}")
+    return 0
+
+
+def _datagen_command(prov: dict) -> str | None:
+    """The ``flock-planner datagen`` command that made a data set, from its provenance."""
+    if not all(k in prov for k in ("runs", "seed", "particles", "generations")):
+        return None
+    labels = "paper" if prov.get("snap_prediction", True) else "unsnapped"
+    return (f"flock-planner datagen --runs {prov['runs']} --seed {prov['seed']} --labels "
+            f"{labels} --repeats {prov.get('repeats', 1)} --particles {prov['particles']} "
+            f"--generations {prov['generations']}")
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from .evaluation import kind_scores
+    from .network import load_model
+    from .training import held_out_split, load_dataset
+
+    model = load_model(args.model)
+    x, y, _ = load_dataset(args.data)
+    if x.shape[1] != 6 * model.k:
+        raise PlannerError(f"{args.data}: inputs of k = {x.shape[1] // 6}, the model takes "
+                           f"k = {model.k}")
+    train_idx, test_idx = held_out_split(len(x), args.seed)
+    print(f"{args.model} on the {len(test_idx)} test states of {args.data} (division seed "
+          f"{args.seed}):")
+    for sc in kind_scores(model, x, y, test_idx, train_idx):
+        print(f"  {sc.kind:<12} R^2 {sc.r2:7.4f}  MSE {sc.mse:.4e}  (predicting the mean "
+              f"{sc.mse_mean:.4e})")
     return 0
 
 
@@ -97,7 +123,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 def add_commands(sub, parser_class) -> None:
     """Register datagen, train and reproduce on ``sub`` (argparse subparsers)."""
-    from .cli import _out_file, _out_report, _positive_int
+    from .cli import _non_negative_int, _out_file, _out_report, _positive_int
 
     d = sub.add_parser("datagen", help="MOPSO training data (eq 16) over all cores")
     d.add_argument("--runs", type=_positive_int, default=100)
@@ -107,6 +133,14 @@ def add_commands(sub, parser_class) -> None:
     d.add_argument("--workers", type=_positive_int, help="processes (default: cores)")
     d.add_argument("--particles", type=_positive_int, default=20)
     d.add_argument("--generations", type=_positive_int, default=58)
+    d.add_argument("--labels", choices=sorted(LABEL_REPEATS), default="unsnapped",
+                   help="unsnapped (default): objectives scored on the unsnapped predicted "
+                        "state, mean of --repeats MOPSO runs per state; paper: MODEL.md's "
+                        "reading (snapped, one run)")
+    d.add_argument("--repeats", type=_positive_int, default=None,
+                   help="MOPSO runs per state, answers averaged (default: "
+                        + ", ".join(f"{k} {v}" for k, v in sorted(LABEL_REPEATS.items()))
+                        + ")")
     d.add_argument("--quiet", action="store_true")
     d.set_defaults(func=cmd_datagen)
 
@@ -116,15 +150,32 @@ def add_commands(sub, parser_class) -> None:
     t.add_argument("--optimizer", choices=("scg", "adam"), default="scg")
     t.add_argument("--max-epochs", type=_positive_int, default=1000)
     t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--augment-permutations", type=int, default=0, metavar="COPIES",
-                   help="add COPIES reordered copies of each sample (order-invariance)")
+    t.add_argument("--augment-permutations", type=_non_negative_int, default=0,
+                   metavar="COPIES",
+                   help="add COPIES reordered copies of each training sample "
+                        "(order-invariance for --layout flock)")
+    t.add_argument("--head", choices=("tanh", "linear"), default="tanh",
+                   help="output head: tanh within the weight bounds (default) or the "
+                        "paper's linear one")
+    t.add_argument("--layout", choices=("ego", "flock"), default="ego",
+                   help="ego (default): one UAV's neighbourhood in, its own row out, "
+                        "positions relative to it; flock: the paper's eq 17-18")
     t.add_argument("--log-epochs", action="store_true",
                    help="print one line per epoch on stdout (for logs, where no bar shows)")
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=cmd_train)
 
+    e = sub.add_parser("evaluate", help="per weight kind R^2 and MSE of a network on the "
+                                        "test states of a data set")
+    e.add_argument("model", help="network file (.pt)")
+    e.add_argument("data", help="data set from datagen (.npz)")
+    e.add_argument("--seed", type=int, default=0, help="the division seed it was trained with")
+    e.set_defaults(func=cmd_evaluate)
+
     r = sub.add_parser("reproduce", help="the paper's Tables 2-3 and Figs 3-6")
     r.add_argument("--model", help="network (default: the shipped one)")
+    r.add_argument("--paper-model", help="the paper-literal network (default: the shipped "
+                   f"{LITERAL_MODEL})")
     r.add_argument("--perm-model", help="permutation-augmented network to compare")
     r.add_argument("--out", default="docs/results.md", type=_out_report,
                    help="report to write")

@@ -106,6 +106,24 @@ class Scenario:
         """Planner ticks in the mission: t = 0, ts, ... while t < t_max."""
         return int(math.ceil(self.t_max / self.ts - 1e-9))
 
+    def segments(self) -> tuple[tuple[str, float, float], ...]:
+        """The mission's parts as the paper names them: maximal runs of consecutive phases
+        of one mode, ``(mode, start, end)`` s (``"track"`` or ``"avoid"``; the last ends at
+        t_max). paper-49: track 0-60, avoid 60-120, track 120-180."""
+        out: list[list] = []
+        start = 0.0
+        for phase in self.phases:
+            end = min(phase.end, self.t_max)
+            if out and out[-1][0] == phase.mode:
+                out[-1][2] = end
+            elif end > start or not out:
+                out.append([phase.mode, start, end])
+            start = end
+            if end >= self.t_max:
+                break
+        out[-1][2] = self.t_max
+        return tuple((m, float(a), float(b)) for m, a, b in out)
+
     def phase_at(self, t: float) -> Phase:
         """The phase that covers mission time ``t`` s."""
         for phase in self.phases:

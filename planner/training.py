@@ -26,14 +26,16 @@ import os
 import time
 import zipfile
 from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 import torch
 
+from .ego import ego_dataset
 from .errors import PlannerError
+from .evaluation import kind_scores
 from .files import atomic_write
 from .network import MinMax, WeightModel, layers_from_module, versions
 from .scg import SCG
@@ -46,6 +48,9 @@ __all__ = [
     "load_dataset",
     "save_dataset",
     "split_indices",
+    "augment_permutations",
+    "weight_bounds_targets",
+    "held_out_split",
 ]
 
 
@@ -102,6 +107,15 @@ class TrainReport:
     loss_space: str
     threads: int
     n_params: int
+    head: str = "linear"
+    """Output head (``"linear"``, the paper's, or ``"tanh"``)."""
+    layout: str = "flock"
+    """``"flock"`` (the paper's) or ``"ego"`` (:mod:`planner.ego`)."""
+    augment: int = 0
+    """Reordered copies added per training sample."""
+    kinds: list[dict[str, Any]] = field(default_factory=list)
+    """Per weight kind on the test set (:func:`planner.evaluation.kind_scores`): kind,
+    count, mse, mse_mean, r2."""
     history: list[tuple[int, float, float]] = field(default_factory=list)
     """(epoch, train loss, validation loss) per epoch, epoch 0 = initial weights."""
     scg: dict[str, Any] = field(default_factory=dict)
@@ -125,7 +139,8 @@ class TrainReport:
             f"test {self.test_mse:.4e}\n"
             f"MSE weights     train {self.train_mse_weight:.4e}  val {self.val_mse_weight:.4e}"
             f"  test {self.test_mse_weight:.4e}"
-        )
+        ) + "".join(f"\ntest {d['kind']:<12} R^2 {d['r2']:7.4f}  MSE {d['mse']:.4e}  "
+                    f"(predicting the mean {d['mse_mean']:.4e})" for d in self.kinds)
 
 
 # --------------------------------------------------------------------------- data set
@@ -223,6 +238,41 @@ def split_indices(
     return perm[:n_train], perm[n_train:n_train + n_val], perm[n_train + n_val:]
 
 
+def held_out_split(n: int, seed: int,
+                   split: tuple[float, float, float] = (0.7, 0.15, 0.15)
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """(training + validation, test) sample indices of :func:`train`'s division for ``n``
+    samples and ``seed`` (its first draws), for scoring a trained network afterwards."""
+    tr, va, te = split_indices(n, split, np.random.default_rng(seed))
+    return np.sort(np.concatenate([tr, va])), te
+
+
+def augment_permutations(inputs: np.ndarray, labels: np.ndarray, copies: int,
+                         rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Add ``copies`` randomly reordered copies of every sample (inputs (S, 6k), labels
+    (S, k*k)): slots permuted in the input, rows and columns alike in the label."""
+    s, k = len(inputs), int(round(np.sqrt(labels.shape[1])))
+    xs, ys = [inputs], [labels]
+    x3, y3 = inputs.reshape(s, k, 6), labels.reshape(s, k, k)
+    rows = np.arange(s)[:, None]
+    for _ in range(copies):
+        perm = np.argsort(rng.random((s, k)), axis=1)
+        xs.append(x3[rows, perm].reshape(s, 6 * k))
+        ys.append(y3[rows[:, :, None], perm[:, :, None], perm[:, None, :]].reshape(s, k * k))
+    return np.concatenate(xs), np.concatenate(ys)
+
+
+def weight_bounds_targets(k: int, self_weight: tuple[float, float] = (1.0, 1.1),
+                          other_weight: tuple[float, float] = (0.0, 1.0),
+                          layout: str = "flock") -> MinMax:
+    """The target map of the tanh head: each output's weight bounds onto [-1, 1]: the
+    ``k*k`` outputs (self on the diagonal, neighbour elsewhere, row-major), or for
+    ``layout="ego"`` the ``k`` outputs of one row (self first)."""
+    diag = (np.arange(k) == 0) if layout == "ego" else np.eye(k, dtype=bool).reshape(-1)
+    return MinMax(np.where(diag, self_weight[0], other_weight[0]),
+                  np.where(diag, self_weight[1], other_weight[1]))
+
+
 # --------------------------------------------------------------------------- training
 
 
@@ -240,6 +290,9 @@ def train(
     adam_lr: float = 1e-3,
     adam_batch: int = 256,
     threads: int | Literal["auto"] | None = "auto",
+    head: Literal["linear", "tanh"] = "linear",
+    layout: Literal["flock", "ego"] = "flock",
+    augment: int = 0,
     provenance: Mapping[str, Any] | None = None,
     progress: Callable[[EpochStats], None] | None = None,
 ) -> tuple[WeightModel, TrainReport]:
@@ -252,7 +305,14 @@ def train(
     threads during training (restored afterwards). ``"auto"``: up to 2 (this machine's
     cores) when the training set has >= 2,000 samples, else 1 (a tiny batch gains
     nothing from a second thread and suffers badly when the other core is busy);
-    ``None`` leaves the setting alone. ``provenance`` is stored in the model's metadata.
+    ``None`` leaves the setting alone. ``head="tanh"`` ends the network with a tanh and maps
+    the targets by the weight bounds (:func:`weight_bounds_targets`) instead of their data
+    range, so no output leaves the bounds. ``augment`` adds that many reordered copies
+    (:func:`augment_permutations`) of every *training* sample after the division (the
+    validation and test sets stay unpermuted originals, so no copy of a test state is
+    trained on). ``layout="ego"`` trains :mod:`planner.ego`'s network: each part of the
+    division is turned into ego rows after it (all k rows of a test state stay in the test
+    set); it needs ``augment`` 0. ``provenance`` is stored in the model's metadata.
     ``progress`` is called with an :class:`EpochStats` after every epoch.
 
     Returns the model with the best-validation weights (metadata: ``k``, ``layer_sizes``,
@@ -268,17 +328,34 @@ def train(
         raise ValueError(f"max_epochs must be an integer >= 0, got {max_epochs!r}")
     if not isinstance(max_fail, int) or max_fail < 1:
         raise ValueError(f"max_fail must be an integer >= 1, got {max_fail!r}")
+    if head not in ("linear", "tanh"):
+        raise ValueError(f"head must be 'linear' or 'tanh', got {head!r}")
+    if not isinstance(augment, int) or augment < 0:
+        raise ValueError(f"augment must be an integer >= 0, got {augment!r}")
+    if layout not in ("flock", "ego") or (layout == "ego" and augment):
+        raise ValueError(f"layout must be 'flock' or 'ego' (ego with augment 0), got "
+                         f"{layout!r} with augment {augment}")
     rng = np.random.default_rng(seed)
     i_tr, i_va, i_te = split_indices(x.shape[0], split, rng)
-    x_norm, y_norm = MinMax.fit(x), MinMax.fit(y)
-    init = WeightModel.initialise(x_norm, y_norm, rng)
+    samples, sample_labels, test_samples = x, y, i_te
+    if augment:
+        xa, ya = augment_permutations(x[i_tr], y[i_tr], augment, rng)
+        i_tr = np.arange(x.shape[0], x.shape[0] + len(xa))
+        x, y = np.concatenate([x, xa]), np.concatenate([y, ya])
+    if layout == "ego":  # sample s becomes rows s*k .. s*k + k-1
+        x, y = ego_dataset(x, y)
+        i_tr, i_va, i_te = ((idx[:, None] * k + np.arange(k)).reshape(-1)
+                            for idx in (i_tr, i_va, i_te))
+    x_norm = MinMax.fit(x)
+    y_norm = (weight_bounds_targets(k, layout=layout) if head == "tanh" else MinMax.fit(y))
+    init = WeightModel.initialise(x_norm, y_norm, rng, head=head, layout=layout)
     module = init.to_module()
     params = list(module.parameters())
 
     xn = torch.as_tensor(x_norm.apply(x))
     yn = torch.as_tensor(y_norm.apply(y))
     # Per-output loss weights: 1 (normalised) or (1/gain)^2 (weight units).
-    scale = torch.ones(k * k, dtype=torch.float64)
+    scale = torch.ones(y_norm.size, dtype=torch.float64)
     if loss_space == "weight":
         scale = torch.as_tensor(1.0 / y_norm.gain) ** 2
     parts = {name: (xn[idx], yn[idx]) for name, idx in
@@ -395,7 +472,9 @@ def train(
         best_epoch=best_epoch, stop_reason=stop, n_train=len(i_tr), n_val=len(i_va),
         n_test=len(i_te), train_mse=final["train"], val_mse=final["val"],
         test_mse=final["test"], train_mse_weight=unit["train"], val_mse_weight=unit["val"],
-        test_mse_weight=unit["test"], wall_time_s=wall, loss_space=loss_space,
+        test_mse_weight=unit["test"], wall_time_s=wall, loss_space=loss_space, head=head,
+        layout=layout,
+        augment=augment,
         threads=used_threads, n_params=sum(p.numel() for p in params), history=history,
         scg=scg_info,
     )
@@ -409,7 +488,14 @@ def train(
         "normalisation": {"inputs": x_norm.to_plain(), "targets": y_norm.to_plain(),
                           "fitted_on": "whole data set (MATLAB configure)"},
     }
-    model = WeightModel(layers_from_module(module), x_norm, y_norm, meta)
+    model = WeightModel(layers_from_module(module), x_norm, y_norm, meta, head=head,
+                        layout=layout)
+    if len(i_te):
+        train_samples = np.setdiff1d(np.arange(len(samples)), test_samples)
+        kinds = [asdict(sc) for sc in kind_scores(model, samples, sample_labels, test_samples,
+                                                  train_samples)]
+        report = replace(report, kinds=kinds)
+        model = model.with_metadata(training=_plain(report.to_dict()))
     return model, report
 
 

@@ -32,15 +32,16 @@ class WeightPlanner(Protocol):
                 rng: np.random.Generator) -> np.ndarray: ...
 
 
-def candidate_objectives(snapshot: Snapshot, cfg: FlockConfig):
+def candidate_objectives(snapshot: Snapshot, cfg: FlockConfig, snapping: bool = True):
     """A function scoring candidate weights (N, C, N) -> objectives (N, C, 2) on ``snapshot``
-    (the pairwise terms are computed once here, not per candidate)."""
+    (the pairwise terms are computed once here, not per candidate; ``snapping`` as in
+    :func:`planner.objectives.objectives`)."""
     inter = interaction_terms(snapshot.positions, snapshot.velocities, cfg)
     coll = repulsion_term(snapshot.positions, cfg)
 
     def evaluate(candidates: np.ndarray) -> np.ndarray:
         vt = velocity_target_candidates(inter, coll, snapshot.efv, candidates, cfg)
-        o1, o2 = objectives(snapshot, vt, cfg)
+        o1, o2 = objectives(snapshot, vt, cfg, snapping)
         return np.stack([o1, o2], axis=-1)
 
     return evaluate
@@ -75,8 +76,19 @@ class MopsoWeights:
 
     config: MopsoConfig = field(default_factory=MopsoConfig)
     """Particles, generations, inertia and weight bounds."""
+    repeats: int = 1
+    """Independent MOPSO runs per tick (successive draws of ``rng``), their answers
+    averaged: an estimate of MOPSO's mean answer for the state (training labels with less
+    noise, docs/network.md); 1 is the paper's single run."""
     name: str = "mopso"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.repeats, int) or isinstance(self.repeats, bool) \
+                or self.repeats < 1:
+            raise ConfigError("repeats", self.repeats, "an integer >= 1")
 
     def weights(self, snapshot: Snapshot, cfg: FlockConfig,
                 rng: np.random.Generator) -> np.ndarray:
-        return optimise_flock(snapshot, cfg, self.config, rng).weights
+        runs = [optimise_flock(snapshot, cfg, self.config, rng).weights
+                for _ in range(self.repeats)]
+        return runs[0] if self.repeats == 1 else np.mean(runs, axis=0)

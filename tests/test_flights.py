@@ -57,7 +57,7 @@ def test_run_record_shapes_and_round_trip(tmp_path):
     assert summarise(back, CFG).ctoha == summarise(r, CFG).ctoha
 
 
-@pytest.mark.parametrize("model", ["paper-k5.pt", "perm-k5.pt"])
+@pytest.mark.parametrize("model", ["flock-k5.pt", "paper-k5.pt", "perm-k5.pt"])
 @pytest.mark.parametrize("scenario", ["paper-5", "paper-49"])
 def test_network_flights_are_safe(scenario, model):
     """Issue 3's promise: with the shipped networks every pair stays farther than D_II and no
@@ -74,10 +74,11 @@ def test_network_flights_are_safe(scenario, model):
 
 def test_literal_law_collides_on_paper49():
     """Why the separation term exists: MODEL.md's law as printed (c_s = 0) brings pairs of
-    the network's paper-49 flight closer than D_II in the eq-23 crossing."""
+    the paper's network's paper-49 flight closer than D_II in the eq-23 crossing."""
+    from planner.nn import LITERAL_MODEL
     from planner.pipeline_cli import load_weights_planner
 
     sc = load_scenario("paper-49")
-    r = run(sc, load_weights_planner(None), CFG.replace(ts=sc.ts, c_s=0.0),
+    r = run(sc, load_weights_planner(str(LITERAL_MODEL)), CFG.replace(ts=sc.ts, c_s=0.0),
             np.random.default_rng(0))
     assert min_pair_distance(r.positions) < CFG.d_ii
