@@ -120,11 +120,11 @@ def grid_lines(f: Frame, step: float = 100.0) -> tuple[list[np.ndarray], list[np
     strips, at, labels = [], [], []
     for e in np.arange(math.ceil(f.x[0] / step) * step, f.x[1] + 1e-9, step):
         strips.append(np.array([[e, f.y[0]], [e, f.y[1]]], dtype=np.float32))
-        at.append(np.array([e, f.y[1]], dtype=np.float32))
+        at.append(np.array([e, f.y[1] - 0.01 * f.height], dtype=np.float32))  # inside
         labels.append(f"E {e:g} m")
     for y in np.arange(math.ceil(f.y[0] / step) * step, f.y[1] + 1e-9, step):
         strips.append(np.array([[f.x[0], y], [f.x[1], y]], dtype=np.float32))
-        at.append(np.array([f.x[0], y], dtype=np.float32))
+        at.append(np.array([f.x[0] + 0.06 * f.width, y], dtype=np.float32))
         labels.append(f"N {-y:g} m")
     return strips, at, labels
 

@@ -36,7 +36,8 @@ def test_circle_and_grid_hand_worked() -> None:
     strips, at, labels = grid_lines(Frame((-30.0, 250.0), (-120.0, 10.0)))
     assert labels == ["E 0 m", "E 100 m", "E 200 m", "N 100 m", "N -0 m"]
     assert strips[1].tolist() == [[100.0, -120.0], [100.0, 10.0]]
-    assert at[3].tolist() == [-30.0, -100.0]
+    assert at[3].tolist() == pytest.approx([-30.0 + 0.06 * 280.0, -100.0])  # inside the frame
+    assert at[0].tolist() == pytest.approx([0.0, 10.0 - 0.01 * 130.0])
 
 
 def test_frame_hand_worked() -> None:
