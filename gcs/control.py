@@ -79,6 +79,13 @@ class ControlConfig:
     extrapolate: bool = True
     """Carry each position along its velocity to the tick's instant."""
     predict: bool = True
+    shaped_lead: float = 0.6
+    """s: a vehicle predicted with a shaped response (an autopilot's acceleration-limited
+    velocity control, :mod:`gcs.response`) is planned from its predicted position carried
+    this much further along its velocity: the planner's law assumes eq 1's unit-gain
+    response, and a slower one closes its loops late (paper-49 closed loop on the
+    arducopter airframe at 5 m/s^2, 20 m/s^3: closest pair 2.35 m without, 3.60 m with
+    0.6 s; from rest 1.03 / 3.15 m: python -m sim.closedloop, docs/reliability.md)."""
     """Plan from each vehicle's state predicted to the instant the tick's setpoint acts
     (:mod:`gcs.predict`: the sample flown forward through the setpoints already sent,
     over the delay TIMESYNC measures) instead of the snapshot."""
@@ -104,6 +111,8 @@ class ControlConfig:
             raise GcsConfigError("spin", self.spin, "0 to 0.1 s")
         if not (math.isfinite(self.max_lead) and 0.0 <= self.max_lead <= 1.0):
             raise GcsConfigError("max_lead", self.max_lead, "0 to 1 s")
+        if not (math.isfinite(self.shaped_lead) and 0.0 <= self.shaped_lead <= 2.0):
+            raise GcsConfigError("shaped_lead", self.shaped_lead, "0 to 2 s")
 
 
 def guard_setpoints(v: np.ndarray, fallback: np.ndarray | None, v_max: float
@@ -438,7 +447,11 @@ class FlockController:
         self.prediction_s.append(float(np.median(np.clip(at - start, 0.0, None))))
         self._inputs = (fresh, pos, speed, yaw, start, times, targets)
         p, s, a = self._fly(fresh, pos, speed, yaw, start, times, targets, at, fl)
-        return p, velocity_of(s, a), s, a
+        vel = velocity_of(s, a)
+        if self.cfg.shaped_lead > 0:  # a slower airframe: plan further ahead
+            shaped = self.response.shaped([v.slot for v in fresh])
+            p = p + np.where(shaped[:, None], vel * self.cfg.shaped_lead, 0.0)
+        return p, vel, s, a
 
     def _fly(self, vehicles: list[Vehicle], *args: Any) -> tuple[np.ndarray, ...]:
         """:func:`gcs.predict.propagate` with each vehicle's own response model."""

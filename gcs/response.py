@@ -147,6 +147,12 @@ class ResponseModels:
                 self._scores[s, CANDIDATES.index(prior)] = 0.0
                 self._autopilot[s] = ap
 
+    def shaped(self, slots) -> np.ndarray:
+        """(K,) bool: True where vehicle ``slots[k]`` is predicted with a lag model (an
+        autopilot's shaped response), False where with eq 1."""
+        return np.fromiter((not self.model(int(s)).is_eq1 for s in slots), dtype=bool,
+                           count=len(slots))
+
     def model(self, slot: int) -> Response:
         """The model vehicle ``slot`` is predicted with."""
         if slot >= len(self._scores) or np.isnan(self._scores[slot, 0]):

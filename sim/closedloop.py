@@ -31,12 +31,18 @@ __all__ = ["fly", "main"]
 
 def fly(airframe: str, scenario: str = "paper-49", planner: str = "nn",
         model: str | None = None, accel: float | None = None, jerk: float | None = None,
-        seed: int = 0) -> dict[str, float]:
+        seed: int = 0, lead: float = 0.0, hover: bool = False) -> dict[str, float]:
     """Fly ``scenario`` closed loop on ``airframe``; returns min_pair_m (the closest two
-    vehicles, m, 2-D), min_pair_at_s and min_clearance_m (to an obstacle's surface, m)."""
+    vehicles, m, 2-D), min_pair_at_s and min_clearance_m (to an obstacle's surface, m).
+
+    ``lead`` s: plan from positions carried that far along the velocity (the bridge's
+    ``ControlConfig.shaped_lead``); ``hover``: start from the scenario's positions at rest
+    (as after a takeoff) instead of its initial velocity."""
     sc = load_scenario(scenario)
     cfg = FlockConfig().replace(ts=sc.ts)
     pos0, vel0 = sc.initial_state(np.random.default_rng(seed))
+    if hover:
+        vel0 = np.zeros_like(vel0)
     autopilot = "px4" if airframe == "px4" else "ardupilot"
     sim = Simulator(SimConfig(gcs=None, autopilot=autopilot, airframe_name=airframe,
                               positions=tuple(map(tuple, pos0)),
@@ -53,7 +59,8 @@ def fly(airframe: str, scenario: str = "paper-49", planner: str = "nn",
     per = round(sc.ts / f.airframe.dt)
     obstacle, best, best_t, clear = -1, np.inf, 0.0, np.inf
     for k in range(sc.steps):
-        tick = plan_tick(sc, k * sc.ts, f.pos.copy(), f.velocity, obstacle, weights, cfg, rng)
+        vel = f.velocity
+        tick = plan_tick(sc, k * sc.ts, f.pos + vel * lead, vel, obstacle, weights, cfg, rng)
         obstacle = tick.obstacle
         v = tick.v_target
         s = np.hypot(v[:, 0], v[:, 1])
@@ -82,9 +89,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--model", default=None, help="network file (nn planner)")
     ap.add_argument("--accel", type=float, default=None, help="acceleration limit, m/s^2")
     ap.add_argument("--jerk", type=float, default=None, help="jerk limit, m/s^3")
+    ap.add_argument("--lead", type=float, default=0.0, help="plan this far ahead, s")
+    ap.add_argument("--hover", action="store_true", help="start at rest")
     args = ap.parse_args(argv)
-    r = fly(args.airframe, args.scenario, args.planner, args.model, args.accel, args.jerk)
-    print(f"{args.airframe} {args.scenario} accel={args.accel} jerk={args.jerk}: closest pair "
+    r = fly(args.airframe, args.scenario, args.planner, args.model, args.accel, args.jerk,
+            lead=args.lead, hover=args.hover)
+    print(f"{args.airframe} {args.scenario} accel={args.accel} jerk={args.jerk} "
+          f"lead={args.lead:g}{' from rest' if args.hover else ''}: closest pair "
           f"{r['min_pair_m']:.2f} m at {r['min_pair_at_s']:.1f} s, min obstacle clearance "
           f"{r['min_clearance_m']:.2f} m")
     return 0
