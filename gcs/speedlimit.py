@@ -88,7 +88,7 @@ class SpeedLimits:
     """
 
     def __init__(self, now: Callable[[], float], sleep: Callable[[float], Any],
-                 timeout: float = 3.0, retries: int = 3) -> None:
+                 timeout: float = 3.0, retries: int = 8) -> None:
         self.now, self.sleep = now, sleep
         self.timeout, self.retries = float(timeout), int(retries)
         self.changes: dict[tuple[int, str], LimitChange] = {}
