@@ -265,6 +265,7 @@ class Bridge:
             self.fleet.check_lost()
             if self.table is not None and self.controller.log is None:
                 self.table.update(self, None)
+            progress.poll_progress(self)
             await self.clock.sleep(0.25)
 
     def stop_timing(self) -> tuple[float, int]:

@@ -25,7 +25,8 @@ from typing import Any
 import numpy as np
 
 __all__ = ["PROGRESS", "PHASES", "enable", "reason_of", "RefusalLog", "wait_line", "arm_wait",
-           "watch_tick", "FlightProgress", "PairWatch", "pair_distances", "log_event"]
+           "watch_tick", "poll_progress", "FlightProgress", "PairWatch", "pair_distances",
+           "log_event"]
 
 PROGRESS = logging.getLogger("gcs.progress")
 """Phases, the wait to arm, flight progress and first refusals (INFO)."""
@@ -106,6 +107,7 @@ class FlightProgress:
         self._last = wall()
         self._min = math.inf
         self._latency: list[float] = []
+        self._vehicles = 0
 
     def tick(self, t: float, vehicles: int, min_distance: float,
              latency_s: float) -> str | None:
@@ -113,16 +115,22 @@ class FlightProgress:
         self._min = min(self._min, min_distance)
         if math.isfinite(latency_s):
             self._latency.append(latency_s)
+        self._vehicles = vehicles
+        return self.poll(t)
+
+    def poll(self, t: float) -> str | None:
+        """The line when one is due at mission time ``t`` (also between ticks: a phase in
+        which no vehicle is fresh still gets its lines), else None."""
         now = self.wall()
         if now - self._last < self.every:
             return None
         self._last = now
         lat = np.asarray(self._latency) * 1e3
         lat_text = (f"tick latency median {np.median(lat):.1f} ms, max {lat.max():.1f} ms"
-                    if lat.size else "no tick latency yet")
+                    if lat.size else f"no tick in the last {self.every:g} s")
         dist = f"{self._min:.2f} m" if math.isfinite(self._min) else "-"
         self._min, self._latency = math.inf, []
-        return (f"t = {t:.1f} of {self.duration:g} s: {vehicles} vehicles, "
+        return (f"t = {t:.1f} of {self.duration:g} s: {self._vehicles} vehicles, "
                 f"min distance {dist}, {lat_text}")
 
 
@@ -193,6 +201,16 @@ def _armed(bridge: Any, vehicles: list) -> int:
     """Vehicles done arming without a failure (their HEARTBEAT may not say so yet)."""
     return sum(1 for v in vehicles if v.sysid not in bridge.arming
                and bridge.reports[v.sysid].failure is None)
+
+
+def poll_progress(bridge: Any) -> None:
+    """Between ticks (the bridge's watch loop): the progress line if one is due."""
+    if bridge.progress is None or not bridge.controller.running or \
+            not PROGRESS.isEnabledFor(logging.INFO):
+        return
+    line = bridge.progress.poll(bridge.clock.now() - bridge.t0)
+    if line:
+        PROGRESS.info("%s", line)
 
 
 def watch_tick(bridge: Any, k: int, t: float, data: dict) -> None:

@@ -75,7 +75,11 @@ def test_flight_progress_one_line_per_interval() -> None:
                     "tick latency median 4.0 ms, max 9.0 ms")
     now[0] = 10.0
     assert p.tick(1.5, 48, math.inf, math.nan) == \
-        "t = 1.5 of 180 s: 48 vehicles, min distance -, no tick latency yet"
+        "t = 1.5 of 180 s: 48 vehicles, min distance -, no tick in the last 5 s"
+    now[0] = 12.0
+    assert p.poll(2.0) is None
+    now[0] = 15.5  # no tick since: the line still comes, from the watch loop
+    assert p.poll(9.0) == "t = 9.0 of 180 s: 48 vehicles, min distance -, no tick in the last 5 s"
 
 
 def test_pair_watch_reports_a_pair_once_until_it_opens() -> None:
