@@ -180,8 +180,10 @@ def test_check_recording_refuses_bad_files(tmp_path: Path, flight: Path) -> None
     cut.write_bytes(flight.read_bytes()[: flight.stat().st_size // 2])
     with pytest.raises(RecordingError, match="truncated"):
         check_recording(cut)
-    span = check_recording(flight)
-    assert span is not None and span.start == 0.0 and span.end == 20.0
+    span = check_recording(flight)  # the map's samples: the 20 s flock phase (a tick with
+    assert span is not None  # no fresh vehicle on a loaded machine records none)
+    assert 0.0 <= span.start <= 1.0 and 19.0 <= span.end <= 20.0
+    assert span.middle == 0.5 * (span.start + span.end)
 
 
 @pytest.mark.parametrize("content", [None, b"hello\n", b"RRF2\x00\x00garbage"])
