@@ -172,6 +172,9 @@ def log_event(ev: Any, refusals: RefusalLog, arming: Container[int]) -> bool:
                 return False
             PROGRESS.info("%s (not ready to arm; retrying, repeats not shown)", ev.text)
             return True
+    if ev.kind == "stale" and not refusals.note(ev.sysid, "(left out of the plan)"):
+        log.debug("%s", ev.text)  # a vehicle going stale again and again: one WARN in the
+        return True  # log (every time in the recording)
     level = {"info": logging.INFO, "warning": logging.WARNING}.get(ev.level, logging.ERROR)
     log.log(level, "%s", ev.text)
     return True

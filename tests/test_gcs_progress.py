@@ -123,6 +123,9 @@ def test_log_event_repeated_refusal_while_arming_is_one_info_line(caplog) -> Non
                                "error"), refusals, set())
         assert not log_event(Event(34.0, "statustext", 4, "vehicle 4: PreArm: Gyros not "
                                    "healthy", "error"), refusals, set())
+        for t in (1.0, 3.0):  # flapping: the second time is recorded, not a WARN again
+            assert log_event(Event(t, "stale", 5, f"vehicle 5 left out of the plan at t = "
+                                   f"{t:.1f} s (no fresh position)", "warning"), refusals, set())
     recs = [(r.name, r.levelname, r.getMessage()) for r in caplog.records]
     assert recs == [
         ("gcs.progress", "INFO", "vehicle 3: PreArm: Need Position Estimate (not ready to "
@@ -132,6 +135,8 @@ def test_log_event_repeated_refusal_while_arming_is_one_info_line(caplog) -> Non
         ("gcs", "DEBUG", "vehicle 3: EKF3 IMU0 is using GPS"),
         ("gcs.progress", "INFO", "vehicle 4: PreArm: Gyros not healthy (not ready to arm; "
          "retrying, repeats not shown)"),
+        ("gcs", "WARNING", "vehicle 5 left out of the plan at t = 1.0 s (no fresh position)"),
+        ("gcs", "DEBUG", "vehicle 5 left out of the plan at t = 3.0 s (no fresh position)"),
     ]
     assert PROGRESS.parent.name == "gcs"
 
