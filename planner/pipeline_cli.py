@@ -106,9 +106,10 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if x.shape[1] != 6 * model.k:
         raise PlannerError(f"{args.data}: inputs of k = {x.shape[1] // 6}, the model takes "
                            f"k = {model.k}")
-    train_idx, test_idx = held_out_split(len(x), args.seed)
+    seed = args.seed if args.seed is not None else int(model.metadata.get("seed", 0))
+    train_idx, test_idx = held_out_split(len(x), seed)
     print(f"{args.model} on the {len(test_idx)} test states of {args.data} (division seed "
-          f"{args.seed}):")
+          f"{seed}):")
     for sc in kind_scores(model, x, y, test_idx, train_idx):
         print(f"  {sc.kind:<12} R^2 {sc.r2:7.4f}  MSE {sc.mse:.4e}  (predicting the mean "
               f"{sc.mse_mean:.4e})")
@@ -169,7 +170,8 @@ def add_commands(sub, parser_class) -> None:
                                         "test states of a data set")
     e.add_argument("model", help="network file (.pt)")
     e.add_argument("data", help="data set from datagen (.npz)")
-    e.add_argument("--seed", type=int, default=0, help="the division seed it was trained with")
+    e.add_argument("--seed", type=int, default=None,
+                   help="the division seed (default: the one the model was trained with)")
     e.set_defaults(func=cmd_evaluate)
 
     r = sub.add_parser("reproduce", help="the paper's Tables 2-3 and Figs 3-6")
