@@ -529,9 +529,10 @@ class Bridge:
                 if not flying:
                     self.fleet.event("abort", 0, "no vehicle is ready to fly", "error")
                     return self._result(None)
+                await self._raise_limits(flying)  # before t0: the exchanges take time
                 self.t0 = self.clock.now() + 0.05
-            for line in await self.limits.raise_all(flying, self.flock.v_max):
-                self.fleet.event("speed-limit", 0, line, "warning")
+            if not self.limits.changes:  # airborne or resumed: t0 is already past
+                await self._raise_limits(flying)
             for v in flying:
                 self.reports[v.sysid].flew = True
             if self.recorder is not None:
@@ -565,6 +566,11 @@ class Bridge:
             with contextlib.suppress(asyncio.CancelledError):  # Ctrl-C too
                 await self.limits.restore_all([v for v in vehicles if not v.lost])
         return self._result(flight_log)
+
+    async def _raise_limits(self, flying: list[Vehicle]) -> None:
+        """Speed, acceleration and jerk limits up for the flight (gcs/speedlimit.py)."""
+        for line in await self.limits.raise_all(flying, self.flock.v_max):
+            self.fleet.event("speed-limit", 0, line, "warning")
 
     def _result(self, flight_log: FlightLog | None) -> FlightResult:
         return FlightResult(self.reports, flight_log, list(self.fleet.events),
