@@ -8,6 +8,8 @@ import contextlib
 from importlib import resources
 from pathlib import Path
 
+import numpy as np
+
 from .errors import PlannerError
 
 __all__ = ["add_commands", "default_model_path", "DEFAULT_MODEL", "LABEL_REPEATS"]
@@ -42,17 +44,17 @@ def cmd_datagen(args: argparse.Namespace) -> int:
     repeats = args.repeats if args.repeats is not None else LABEL_REPEATS[args.labels]
     with bar if bar is not None else contextlib.nullcontext():
         prov = generate(args.out, runs=args.runs, seed=args.seed, mopso=mopso,
-                        repeats=repeats, workers=args.workers, resume=args.resume,
-                        progress=update)
+                        repeats=repeats, scenario=args.scenario, workers=args.workers,
+                        resume=args.resume, progress=update)
     print(f"{prov['samples']} samples from {args.runs} MOPSO runs written to {args.out}")
     return 0
 
 
 def cmd_train(args: argparse.Namespace) -> int:
     from .network import save_model
-    from .training import load_dataset, train
+    from .training import train
 
-    x, y, prov = load_dataset(args.data)
+    x, y, prov = _load_datasets(args.data)
     if args.augment_permutations:
         prov = dict(prov, augmented_permutations=args.augment_permutations)
     bar, update = _progress_bar(f"train {args.optimizer}", args.quiet)
@@ -72,9 +74,9 @@ def cmd_train(args: argparse.Namespace) -> int:
                               provenance=prov,
                               progress=hook)
     model = model.with_metadata(made_by={
-        "data": str(args.data), "data_provenance": prov, "datagen_command": _datagen_command(
-            prov), "command": " ".join(
-            ["flock-planner train", str(args.data), "--out", str(args.out), "--head",
+        "data": [str(d) for d in args.data], "data_provenance": prov,
+        "datagen_command": _datagen_command(prov), "command": " ".join(
+            ["flock-planner train", *map(str, args.data), "--out", str(args.out), "--head",
              args.head, "--layout", args.layout,
              "--augment-permutations", str(args.augment_permutations),
              "--optimizer", args.optimizer, "--max-epochs", str(args.max_epochs),
@@ -86,12 +88,31 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _datagen_command(prov: dict) -> str | None:
-    """The ``flock-planner datagen`` command that made a data set, from its provenance."""
+def _load_datasets(paths: list[str]):
+    """The data sets ``paths`` joined in order: inputs, labels and the provenance (the one
+    file's, or ``{"parts": [...]}``)."""
+    from .training import load_dataset
+
+    parts = [load_dataset(p) for p in paths]
+    if len(parts) == 1:
+        return parts[0]
+    if len({x.shape[1] for x, _, _ in parts}) != 1:
+        raise PlannerError(f"{', '.join(paths)}: data sets of different k cannot be joined")
+    return (np.concatenate([x for x, _, _ in parts]), np.concatenate([y for _, y, _ in parts]),
+            {"parts": [dict(p, file=str(f)) for (_, _, p), f in zip(parts, paths, strict=True)],
+             "samples": int(sum(len(x) for x, _, _ in parts))})
+
+
+def _datagen_command(prov: dict) -> str | list | None:
+    """The ``flock-planner datagen`` command(s) that made a data set, from its provenance."""
+    if "parts" in prov:
+        return [_datagen_command(p) for p in prov["parts"]]
     if not all(k in prov for k in ("runs", "seed", "particles", "generations")):
         return None
     labels = "paper" if prov.get("snap_prediction", True) else "unsnapped"
-    return (f"flock-planner datagen --runs {prov['runs']} --seed {prov['seed']} --labels "
+    scen = prov.get("scenario", "train")
+    return (f"flock-planner datagen --runs {prov['runs']} --seed {prov['seed']}"
+            + ("" if scen == "train" else f" --scenario {scen}") + " --labels "
             f"{labels} --repeats {prov.get('repeats', 1)} --particles {prov['particles']} "
             f"--generations {prov['generations']}")
 
@@ -128,6 +149,8 @@ def add_commands(sub, parser_class) -> None:
 
     d = sub.add_parser("datagen", help="MOPSO training data (eq 16) over all cores")
     d.add_argument("--runs", type=_positive_int, default=100)
+    d.add_argument("--scenario", default="train",
+                   help="scenario flown (default train, eq 16; train-dense: compact starts)")
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--out", required=True, type=_out_file, help="data set to write (.npz)")
     d.add_argument("--resume", action="store_true", help="continue an interrupted run")
@@ -146,7 +169,7 @@ def add_commands(sub, parser_class) -> None:
     d.set_defaults(func=cmd_datagen)
 
     t = sub.add_parser("train", help="train the weight network (SCG, or Adam)")
-    t.add_argument("data", help="data set from datagen (.npz)")
+    t.add_argument("data", nargs="+", help="data set(s) from datagen (.npz), joined in order")
     t.add_argument("--out", required=True, type=_out_file, help="model file to write (.pt)")
     t.add_argument("--optimizer", choices=("scg", "adam"), default="scg")
     t.add_argument("--max-epochs", type=_positive_int, default=1000)
