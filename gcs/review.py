@@ -141,13 +141,14 @@ class _Viewer:
                                          start_new_session=True)  # its own group: see close
         except OSError as exc:
             raise ViewerError(f"cannot start {cmd[0]}: {exc}") from None
+        self.hint = hint
+        """What to do when it cannot start (appended to the error)."""
         deadline = time.monotonic() + timeout  # a hang guard, not the expected wait
         while True:
             if self.proc.poll() is not None:
-                why = self.last_error()
+                why = self.why()
                 self.close()
-                raise ViewerError(f"exited with status {self.proc.returncode} at start: "
-                                  f"{why}{hint}")
+                raise ViewerError(f"cannot start: {why}")
             try:
                 self.client = rr.Viewer(f"rerun+http://127.0.0.1:{self.port}/proxy")
                 self.client.get_state()
@@ -157,6 +158,19 @@ class _Viewer:
                     self.close()
                     raise ViewerError(f"no answer within {timeout:g} s: {exc}") from None
             time.sleep(0.2)
+
+    def settle(self, timeout: float = 10.0) -> None:
+        """After a failed call: give a viewer that is failing as it starts the time to exit
+        (it may answer before its renderer fails), so :meth:`why` can say why."""
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self.proc.wait(timeout)
+
+    def why(self) -> str:
+        """Its last error line; if it has exited (it may answer before its renderer
+        fails), its status and the hint."""
+        if self.proc.poll() is None:
+            return self.last_error()
+        return f"exited with status {self.proc.returncode}: {self.last_error()}{self.hint}"
 
     def last_error(self) -> str:
         self.log.seek(0)
@@ -219,8 +233,9 @@ def _shoot(viewer: _Viewer, path: Path, png: Path, span: FlightSpan | None, at: 
         viewer.client.open(str(path.resolve()))
         viewer.client.set_time("mission_time", duration=float(t), play_state="paused")
     except Exception as exc:
+        viewer.settle()
         raise ViewerError(f"cannot show {path}: {str(exc).splitlines()[0]}; "
-                          f"{viewer.last_error()}") from None
+                          f"{viewer.why()}") from None
     png.parent.mkdir(parents=True, exist_ok=True)
     deadline = time.monotonic() + timeout
     with tempfile.TemporaryDirectory() as tmp:
@@ -230,8 +245,9 @@ def _shoot(viewer: _Viewer, path: Path, png: Path, span: FlightSpan | None, at: 
             try:
                 viewer.client.save_screenshot(str(shot))
             except Exception as exc:
+                viewer.settle()
                 raise ViewerError(f"screenshot failed: {str(exc).splitlines()[0]}; "
-                                  f"{viewer.last_error()}") from None
+                                  f"{viewer.why()}") from None
             data = shot.read_bytes()  # the first shot only starts the loading of chunks
             if (i >= 2 and data == last) or time.monotonic() > deadline:
                 break
