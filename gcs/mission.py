@@ -507,6 +507,7 @@ class Bridge:
             self.recorder.setup(self.scenario, [v.sysid for v in vehicles])
         flying: list[Vehicle] = []
         flight_log = None
+        raising: asyncio.Future | None = None
         state_file = resume.state_path([ep.url for ep in self.links.endpoints],
                                        self.scenario.name, [v.sysid for v in vehicles])
         try:
@@ -531,8 +532,8 @@ class Bridge:
                     return self._result(None)
                 await self._raise_limits(flying)  # before t0: the exchanges take time
                 self.t0 = self.clock.now() + 0.05
-            if not self.limits.changes:  # airborne or resumed: t0 is already past
-                await self._raise_limits(flying)
+            if not self.limits.changes:  # airborne or resumed: fly at once, raise alongside
+                raising = asyncio.ensure_future(self._raise_limits(flying))
             for v in flying:
                 self.reports[v.sysid].flew = True
             if self.recorder is not None:
@@ -564,6 +565,8 @@ class Bridge:
                 with contextlib.suppress(asyncio.CancelledError):
                     await self.finish(airborne)
             with contextlib.suppress(asyncio.CancelledError):  # Ctrl-C too
+                if raising is not None:
+                    await raising
                 await self.limits.restore_all([v for v in vehicles if not v.lost])
         return self._result(flight_log)
 

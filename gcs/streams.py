@@ -52,7 +52,7 @@ async def silence_unused(v: Any, command: Command, sleep: Callable[[float], Awai
     ``sleep``/``now`` in vehicle seconds; ``window`` s of watching per round, at most
     ``rounds`` rounds (stops early when a round finds nothing new); then ``window`` s more
     to measure ``v.quiet_rate`` (messages/s of every id still received), once the vehicle
-    sends positions (at most 60 s later).
+    sends positions (or 10 s later without them).
     """
     done: set[int] = set()
     for _ in range(rounds):
@@ -64,7 +64,7 @@ async def silence_unused(v: Any, command: Command, sleep: Callable[[float], Awai
         for msgid in new:
             done.add(msgid)
             await command(v, M.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, -1.0)
-    for _ in range(int(60 / window)):  # measured once positions stream (after the estimate)
+    for _ in range(int(10 / window)):  # measured once positions stream (after the estimate)
         if v.has_position:
             break
         await sleep(window)

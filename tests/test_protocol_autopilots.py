@@ -158,7 +158,7 @@ def test_bridge_turns_off_px4_streams_and_reassembles_its_refusal():
     rate); the refusal reaches the summary whole; EVENTs are counted apart, not as bad."""
     res = subprocess.run(
         [sys.executable, "-m", "gcs", "--sitl", "2", "--autopilot", "px4", "--planner",
-         "fixed", "--speedup", "5", "--arm-timeout", "4", "--no-record", "--json", "--quiet",
+         "fixed", "--speedup", "5", "--arm-timeout", "15", "--no-record", "--json", "--quiet",
          "--sim-arg=--ekf-delay=1000"], capture_output=True, text=True, timeout=180)
     lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
     assert lines, res.stderr[-2000:]
