@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from planner.config import FlockConfig, MopsoConfig
 from planner.dynamics import speed_yaw_of
 from planner.ego import ego_dataset, ego_encode, ego_order
-from planner.errors import ConfigError
+from planner.errors import ConfigError, PlannerError
 from planner.evaluation import kind_scores, kinds_of
 from planner.metrics import phase_settling
 from planner.network import MinMax, ModelError, WeightModel, load_model, save_model
@@ -228,14 +228,31 @@ def test_shipped_default_model_says_how_it_was_made():
     made = model.metadata["made_by"]
     assert made["command"].startswith("flock-planner train ")
     assert "--layout ego" in made["command"] and "--head tanh" in made["command"]
-    assert made["datagen_command"].startswith("flock-planner datagen --runs 100 --seed 0 "
-                                              "--labels unsnapped --repeats 4")
-    assert made["data_provenance"]["snap_prediction"] is False
-    assert made["data_provenance"]["samples"] == 10_000
+    assert "--seed 2" in made["command"] and model.metadata["seed"] == 2
+    assert made["datagen_command"] == ("flock-planner datagen --runs 100 --seed 0 --labels "
+                                       "unsnapped --repeats 4 --particles 20 --generations 58")
+    prov = made["data_provenance"]
+    assert prov["scenario"] == "train" and prov["snap_prediction"] is False
+    assert prov["repeats"] == 4 and prov["samples"] == 10_000
     assert made["epochs"] >= made["best_epoch"] > 0
     kinds = {d["kind"]: d for d in model.metadata["training"]["kinds"]}
     # it learns something: every kind scores better than predicting its mean
     assert all(d["mse"] < d["mse_mean"] and d["r2"] > 0.3 for d in kinds.values())
+
+
+def test_train_joins_data_sets_in_order(tmp_path):
+    from planner.pipeline_cli import _load_datasets
+    from planner.training import save_dataset
+
+    rng = np.random.default_rng(4)
+    a = save_dataset(tmp_path / "a.npz", rng.random((3, 30)), rng.random((3, 25)), {"seed": 0})
+    b = save_dataset(tmp_path / "b.npz", rng.random((2, 30)), rng.random((2, 25)), {"seed": 1})
+    x, y, prov = _load_datasets([str(a), str(b)])
+    assert x.shape == (5, 30) and y.shape == (5, 25) and prov["samples"] == 5
+    assert [p["seed"] for p in prov["parts"]] == [0, 1]
+    c = save_dataset(tmp_path / "c.npz", rng.random((2, 18)), rng.random((2, 9)), {})
+    with pytest.raises(PlannerError, match="different k"):
+        _load_datasets([str(a), str(c)])
 
 
 def test_evaluate_command_prints_every_kind(tmp_path):
