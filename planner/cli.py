@@ -93,7 +93,7 @@ def _check_model(args: argparse.Namespace) -> None:
     """A ``--model`` given is loaded up front, whichever planner runs: a bad file is a
     one-line error before any flight, not a surprise after one."""
     if getattr(args, "model", None):
-        from .network import load_model
+        from .model_file import load_model
 
         load_model(args.model)
 

@@ -58,7 +58,8 @@ import numpy as np
 
 from .config import FlockConfig, MopsoConfig
 from .ego import ego_encode
-from .network import WeightModel, load_model
+from .model_file import load_model
+from .network import WeightModel
 
 if TYPE_CHECKING:
     from .objectives import Snapshot

@@ -51,7 +51,7 @@ def cmd_datagen(args: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from .network import save_model
+    from .model_file import save_model
     from .training import train
 
     x, y, prov = _load_datasets(args.data)
@@ -119,7 +119,7 @@ def _datagen_command(prov: dict) -> str | list | None:
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
     from .evaluation import kind_scores
-    from .network import load_model
+    from .model_file import load_model
     from .training import held_out_split, load_dataset
 
     model = load_model(args.model)
@@ -212,7 +212,7 @@ def add_commands(sub, parser_class) -> None:
 
 def load_weights_planner(model: str | None):
     """The NN planner from ``model`` (a path) or the shipped network."""
-    from .network import load_model
+    from .model_file import load_model
     from .nn import NNWeights
 
     path = Path(model) if model else default_model_path()

@@ -15,15 +15,13 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from planner.errors import PlannerError
+from planner.model_file import FORMAT, load_model, save_model
 from planner.network import (
-    FORMAT,
     MinMax,
     ModelError,
     WeightModel,
     init_layers,
     layer_sizes_for,
-    load_model,
-    save_model,
 )
 from planner.training import DatasetError, load_dataset, save_dataset, split_indices, train
 

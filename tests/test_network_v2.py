@@ -15,7 +15,8 @@ from planner.ego import ego_dataset, ego_encode, ego_order
 from planner.errors import ConfigError, PlannerError
 from planner.evaluation import kind_scores, kinds_of
 from planner.metrics import phase_settling
-from planner.network import MinMax, ModelError, WeightModel, load_model, save_model
+from planner.model_file import load_model, save_model
+from planner.network import MinMax, ModelError, WeightModel
 from planner.nn import LITERAL_MODEL, ClipCount, NNWeights, predict_weights
 from planner.objectives import Snapshot, objectives, objectives_numpy, tracking_flags
 from planner.scenario import load_scenario

@@ -11,7 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner.config import FlockConfig, MopsoConfig
-from planner.network import MinMax, ModelError, WeightModel, save_model
+from planner.model_file import save_model
+from planner.network import MinMax, ModelError, WeightModel
 from planner.nn import (
     INPUT_CLIP,
     NNWeights,
