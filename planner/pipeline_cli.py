@@ -88,6 +88,18 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _packaged_scenario(text: str) -> str:
+    """A scenario for datagen: a packaged name or a TOML path that loads (checked while the
+    arguments are parsed, so a bad one is refused before any run starts)."""
+    from .scenario import load_scenario
+
+    try:
+        load_scenario(text)
+    except PlannerError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
 def _load_datasets(paths: list[str]):
     """The data sets ``paths`` joined in order: inputs, labels and the provenance (the one
     file's, or ``{"parts": [...]}``)."""
@@ -149,7 +161,7 @@ def add_commands(sub, parser_class) -> None:
 
     d = sub.add_parser("datagen", help="MOPSO training data (eq 16) over all cores")
     d.add_argument("--runs", type=_positive_int, default=100)
-    d.add_argument("--scenario", default="train",
+    d.add_argument("--scenario", default="train", type=_packaged_scenario,
                    help="scenario flown (default train, eq 16; train-dense: compact starts)")
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--out", required=True, type=_out_file, help="data set to write (.npz)")

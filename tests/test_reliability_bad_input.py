@@ -60,6 +60,7 @@ PLANNER_TEXT = {
     "--scenario": ["nope", "{bad_toml}", "{wrong_toml}"],
     "--model": ["{model}"],
     "--perm-model": ["{model}"],
+    "--paper-model": ["{model}"],
     "--out": ["{dir}"],
 }
 # flock-planner flags that do not (yet) refuse a bad value (none left)
