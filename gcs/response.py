@@ -132,17 +132,13 @@ class ResponseModels:
         self._tau = np.array([c.tau for c in CANDIDATES])
         self._acc = np.array([c.accel_max for c in CANDIDATES])
         self._scores = np.zeros((0, len(CANDIDATES)))
-        self._evidence = np.zeros((0, len(CANDIDATES)))
-        """The same scores without the prior's head start: what the samples alone say."""
         self._autopilot: list[str] = []
 
     def _grow(self, slots: np.ndarray, autopilots: list[str]) -> None:
         size = int(slots.max()) + 1 if len(slots) else 0
         if size > len(self._scores):
-            grow = size - len(self._scores)
             self._scores = np.concatenate(
-                [self._scores, np.full((grow, len(CANDIDATES)), np.nan)])
-            self._evidence = np.concatenate([self._evidence, np.zeros((grow, len(CANDIDATES)))])
+                [self._scores, np.full((size - len(self._scores), len(CANDIDATES)), np.nan)])
             self._autopilot += [""] * (size - len(self._autopilot))
         for s, ap in zip(slots, autopilots, strict=True):
             if np.isnan(self._scores[s, 0]):
@@ -151,24 +147,11 @@ class ResponseModels:
                 self._scores[s, CANDIDATES.index(prior)] = 0.0
                 self._autopilot[s] = ap
 
-    SHAPED_EVIDENCE = 0.05
-    """(m/s)^2: how much worse eq 1 must have predicted a vehicle's own samples than its
-    model for :meth:`shaped` to say so (the prior's head start alone does not count)."""
-
     def shaped(self, slots) -> np.ndarray:
         """(K,) bool: True where vehicle ``slots[k]`` is predicted with a lag model (an
-        autopilot's shaped response) *and* its samples show it: eq 1 scored at least
-        :data:`SHAPED_EVIDENCE` worse on them. A vehicle that has only flown straight (no
-        sample tells eq 1 from the prior) is not called shaped, so the planner's lead
-        (``ControlConfig.shaped_lead``) is not applied to the paper's airframe on the
-        prior's word."""
-        out = np.zeros(len(slots), dtype=bool)
-        for k, s in enumerate(slots):
-            m = self.model(int(s))
-            if not m.is_eq1:
-                ev = self._evidence[int(s)]
-                out[k] = ev[0] - ev[CANDIDATES.index(m)] >= self.SHAPED_EVIDENCE
-        return out
+        autopilot's shaped response), False where with eq 1."""
+        return np.fromiter((not self.model(int(s)).is_eq1 for s in slots), dtype=bool,
+                           count=len(slots))
 
     def model(self, slot: int) -> Response:
         """The model vehicle ``slot`` is predicted with."""
@@ -224,4 +207,3 @@ class ResponseModels:
         err = np.sum((v - v1[rep]) ** 2, axis=1).reshape(k, c)
         # eq 1 within its speed band is the unit-gain lag: the same error, as it should be
         self._scores[slots] = self._scores[slots] * self.forget + err
-        self._evidence[slots] = self._evidence[slots] * self.forget + err

@@ -134,24 +134,3 @@ def test_the_ideal_airframe_keeps_eq1():
 
 def test_priors_are_candidates():
     assert all(p in CANDIDATES for p in PRIORS.values()) and CANDIDATES[0] == EQ1
-
-
-def test_shaped_needs_the_samples_not_the_prior():
-    """An ArduPilot vehicle starts on its prior (a lag model) but is called shaped, so that
-    the planner leads it, only once its own samples show eq 1 to be worse: never on the
-    prior alone (an ideal airframe flying straight), always after the arducopter airframe's
-    turns."""
-    rm = ResponseModels()
-    sl = np.array([0])
-    v = np.array([[10.0, 0.0]])
-    for k in range(30):  # straight and level at V^e: every candidate predicts it exactly
-        rm.observe(sl, ["ardupilot"], np.array([[5.0 * k, 0.0]]), v, np.array([0.5 * k]), v,
-                   np.array([0.5 * k + 0.5]), np.array([0.5 * k]), v[None], 15.0)
-    assert not rm.model(0).is_eq1  # the prior keeps its head start on a tie...
-    assert not rm.shaped([0])[0]   # ...but that is no evidence of a shaped response
-    t, p, v, u = _fly("arducopter")
-    rm = ResponseModels()
-    for k in range(len(t) - 1):
-        rm.observe(sl, ["ardupilot"], p[k:k + 1], v[k:k + 1], t[k:k + 1], v[k + 1:k + 2],
-                   t[k + 1:k + 2], t[k:k + 1], u[k:k + 1, None, :], 15.0)
-    assert rm.shaped([0])[0]
