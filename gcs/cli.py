@@ -128,6 +128,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a position older than this (s) leaves its vehicle out (default 1)")
     fl.add_argument("--no-extrapolate", action="store_true",
                     help="do not carry positions to the tick's instant")
+    fl.add_argument("--shaped-lead", type=_num(float, 0, 2), default=0.6, metavar="S",
+                    help="plan a vehicle with an autopilot's (shaped) response from its "
+                         "position S s further along its velocity (default 0.6; 0 = off)")
     fl.add_argument("--no-predict", action="store_true",
                     help="plan from the snapshot, not from each vehicle's state predicted "
                     "to when the setpoint acts (TIMESYNC-measured delay, docs/reliability.md)")
@@ -468,7 +471,7 @@ async def _fly(args: argparse.Namespace) -> tuple[FlightResult, Bridge, dict]:
         expect_sysids=tuple(range(1, expect + 1)))
     control = ControlConfig(setpoint_rate=args.setpoint_rate, stale_after=args.stale_after,
                             extrapolate=not args.no_extrapolate, predict=not args.no_predict,
-                            burst=args.setpoint_burst)
+                            burst=args.setpoint_burst, shaped_lead=args.shaped_lead)
     signing = None
     if args.allow_unsigned and not args.signing_key:
         raise GcsConfigError("--allow-unsigned", True, "only with --signing-key")
