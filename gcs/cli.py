@@ -389,17 +389,9 @@ def _network_clips(planner: Any) -> dict | None:
     return planner.clips.as_dict() if isinstance(planner, NNWeights) else None
 
 
-_PHASE_NAMES = {"track": "tracking", "avoid": "obstacle crossing"}
-
-
-def _settled(at: float, start: float) -> str:
-    """A phase's settling time for the summary: "67.5 s (+17.5)", "never" or "-"."""
-    if at is None or not math.isfinite(at):
-        return "never" if at is not None and math.isinf(at) else "-"
-    return f"{at:.1f} s (+{at - start:.1f})"
-
-
 def _print_summary(s: dict) -> None:
+    from planner.metrics import PART_NAMES, settling_text
+
     def f(x: Any, unit: str = "") -> str:
         if x is None:
             return "-"
@@ -412,9 +404,9 @@ def _print_summary(s: dict) -> None:
         lines += [
             f"  CTOHA                {f(s['ctoha_s'], ' s')}",
             f"  CTOYA                {f(s['ctoya_s'], ' s')}",
-            *(f"  {_PHASE_NAMES.get(p['mode'], p['mode']):<21}{p['start']:.0f}-{p['end']:.0f} s:"
-              f" speed settles {_settled(p['speed_s'], p['start'])}, yaw "
-              f"{_settled(p['yaw_s'], p['start'])}" for p in s.get("phases", [])),
+            *(f"  {PART_NAMES.get(p['mode'], p['mode']):<21}{p['start']:.0f}-{p['end']:.0f} s:"
+              f" speed settles {settling_text(p['speed_s'], p['start'])}, yaw "
+              f"{settling_text(p['yaw_s'], p['start'])}" for p in s.get("phases", [])),
             f"  min inter-UAV dist   {f(s['min_distance_m'], ' m')}",
             f"  min obstacle clear.  {f(s['min_clearance_m'], ' m')}",
             f"  collisions           {f(s['collisions'])} pairs below D_II "

@@ -15,7 +15,7 @@ import numpy as np
 
 from .config import FlockConfig, MopsoConfig
 from .errors import PlannerError
-from .metrics import Metrics, phase_settling, save_run, summarise
+from .metrics import PART_NAMES, Metrics, phase_settling, save_run, settling_text, summarise
 from .runner import run
 from .scenario import Scenario, load_scenario, scenario_names
 from .weights import FixedWeights, MopsoWeights, WeightPlanner
@@ -166,14 +166,9 @@ def _metrics_lines(scen: str, planner: str, m: Metrics) -> list[str]:
 
 def phase_lines(phases) -> list[str]:
     """Terminal lines of :func:`planner.metrics.phase_settling`: one per mission part."""
-    def fmt(at: float, start: float) -> str:
-        if not math.isfinite(at):
-            return "never" if math.isinf(at) else "-"
-        return f"{at:.1f} s (+{at - start:.1f})"
-
-    names = {"track": "tracking", "avoid": "obstacle crossing"}
-    return [f"{names.get(p.mode, p.mode):>17} {p.start:5.0f}-{p.end:<5.0f} speed settles "
-            f"{fmt(p.speed_s, p.start):>16}, yaw {fmt(p.yaw_s, p.start):>16}" for p in phases]
+    return [f"{PART_NAMES.get(p.mode, p.mode):>17} {p.start:5.0f}-{p.end:<5.0f} speed settles "
+            f"{settling_text(p.speed_s, p.start):>16}, yaw "
+            f"{settling_text(p.yaw_s, p.start):>16}" for p in phases]
 
 
 def cmd_run(args: argparse.Namespace) -> int:

@@ -48,13 +48,8 @@ def kinds_of(inputs: np.ndarray) -> np.ndarray:
     """
     x = np.asarray(inputs, dtype=float)
     s, k = x.shape[0], x.shape[1] // 6
-    p = x.reshape(s, k, 6)[:, :, :2]
-    d = np.linalg.norm(p[:, :, None, :] - p[:, None, :, :], axis=-1)  # (S, k, k)
-    d[:, np.arange(k), np.arange(k)] = -1.0  # self first
-    order = np.argsort(d, axis=-1, kind="stable")
-    ranks = np.empty_like(order)
-    np.put_along_axis(ranks, order, np.arange(k)[None, None, :].repeat(s, 0).repeat(k, 1), -1)
-    return ranks
+    order = ego_order(x.reshape(s, k, 6)[:, :, :2])  # row i: i, then by distance
+    return np.argsort(order, axis=-1)  # the inverse permutation: each slot's rank
 
 
 def kind_scores(model: WeightModel, inputs: np.ndarray, labels: np.ndarray,

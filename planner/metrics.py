@@ -8,6 +8,7 @@ yaw (K+1, N), delta (K+1, N), obstacles (M, 3).
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -17,8 +18,8 @@ from .config import FlockConfig
 from .dynamics import wrap_angle
 from .errors import PlannerError
 
-__all__ = ["Metrics", "PhaseSettling", "convergence_time", "ctoha", "ctoya",
-           "phase_settling", "min_pair_distance",
+__all__ = ["Metrics", "PhaseSettling", "PART_NAMES", "convergence_time", "ctoha", "ctoya",
+           "phase_settling", "settling_text", "min_pair_distance",
            "min_obstacle_clearance", "pair_distance_series", "summarise", "save_run",
            "load_run"]
 
@@ -92,6 +93,20 @@ def phase_settling(t: np.ndarray, speed: np.ndarray, yaw: np.ndarray, delta: np.
                                  convergence_time(t[sel], ok_v[sel]),
                                  convergence_time(t[sel], ok_a[sel])))
     return out
+
+
+PART_NAMES = {"track": "tracking", "avoid": "obstacle crossing"}
+"""What each part's mode is called in reports."""
+
+
+def settling_text(at: float | None, start: float) -> str:
+    """A settling time for a report: "67.5 s (+17.5)" (from the part's start), "never" (inf)
+    or "-" (no sample: nan, or None)."""
+    if at is None or math.isnan(at):
+        return "-"
+    if math.isinf(at):
+        return "never"
+    return f"{at:.1f} s (+{at - start:.1f})"
 
 
 def _segment_min(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -28,6 +28,7 @@ FORMAT_VERSION = 2
 """Value of the ``"format_version"`` key this code writes (it reads 1 and 2; version 1,
 the first pipeline's, has no ``"head"`` entry and means the linear head)."""
 
+
 def save_model(path: str | os.PathLike[str], model: WeightModel) -> Path:
     """Write ``model`` to ``path`` as one file, atomically (temp file + rename).
 

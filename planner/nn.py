@@ -200,6 +200,14 @@ def _input_clip_bounds(model: WeightModel) -> tuple[np.ndarray, np.ndarray]:
     return cached
 
 
+def _clip_inputs(model: WeightModel, x: np.ndarray) -> np.ndarray:
+    """Raw inputs clipped to the model's [-INPUT_CLIP, INPUT_CLIP] normalised box. Inputs
+    near the float64 limit can overflow (inf - inf) on the way; such a NaN becomes 0 before
+    the clip (maximum/minimum would propagate it)."""
+    clip_lo, clip_hi = _input_clip_bounds(model)
+    return np.minimum(np.maximum(np.where(np.isnan(x), 0.0, x), clip_lo), clip_hi)
+
+
 def prepare_inputs(
     model: WeightModel,
     positions: np.ndarray,
@@ -234,10 +242,7 @@ def prepare_inputs(
         p, v, e = pad_virtual(p, v, e, k, flock)
     if model.layout == "ego":  # every UAV its own neighbourhood, relative positions
         index = neighbourhood_indices(p, k)[:n]
-        x = ego_encode(p[index], v[index], e[index])
-        clip_lo, clip_hi = _input_clip_bounds(model)
-        x = np.minimum(np.maximum(np.where(np.isnan(x), 0.0, x), clip_lo), clip_hi)
-        return x, index, n
+        return _clip_inputs(model, ego_encode(p[index], v[index], e[index])), index, n
     if mode == "fixed":
         index = None
         pos = p[None]  # (1, k, 2)
@@ -249,12 +254,7 @@ def prepare_inputs(
     shift = translation_into_range(pos, lo, hi, translate)
     with np.errstate(over="ignore", invalid="ignore"):
         pos = pos + shift[:, None, :]
-    x = encode_inputs(pos, vel, ef)
-    clip_lo, clip_hi = _input_clip_bounds(model)
-    # Inputs near the float64 limit can overflow (inf - inf) on the way; such a NaN becomes
-    # 0 before the clip (maximum/minimum would propagate it).
-    x = np.minimum(np.maximum(np.where(np.isnan(x), 0.0, x), clip_lo), clip_hi)
-    return x, index, n
+    return _clip_inputs(model, encode_inputs(pos, vel, ef)), index, n
 
 
 def predict_weights(

@@ -73,10 +73,11 @@ def cmd_train(args: argparse.Namespace) -> int:
                               layout=args.layout, augment=args.augment_permutations,
                               provenance=prov,
                               progress=hook)
+    names = [Path(d).name for d in args.data]  # file names only: no paths of this machine
     model = model.with_metadata(made_by={
-        "data": [str(d) for d in args.data], "data_provenance": prov,
+        "data": names, "data_provenance": prov,
         "datagen_command": _datagen_command(prov), "command": " ".join(
-            ["flock-planner train", *map(str, args.data), "--out", str(args.out), "--head",
+            ["flock-planner train", *names, "--out", Path(args.out).name, "--head",
              args.head, "--layout", args.layout,
              "--augment-permutations", str(args.augment_permutations),
              "--optimizer", args.optimizer, "--max-epochs", str(args.max_epochs),
@@ -111,7 +112,8 @@ def _load_datasets(paths: list[str]):
     if len({x.shape[1] for x, _, _ in parts}) != 1:
         raise PlannerError(f"{', '.join(paths)}: data sets of different k cannot be joined")
     return (np.concatenate([x for x, _, _ in parts]), np.concatenate([y for _, y, _ in parts]),
-            {"parts": [dict(p, file=str(f)) for (_, _, p), f in zip(parts, paths, strict=True)],
+            {"parts": [dict(p, file=Path(f).name)
+                       for (_, _, p), f in zip(parts, paths, strict=True)],
              "samples": int(sum(len(x) for x, _, _ in parts))})
 
 
