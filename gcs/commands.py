@@ -123,7 +123,6 @@ async def command(vehicle: Vehicle, clock, cmd: int, params: tuple[float, ...] =
     for its ACK: ``timeout`` wall s per attempt, ``retries`` resends, ``progress_timeout``
     wall s more after MAV_RESULT_IN_PROGRESS. ``clock`` stamps the refusal reason lookup."""
     p = [float(x) for x in params] + [0.0] * (7 - len(params))
-    loop = asyncio.get_running_loop()
     acks: asyncio.Queue = asyncio.Queue()
     vehicle.acks[cmd] = acks.put_nowait
     sent_at = clock.now()
@@ -133,17 +132,18 @@ async def command(vehicle: Vehicle, clock, cmd: int, params: tuple[float, ...] =
             attempts += 1
             vehicle.send(M.MAVLink_command_long_message(
                 vehicle.sysid, vehicle.compid, cmd, min(confirmation, 255), *p))
-            deadline = loop.time() + timeout
+            # wall s, or in lockstep the simulator's (a stalled machine times nothing out)
+            deadline = clock.wall_now() + timeout
             while True:
-                left = deadline - loop.time()
+                left = deadline - clock.wall_now()
                 if left <= 0:
                     break
                 try:
-                    ack = await asyncio.wait_for(acks.get(), left)
+                    ack = await clock.wait_for(acks.get(), left)
                 except TimeoutError:
                     break
                 if ack.result == M.MAV_RESULT_IN_PROGRESS:
-                    deadline = loop.time() + progress_timeout
+                    deadline = clock.wall_now() + progress_timeout
                     continue
                 reason = None
                 if ack.result != M.MAV_RESULT_ACCEPTED:

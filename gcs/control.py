@@ -538,8 +538,11 @@ class FlockController:
                 sc, fl = self.scenario, self.flock  # an operator may change them (gcs.bus)
                 t_k = k * ts
                 at = t0 + t_k
-                lead = self.lead if self.cfg.lead else 0.0
-                spin = min(self.cfg.spin, 0.04 * ts / self.clock.speedup)
+                # in lockstep the simulator waits for the tick: no lead, no spin (a busy
+                # wait would never see the lockstep clock move)
+                stepped = getattr(self.clock, "lockstep", False)
+                lead = self.lead if self.cfg.lead and not stepped else 0.0
+                spin = 0.0 if stepped else min(self.cfg.spin, 0.04 * ts / self.clock.speedup)
                 await self.clock.until(at - lead - self.clock.speedup * spin)
                 while self.clock.now() < at - lead:  # wake the core before the tick
                     pass

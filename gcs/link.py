@@ -150,6 +150,9 @@ class Link:
         """Socket errors (ICMP unreachable, send failures)."""
         self.closed = False
         self._reconnect: asyncio.Task | None = None
+        self.on_raw: Callable[[Link, bytes, Any], bool] | None = None
+        """Sees every datagram before the parser; True: it was not MAVLink and is handled
+        (the lockstep reports, :mod:`gcs.lockstep`)."""
 
     # ------------------------------------------------------------------ open / close
     async def open(self) -> None:
@@ -257,6 +260,8 @@ class Link:
     # ------------------------------------------------------------------ I/O
     def feed(self, data: bytes, addr: Any) -> None:
         """Parse bytes received from ``addr`` and hand each message to ``on_message``."""
+        if self.on_raw is not None and self.on_raw(self, data, addr):
+            return
         parser = self.parsers.get(addr)
         if parser is None:
             if len(self.parsers) > 1024:

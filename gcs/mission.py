@@ -45,6 +45,7 @@ from .control import ControlConfig, FlightLog, FlockController
 from .errors import GcsConfigError, VehiclesMissingError
 from .fleet import Event, Fleet, Vehicle, sysid_ranges
 from .link import LinkManager
+from .lockstep import Lockstep
 from .speedlimit import SpeedLimits
 from .streams import silence_unused
 
@@ -171,8 +172,12 @@ class Bridge:
                  mission: MissionConfig, control: ControlConfig, *, sysid: int = 255,
                  speedup: float = 1.0, origin: tuple[float, float] | None = None,
                  seed: int = 0, flock: FlockConfig | None = None, recorder: Any = None,
-                 table: Any = None, follow_clock: bool = False) -> None:
-        self.clock = Clock(speedup, follow=follow_clock)
+                 table: Any = None, follow_clock: bool = False,
+                 lockstep: bool = False, lockstep_timeout: float = 10.0) -> None:
+        self.clock = Clock(speedup, follow=follow_clock and not lockstep, lockstep=lockstep)
+        self.lockstep = Lockstep(self.clock, timeout=lockstep_timeout,
+                                 first_timeout=6 * lockstep_timeout) if lockstep else None
+        """Lockstep with the simulator (:mod:`gcs.lockstep`), or None."""
         self.scenario = scenario
         self.mission = mission
         self.recorder = recorder
@@ -180,6 +185,9 @@ class Bridge:
         self.fleet = Fleet(self.clock, origin, lost_after=3.0, mode_name=mode_name,
                            on_event=self._on_event)
         self.links = LinkManager(urls, sysid, self._on_message)
+        if self.lockstep is not None:
+            for link in self.links.links:
+                link.on_raw = self.lockstep.on_datagram
         self.flock = (flock or FlockConfig()).replace(ts=scenario.ts)
         self.controller = FlockController(self.fleet, self.clock, scenario, planner,
                                           self.flock, control, np.random.default_rng(seed),
@@ -235,6 +243,8 @@ class Bridge:
     async def open(self) -> None:
         """Open every link (raises LinkOpenError) and start the GCS HEARTBEAT."""
         await self.links.open()
+        if self.lockstep is not None:
+            self.lockstep.start()
         self._tasks.append(asyncio.ensure_future(self._heartbeat()))
         self._tasks.append(asyncio.ensure_future(self._watch()))
         self._tasks.append(asyncio.ensure_future(self._timesync()))
@@ -242,6 +252,8 @@ class Bridge:
     def close(self) -> None:
         for t in self._tasks:
             t.cancel()
+        if self.lockstep is not None:
+            self.lockstep.close()
         self.controller.stop_stream()
         self.links.close()
 
@@ -321,10 +333,10 @@ class Bridge:
                 wanted = mc.expect_sysids or tuple(range(1, mc.expect + 1))
                 missing = [s for s in wanted if s not in seen]
                 raise VehiclesMissingError(mc.expect, seen, missing, mc.expect_timeout)
-            await asyncio.sleep(0.01)
+            await self.clock.poll()
         wait_until = self.clock.now() + mc.position_wait
         while not all(v.has_position for v in ready) and self.clock.now() < wait_until:
-            await asyncio.sleep(0.01)
+            await self.clock.poll()
         silent = [v.sysid for v in ready if not v.has_position]
         if silent:  # one line for all (a fleet still warming up sends none)
             self.fleet.event("no-position", silent[0], f"{len(silent)} of {len(ready)} "

@@ -1,0 +1,133 @@
+"""The bridge's side of lockstep with the built-in simulator (``--lockstep``).
+
+The wire (two 12-byte datagrams beside MAVLink on the same UDP socket, ``b"FLKS"`` +
+``struct.pack("<BQ", kind, microseconds)``) is described in the simulator's
+``sim/lockstep.py``; it is repeated here, not imported (``gcs`` never imports ``sim``):
+
+* the simulator **reports** (kind 1) the simulated time it reached, after every frame
+  due by then; the bridge's :class:`~gcs.clock.Clock` jumps to it (:meth:`Clock.advance`)
+  and the tasks whose time came run (the tick plans and sends its setpoints);
+* once nothing is left to run, the bridge **grants** (kind 2) the next stretch: up to
+  the earliest time one of its tasks waits for (:meth:`Clock.next_deadline`), at most
+  ``quantum`` s on. A setpoint sent at t therefore acts from the simulator's step after
+  t on any machine, however long the tick took.
+
+A simulator that stops reporting for ``timeout`` wall s (it died, or hangs): the bridge
+leaves lockstep with one line (the clock runs on the wall clock from the time reached;
+the vehicles' HEARTBEATs have stopped, so they are lost 3 s later and the mission ends
+as for any lost link).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import struct
+import time
+from typing import Any
+
+from .clock import Clock
+
+__all__ = ["MAGIC", "Lockstep"]
+
+log = logging.getLogger("gcs.lockstep")
+
+MAGIC = b"FLKS"
+_REPORT, _GRANT = 1, 2
+_FORMAT = struct.Struct("<BQ")
+_SIZE = len(MAGIC) + _FORMAT.size
+
+
+class Lockstep:
+    """Grants simulated time to the simulator(s) that report on the bridge's links.
+
+    ``quantum``: the longest grant, vehicle s (how late the bridge can notice a frame
+    that needs an answer, e.g. a COMMAND_ACK). ``timeout``: wall s without a report
+    after a grant before lockstep is given up; ``first_timeout``: wall s to wait for
+    the first report (the simulator is starting).
+    """
+
+    def __init__(self, clock: Clock, quantum: float = 0.05, timeout: float = 10.0,
+                 first_timeout: float = 60.0) -> None:
+        if not clock.lockstep:
+            raise ValueError("the clock must be a lockstep clock")
+        self.clock = clock
+        self.quantum = quantum
+        self.timeout = timeout
+        self.first_timeout = first_timeout
+        self.reports = 0
+        """Reports received (repeats included)."""
+        self.grants = 0
+        """Grants sent."""
+        self.gave_up: str | None = None
+        """Why lockstep ended, if it did."""
+        self._peer: tuple[Any, Any] | None = None
+        self._sim_t = 0.0
+        self._pending = False
+        self._last_report = time.monotonic()
+        self._watch: asyncio.Task | None = None
+
+    def start(self) -> None:
+        """Start the watchdog (on the running loop)."""
+        self._watch = asyncio.ensure_future(self._watchdog())
+
+    def close(self) -> None:
+        if self._watch is not None:
+            self._watch.cancel()
+
+    def on_datagram(self, link: Any, data: bytes, addr: Any) -> bool:
+        """A link's raw datagram: handle it if it is a lockstep report (True)."""
+        if len(data) != _SIZE or not data.startswith(MAGIC):
+            return False
+        kind, us = _FORMAT.unpack_from(data, len(MAGIC))
+        if kind != _REPORT or not self.clock.lockstep:
+            return kind == _GRANT  # a grant (our own echo?) is never MAVLink either
+        self.reports += 1
+        self._last_report = time.monotonic()
+        self._peer = (link, addr)
+        self._sim_t = max(self._sim_t, us / 1e6)
+        self.clock.advance(self._sim_t)
+        if not self._pending:
+            self._pending = True
+            asyncio.ensure_future(self._grant_when_idle())
+        return True
+
+    async def _grant_when_idle(self) -> None:
+        """Let every task woken by the report run to its next wait, then grant."""
+        try:
+            loop = asyncio.get_running_loop()
+            for _ in range(1000):
+                await asyncio.sleep(0)
+                if not getattr(loop, "_ready", ()):  # nothing else runnable now
+                    break
+        finally:
+            self._pending = False
+        if not self.clock.lockstep or self._peer is None:
+            return
+        origin = self.clock.origin or 0.0
+        now = self._sim_t
+        nxt = self.clock.next_deadline()
+        until = now + self.quantum if nxt is None else min(nxt + origin, now + self.quantum)
+        until = max(until, now + 1e-6)  # the simulator rounds up to its next step
+        link, addr = self._peer
+        us = math.ceil(until * 1e6 - 1e-3)  # whole microseconds, never short of ``until``
+        link.send_bytes(MAGIC + _FORMAT.pack(_GRANT, us), addr)
+        self.grants += 1
+
+    async def _watchdog(self) -> None:
+        with contextlib.suppress(asyncio.CancelledError):
+            while self.clock.lockstep:
+                await asyncio.sleep(0.5)
+                limit = self.timeout if self.reports else self.first_timeout
+                if time.monotonic() - self._last_report > limit:
+                    who = "sent no report" if not self.reports else "stopped reporting"
+                    self.gave_up = (f"lockstep: the simulator {who} for {limit:g} wall s; "
+                                    "the bridge runs on the wall clock from here")
+                    log.error("%s", self.gave_up)
+                    self.clock.leave_lockstep()
+
+    def stats(self) -> dict:
+        """Counters for the bridge's summary."""
+        return {"reports": self.reports, "grants": self.grants, "gave_up": self.gave_up}
