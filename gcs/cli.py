@@ -331,6 +331,7 @@ def summary(result: FlightResult, bridge: Bridge) -> dict:
                                  and "Collision" in e.text),
         "interrupted": result.interrupted, "speedup": bridge.clock.speedup,
         "link_quality_min": min((v.link_quality for v in bridge.fleet.by_slot), default=None),
+        **bridge.fleet.order_stats(),  # samples_out_of_order, _duplicate (issue 15)
         "timesync_rtt_ms_median": None if rtt is None else rtt * 1e3,
         "links": result.link_stats,
         **_stream_figures(bridge.fleet.by_slot),

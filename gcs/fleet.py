@@ -14,6 +14,17 @@ State arrays, one row per vehicle slot (slot = discovery order):
   toward East (GLOBAL_POSITION_INT hdg, else the course);
 * ``t_pos`` (cap,) clock time (vehicle seconds, :class:`gcs.clock.Clock`) at which the
   last position arrived; ``t_seen`` (cap,) the same for the last HEARTBEAT.
+
+Ordered samples (issue 15). A network reorders: a GLOBAL_POSITION_INT whose
+``time_boot_ms`` is older than the newest one accepted from the same vehicle is dropped
+(``Vehicle.samples_out_of_order``), and so is one with the same ``time_boot_ms`` (a
+duplicate, counted apart: ``Vehicle.samples_duplicate``), so a vehicle never moves back
+in time; the first drop of each vehicle is one "out_of_order" event. One that is more than
+:data:`REBOOT_BACK` s older is a reboot, not a late datagram (no network holds one that
+long): it is accepted, counted (``Vehicle.reboots``, a "rebooted" event) and the
+vehicle's boot offset and TIMESYNC estimate start again. A vehicle that reboots less
+than :data:`REBOOT_BACK` s after its newest sample has its new samples dropped until
+their time passes that sample's (at most :data:`REBOOT_BACK` s; it goes stale meanwhile).
 """
 
 from __future__ import annotations
@@ -32,12 +43,18 @@ from .predict import TimeSync
 from .speedlimit import param_name
 from .statustext import CHUNK, Reassembler
 
-__all__ = ["FlatEarth", "Vehicle", "Fleet", "Event", "EARTH_RADIUS", "autopilot_name",
-           "sysid_ranges"]
+__all__ = ["FlatEarth", "Vehicle", "Fleet", "Event", "EARTH_RADIUS", "REBOOT_BACK",
+           "autopilot_name", "sysid_ranges"]
 
 M = mavlink2
 EARTH_RADIUS = 6_378_137.0
 """m, WGS-84 equatorial radius (the same approximation as the simulator's)."""
+REBOOT_BACK = 10.0
+"""s: a GLOBAL_POSITION_INT this much older than the newest accepted is a reboot (see the
+module docstring), not a reordered datagram."""
+LATE_SEQ = 32
+"""A frame whose sequence number is at most this far behind the newest is a late
+(reordered) frame, not the newest after a gap of 224+ lost frames (``link_quality``)."""
 
 
 def autopilot_name(mav_autopilot: int) -> str:
@@ -111,6 +128,12 @@ class Vehicle:
     """Last time_boot_ms / 1000 of GLOBAL_POSITION_INT, s."""
     boot_offset: float = math.inf
     """min over samples of (arrival clock time - time_boot): the vehicle's boot, clock s."""
+    samples_out_of_order: int = 0
+    """GLOBAL_POSITION_INTs dropped for being older than the newest accepted."""
+    samples_duplicate: int = 0
+    """GLOBAL_POSITION_INTs dropped for carrying the newest accepted one's time_boot_ms."""
+    reboots: int = 0
+    """Reboots seen (time_boot_ms back by more than :data:`REBOOT_BACK` s)."""
     texts: deque = field(default_factory=lambda: deque(maxlen=20))
     """(clock time, severity, text) of the latest STATUSTEXTs (chunks reassembled)."""
     chunks: Reassembler = field(default_factory=Reassembler)
@@ -232,8 +255,12 @@ class Fleet:
             v = self._discover(key, link, addr, msg)
         v.addr = addr
         seq = msg.get_seq()
-        v.expected += 1 if v.last_seq < 0 else ((seq - v.last_seq) & 0xFF) or 1
-        v.last_seq = seq
+        gap = 1 if v.last_seq < 0 else ((seq - v.last_seq) & 0xFF) or 1
+        if gap < 256 - LATE_SEQ:
+            v.expected += gap
+            v.last_seq = seq
+        # else a frame up to LATE_SEQ behind the newest: a reordered one, arriving after
+        # the gap it left was counted (not 255 frames lost)
         v.rx += 1
         v.msg_ids[mid] = v.msg_ids.get(mid, 0) + 1
         # any message shows the link is up: on a lossy link (30 %) three 1 Hz HEARTBEATs
@@ -287,6 +314,8 @@ class Fleet:
         v.system_status = msg.system_status
 
     def _global_position(self, v: Vehicle, msg: Any) -> None:
+        if v.has_position and not self._in_order(v, msg.time_boot_ms * 1e-3):
+            return
         now = self.clock.now()
         lat, lon = msg.lat * 1e-7, msg.lon * 1e-7
         if self.origin is None:
@@ -309,6 +338,38 @@ class Fleet:
         self.clock.observe(v.time_boot)
         now = self.clock.now()
         v.boot_offset = min(v.boot_offset, now - v.time_boot)
+
+    def _in_order(self, v: Vehicle, t: float) -> bool:
+        """Whether a sample of ``v`` stamped ``t`` (time_boot s) is to be used: newer than
+        the newest accepted, or a reboot (see the module docstring); a drop is counted."""
+        last = v.time_boot
+        if t > last:
+            return True
+        if last - t > REBOOT_BACK:
+            v.reboots += 1
+            v.boot_offset = math.inf
+            v.timesync = TimeSync()
+            self.event("rebooted", v.sysid, f"vehicle {v.sysid} rebooted (position time "
+                       f"{t:.3f} s after {last:.3f} s)", "warning")
+            return True
+        first = not (v.samples_out_of_order or v.samples_duplicate)
+        if t == last:
+            v.samples_duplicate += 1
+        else:
+            v.samples_out_of_order += 1
+        if first:
+            what = "a repeated" if t == last else "an older"
+            self.event("out_of_order", v.sysid, f"vehicle {v.sysid}: {what} position "
+                       f"({t:.3f} s after {last:.3f} s) dropped (a reordering link; further "
+                       "ones only counted)", "warning")
+        return False
+
+    def order_stats(self) -> dict[str, int]:
+        """Samples dropped as out of order or duplicate, and reboots, over the fleet."""
+        vs = self.by_slot
+        return {"samples_out_of_order": sum(v.samples_out_of_order for v in vs),
+                "samples_duplicate": sum(v.samples_duplicate for v in vs),
+                "vehicle_reboots": sum(v.reboots for v in vs)}
 
     def _statustext(self, v: Vehicle, msg: Any) -> None:
         text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
