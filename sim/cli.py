@@ -81,6 +81,9 @@ def build_parser() -> argparse.ArgumentParser:
     f = p.add_argument_group("faults")
     f.add_argument("--loss", type=float, default=0.0, help="packet loss probability")
     f.add_argument("--latency", type=float, default=0.0, help="one-way latency, sim ms")
+    f.add_argument("--reorder", type=float, default=0.0, metavar="P",
+                   help="probability that a sent datagram is held back behind its channel's "
+                   "next one (a swap; seeded by --seed)")
     f.add_argument("--gps-noise", type=float, default=0.0, help="position noise std, m")
     f.add_argument("--kill", action="append", default=[], metavar="SYSID@T[:T_BACK]",
                    help="vehicle falls silent at simulated time T (and its link returns at "
@@ -143,6 +146,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         raise SimConfigError(flag.get(exc.field, exc.field), exc.value, exc.expected) from None
     kills = [parse_kill_revive(k) for k in args.kill]
     faults = FaultConfig(loss=args.loss, latency_ms=args.latency, gps_noise=args.gps_noise,
+                         reorder=args.reorder,
                          kills=tuple(k for k, _ in kills),
                          revives=tuple(r for _, r in kills if r is not None), seed=args.seed)
     try:

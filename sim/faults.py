@@ -3,6 +3,9 @@
 * ``loss``: probability in [0, 1) that a datagram (or TCP chunk) is dropped, each way;
 * ``latency_ms``: one-way delay added to every packet, simulated milliseconds (wall
   delay = latency / speedup);
+* ``reorder``: probability in [0, 1) that a datagram the simulator sends is held back and
+  sent just after the next datagram of the same channel (a swap; the next one is never
+  held itself); from the one seeded generator, so a seed reproduces it;
 * ``gps_noise``: standard deviation (m) of white noise on reported horizontal positions
   (GPS_RAW_INT, GLOBAL_POSITION_INT, LOCAL_POSITION_NED; the true state is not disturbed);
 * ``kills``: (sysid, t) pairs: vehicle ``sysid`` falls silent at simulated time ``t`` s
@@ -30,6 +33,8 @@ class FaultConfig:
     loss: float = 0.0
     latency_ms: float = 0.0
     gps_noise: float = 0.0
+    reorder: float = 0.0
+    """Probability that a sent datagram swaps places with its channel's next one."""
     kills: tuple[tuple[int, float], ...] = ()
     """(sysid, simulated s): the vehicle falls silent then."""
     revives: tuple[tuple[int, float], ...] = ()
@@ -41,6 +46,8 @@ class FaultConfig:
             raise SimConfigError("--loss", self.loss, "a probability in [0, 1)")
         if not (math.isfinite(self.latency_ms) and 0.0 <= self.latency_ms <= 60_000):
             raise SimConfigError("--latency", self.latency_ms, "0 to 60000 ms")
+        if not (math.isfinite(self.reorder) and 0.0 <= self.reorder < 1.0):
+            raise SimConfigError("--reorder", self.reorder, "a probability in [0, 1)")
         if not (math.isfinite(self.gps_noise) and 0.0 <= self.gps_noise <= 1000):
             raise SimConfigError("--gps-noise", self.gps_noise, "0 to 1000 m")
         for sysid, t in self.kills:
@@ -83,6 +90,15 @@ class Faults:
         self.delay = cfg.latency_ms / 1000.0 / speedup
         """Wall-clock delay per packet, s."""
         self.dropped = 0
+        self.reordered = 0
+        """Datagrams held back behind their channel's next one (``reorder``)."""
+
+    def hold(self) -> bool:
+        """True if this sent datagram is to be held back behind the next (``reorder``)."""
+        if self.cfg.reorder > 0.0 and self.rng.random() < self.cfg.reorder:
+            self.reordered += 1
+            return True
+        return False
 
     def drop(self) -> bool:
         """True if this packet is lost."""

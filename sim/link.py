@@ -56,6 +56,8 @@ class Channel:
         self.mav = mavlink2.MAVLink(None, srcSystem=vehicle.sysid, srcComponent=1)
         self.sent = 0
         self.closed = False
+        self._held: bytes | None = None
+        """A datagram held back behind the next one (``--reorder``)."""
 
     def send(self, msg: Any) -> None:
         """Encode and send one message (nothing if the vehicle is silent or closed)."""
@@ -80,10 +82,29 @@ class Channel:
         faults = self.faults
         if faults.cfg.loss and faults.drop():
             return
-        if faults.delay > 0:
+        if faults.cfg.reorder:
+            self._swap(buf)
+        elif faults.delay > 0:
             asyncio.get_running_loop().call_later(faults.delay, self._write_safe, buf)
         else:
             self._write(buf)
+
+    def _swap(self, buf: bytes) -> None:
+        """``--reorder``: send ``buf`` then the datagram held back before it, if any; else
+        hold ``buf`` back behind the next one (:meth:`Faults.hold`), or send it."""
+        held, self._held = self._held, None
+        if held is None and self.faults.hold():
+            self._held = buf
+            return
+        self._deliver(buf)
+        if held is not None:
+            self._deliver(held)
+
+    def _deliver(self, buf: bytes) -> None:
+        if self.faults.delay > 0:
+            asyncio.get_running_loop().call_later(self.faults.delay, self._write_safe, buf)
+        else:
+            self._write_safe(buf)
 
     def _write_safe(self, buf: bytes) -> None:
         if not self.closed:
@@ -97,6 +118,9 @@ class Channel:
             return
         vehicle = self.vehicle
         if vehicle.silent:
+            if self._held is not None:  # sent before the vehicle fell silent: let it go
+                held, self._held = self._held, None
+                self._deliver(held)
             return
         if snap is None:
             snap = telemetry.snapshot()
@@ -118,7 +142,9 @@ class Channel:
         # The messages due together leave in one datagram (one TCP write), as an
         # autopilot's serial buffer flush does; MAVLink parsers take several frames a read.
         buf = frames[0] if len(frames) == 1 else b"".join(frames)
-        if faults.delay > 0:
+        if faults.cfg.reorder:
+            self._swap(buf)
+        elif faults.delay > 0:
             asyncio.get_running_loop().call_later(faults.delay, self._write_safe, buf)
         else:
             self._write(buf)

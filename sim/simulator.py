@@ -351,16 +351,23 @@ class Simulator:
             self._parse(link, addr, data, channels)
             return
         wall0, k_dt = self._clock_map
-        arrival = self._step0 + int((asyncio.get_running_loop().time() - wall0) * k_dt)
-        self._inbox.append((arrival, link, addr, data, channels))
+        steps = (asyncio.get_running_loop().time() - wall0) * k_dt
+        # the fraction of its step at which it came: the receipt time, (arrival + frac) dt
+        self._inbox.append((self._step0 + int(steps), link, addr, data, channels,
+                            steps - int(steps)))
 
     def _handle_inbox(self, upto: int) -> None:
         inbox = self._inbox
+        dt = self.cfg.airframe.dt
         while inbox and inbox[0][0] <= upto:
-            _, link, addr, data, channels = inbox.popleft()
-            self._parse(link, addr, data, channels)
+            arrival, link, addr, data, channels, *frac = inbox.popleft()
+            # lockstep: (arrival + 0) dt = the step's time, self.t (plus the latency)
+            self._parse(link, addr, data, channels, (arrival + (frac[0] if frac else 0.0)) * dt)
 
-    def _parse(self, link: Any, addr: Any, data: bytes, channels: dict[int, Channel]) -> None:
+    def _parse(self, link: Any, addr: Any, data: bytes, channels: dict[int, Channel],
+               rx_t: float | None = None) -> None:
+        """Parse ``data`` and dispatch its messages; ``rx_t``: the simulated time it was
+        received, s (each message's ``rx_t``, what TIMESYNC answers; None: now)."""
         key = (id(link), addr)
         parser = self.parsers.get(key)
         if parser is None:
@@ -380,6 +387,7 @@ class Simulator:
             if self.signing is not None and not self.signing.check(msg):
                 continue
             self.stats["received"] += 1
+            msg.rx_t = rx_t
             self.dispatch(msg, channels)
 
     def dispatch(self, msg: Any, channels: dict[int, Channel]) -> None:
@@ -527,7 +535,7 @@ class Simulator:
             "cpu_percent": round(100.0 * self.cpu_elapsed / self.wall_elapsed, 1)
             if self.wall_elapsed > 0 else 0.0,
             "sent": self._sent_closed + sum(ch.sent for chans in self.channels for ch in chans),
-            "dropped_by_faults": self.faults.dropped,
+            "dropped_by_faults": self.faults.dropped, "reordered_by_faults": self.faults.reordered,
             "nonfinite_physics_steps": self.fleet.nonfinite_steps,
             **({f"signing_{k}": v for k, v in self.signing.counters.items()}
                if self.signing is not None else {}),

@@ -674,8 +674,10 @@ class Vehicle:
                                                      0, msg.mission_type))
 
     def _on_timesync(self, msg: Any, channel: Any) -> None:
-        if msg.tc1 == 0:
-            channel.send(M.MAVLink_timesync_message(int(self.now * 1e9), msg.ts1))
+        if msg.tc1 == 0:  # tc1: the time of the receipt (``rx_t``, set by the simulator)
+            rx_t = getattr(msg, "rx_t", None)
+            t = self.now if rx_t is None else rx_t
+            channel.send(M.MAVLink_timesync_message(int(t * 1e9), msg.ts1))
 
     # ------------------------------------------------------------------ setpoints
     def _on_set_position_target_local_ned(self, msg: Any, channel: Any) -> None:

@@ -1,0 +1,218 @@
+"""Ordered samples (issue 15, item 4): the bridge drops a GLOBAL_POSITION_INT older than the
+newest it has (by ``time_boot_ms``), the simulator reorders on purpose (``--reorder``), and
+answers TIMESYNC with the time of the receipt."""
+
+from __future__ import annotations
+
+import asyncio
+from types import SimpleNamespace
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+from gcs.clock import Clock
+from gcs.fleet import REBOOT_BACK, Fleet
+from sim.errors import SimConfigError
+from sim.faults import FaultConfig, Faults
+from sim.link import Channel
+from sim.simulator import SimConfig, Simulator
+
+LINK = SimpleNamespace(name="udpin:127.0.0.1:0", send=lambda msg, addr: None)
+ADDR = ("127.0.0.1", 1)
+LAT0, LON0 = -35.0, 149.0
+
+
+def _feed(fleet: Fleet, msg, sysid: int = 1, seq: int = 0):
+    enc = M.MAVLink(None, srcSystem=sysid, srcComponent=1)
+    enc.seq = seq
+    parsed = M.MAVLink(None).parse_buffer(msg.pack(enc))[0]
+    return fleet.handle(LINK, ADDR, parsed)
+
+
+def _position(t_ms: int, north_m: float):
+    """A GLOBAL_POSITION_INT at ``north_m`` m north of the origin, stamped ``t_ms``."""
+    lat = LAT0 + north_m / 111319.49079327357  # m per deg of latitude (EARTH_RADIUS)
+    return M.MAVLink_global_position_int_message(t_ms, round(lat * 1e7), round(LON0 * 1e7),
+                                                 20_000, 20_000, 1000, 0, 0, 0)
+
+
+def _fleet() -> tuple[Fleet, object]:
+    fleet = Fleet(Clock(), origin=(LAT0, LON0))
+    _feed(fleet, M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR,
+                                             M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 4,
+                                             M.MAV_STATE_ACTIVE, 3))
+    return fleet, fleet.by_slot[0]
+
+
+# ---------------------------------------------------------------------- the bridge
+
+
+def test_a_newer_sample_is_taken_an_older_or_equal_one_dropped_and_counted():
+    fleet, v = _fleet()
+    _feed(fleet, _position(5000, 10.0))
+    _feed(fleet, _position(5100, 11.0))       # newer: taken
+    assert v.time_boot == pytest.approx(5.1) and fleet.pos[0, 0] == pytest.approx(11.0, abs=0.01)
+    _feed(fleet, _position(5000, 10.0))       # older (a reordered datagram): dropped
+    assert v.time_boot == pytest.approx(5.1) and fleet.pos[0, 0] == pytest.approx(11.0, abs=0.01)
+    _feed(fleet, _position(5100, 99.0))       # the same time_boot_ms: a duplicate, dropped
+    assert fleet.pos[0, 0] == pytest.approx(11.0, abs=0.01)
+    _feed(fleet, _position(4900, 9.0))        # older again
+    assert (v.samples_out_of_order, v.samples_duplicate, v.reboots) == (2, 1, 0)
+    _feed(fleet, _position(5200, 12.0))       # newer: taken again
+    assert v.time_boot == pytest.approx(5.2) and fleet.pos[0, 0] == pytest.approx(12.0, abs=0.01)
+    assert fleet.order_stats() == {"samples_out_of_order": 2, "samples_duplicate": 1,
+                                   "vehicle_reboots": 0}
+    events = [e for e in fleet.events if e.kind == "out_of_order"]
+    assert len(events) == 1 and events[0].level == "warning"   # once per vehicle
+    assert "vehicle 1: an older position (5.000 s after 5.100 s) dropped" in events[0].text
+
+
+def test_the_drop_is_per_vehicle():
+    fleet, v = _fleet()
+    _feed(fleet, M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR,
+                                             M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 4,
+                                             M.MAV_STATE_ACTIVE, 3), sysid=2)
+    _feed(fleet, _position(5000, 10.0))
+    _feed(fleet, _position(3000, 50.0), sysid=2)   # older than vehicle 1's, its own first
+    assert fleet.pos[1, 0] == pytest.approx(50.0, abs=0.01)
+    assert fleet.order_stats()["samples_out_of_order"] == 0
+
+
+def test_a_reboot_is_taken_when_time_boot_goes_back_more_than_10_s():
+    fleet, v = _fleet()
+    _feed(fleet, _position(60_000, 10.0))
+    v.timesync.add(60_010_000_000, 1_000_000_000, 1.05)   # a TIMESYNC reply of the old boot
+    _feed(fleet, _position(60_000 - int(REBOOT_BACK * 1000), 20.0))   # exactly 10 s: late
+    assert v.samples_out_of_order == 1 and v.reboots == 0
+    assert fleet.pos[0, 0] == pytest.approx(10.0, abs=0.01)
+    _feed(fleet, _position(3_000, 30.0))       # 57 s back: the vehicle rebooted
+    assert v.reboots == 1 and v.time_boot == pytest.approx(3.0)
+    assert fleet.pos[0, 0] == pytest.approx(30.0, abs=0.01)
+    assert v.timesync.phi is None               # the old boot's clock offset is forgotten
+    _feed(fleet, _position(3_100, 31.0))       # and the new boot's samples go on
+    _feed(fleet, _position(3_000, 30.0))       # (ordered against the new boot)
+    assert fleet.pos[0, 0] == pytest.approx(31.0, abs=0.01)
+    assert (v.samples_out_of_order, v.reboots) == (2, 1)
+    assert [e.kind for e in fleet.events].count("rebooted") == 1
+
+
+def test_a_reordered_frame_is_not_counted_as_255_lost():
+    fleet, v = _fleet()                        # the HEARTBEAT: seq 0
+    for seq, t_ms in ((1, 100), (3, 300), (2, 200), (5, 500), (4, 400)):   # 2 swaps
+        _feed(fleet, _position(t_ms, 1.0), seq=seq)
+    assert (v.rx, v.expected, v.link_quality) == (6, 6, 1.0)
+    assert v.samples_out_of_order == 2
+    _feed(fleet, _position(700, 1.0), seq=7)    # 6 lost
+    assert (v.rx, v.expected) == (7, 8)
+
+
+# ---------------------------------------------------------------------- the simulator
+
+
+def test_reorder_is_validated_with_the_flag_named():
+    for bad in (-0.1, 1.0, float("nan")):
+        with pytest.raises(SimConfigError, match="--reorder"):
+            FaultConfig(reorder=bad)
+    from sim.cli import build_parser, config_from_args
+    with pytest.raises(SimConfigError) as exc:
+        config_from_args(build_parser().parse_args(["--reorder", "1.5", "--gcs", "none"]))
+    assert str(exc.value).startswith("--reorder") and "\n" not in str(exc.value)
+
+
+def _channel(faults: Faults, wire: list) -> Channel:
+    vehicle = SimpleNamespace(sysid=1, silent=False)
+    return Channel(vehicle, "test", wire.append, faults, streams=None)
+
+
+def _expected_holds(p: float, seed: int, n: int) -> list[int]:
+    """Which of ``n`` datagrams are held, drawn as :meth:`Faults.hold` draws: one draw per
+    datagram sent while none is held (the one after a held one is not drawn for)."""
+    import numpy as np
+    rng = np.random.default_rng(seed)
+    held, out = False, []
+    for i in range(n):
+        if held:
+            held = False
+            continue
+        if rng.random() < p:
+            held = True
+            out.append(i)
+    return out
+
+
+def test_reorder_swaps_a_held_datagram_with_its_channel_s_next_one():
+    faults = Faults(FaultConfig(reorder=0.3, seed=3))
+    wire: list[bytes] = []
+    ch = _channel(faults, wire)
+    for i in range(40):
+        ch._out(bytes([i]))
+    # seed 3 draws 0.086 (< 0.3: datagram 0 held), none for 1 (sent, then 0), 0.237 (2
+    # held), none for 3, 0.801 and 0.582 (4, 5 sent), ...: 10 of the 40 held
+    holds = _expected_holds(0.3, 3, 40)
+    assert holds == [0, 2, 6, 10, 13, 21, 25, 27, 30, 37]
+    assert [b[0] for b in wire[:8]] == [1, 0, 3, 2, 4, 5, 7, 6]
+    want = list(range(40))
+    for i in holds:
+        want[i], want[i + 1] = want[i + 1], want[i]
+    assert [b[0] for b in wire] == want
+    assert faults.reordered == 10 and ch.sent == 40
+    again: list[bytes] = []    # the same seed, the same swaps
+    ch2 = _channel(Faults(FaultConfig(reorder=0.3, seed=3)), again)
+    for i in range(40):
+        ch2._out(bytes([i]))
+    assert again == wire
+
+
+
+
+def test_a_held_datagram_leaves_when_its_vehicle_falls_silent():
+    faults = Faults(FaultConfig(reorder=0.3, seed=3))
+    wire: list[bytes] = []
+    ch = _channel(faults, wire)
+    ch._out(b"\x00")                           # seed 3: held
+    assert wire == []
+    ch.vehicle.silent = True
+    ch.streams = SimpleNamespace(earliest=0.0)
+    ch.pump(1.0, telemetry=None)
+    assert wire == [b"\x00"]
+
+
+# ---------------------------------------------------------------------- TIMESYNC
+
+
+def _timesync_reply(sim: Simulator, feed) -> int:
+    wire: list[bytes] = []
+    ch = sim._new_channel(sim.vehicles[0], "test", wire.append)
+    enc = M.MAVLink(None, srcSystem=255, srcComponent=190)
+    feed(M.MAVLink_timesync_message(0, 123_456).pack(enc), {1: ch})
+    replies = [m for b in wire for m in M.MAVLink(None).parse_buffer(b) or ()
+               if m.get_type() == "TIMESYNC"]
+    assert len(replies) == 1 and replies[0].ts1 == 123_456
+    return replies[0].tc1
+
+
+def test_timesync_answers_with_the_receipt_time_not_the_step_s(monkeypatch):
+    sim = Simulator(SimConfig(count=1, gcs=None))
+    for _ in range(100):
+        sim.step()                               # t = 2.00 s (step 100)
+    # the run loop's wall clock map: step 100 at wall 1000.0 s, 50 steps a wall s
+    sim._clock_map, sim._step0 = (1000.0, 50.0), 100
+    monkeypatch.setattr(asyncio, "get_running_loop",
+                        lambda: SimpleNamespace(time=lambda: 1000.013))
+
+    def feed(data, channels):
+        sim.receive(LINK, ADDR, data, channels)   # arrives 13 ms into step 100
+        assert len(sim._inbox) == 1 and sim._inbox[0][0] == 100
+        sim._handle_inbox(100)                    # handled before step 101
+    tc1 = _timesync_reply(sim, feed)
+    assert abs(tc1 - 2_013_000_000) < 1000      # 2.013 s, not the step's 2.000 s
+
+
+
+
+def test_timesync_outside_the_run_loop_answers_with_now():
+    sim = Simulator(SimConfig(count=1, gcs=None))
+    for _ in range(50):
+        sim.step()
+    assert _timesync_reply(sim, lambda data, chans: sim.receive(LINK, ADDR, data, chans)) \
+        == 1_000_000_000
