@@ -13,7 +13,9 @@ reports:
   cannot keep up), and ticks the bridge missed.
 
 A speedup "holds" when the simulator achieved at least 95 % of it, had no lag events
-during the flight and the bridge missed no tick.
+during the flight and the bridge missed no tick. The flights are on the wall clock
+(``--no-lockstep``: what real vehicles do); ``--lockstep`` flies them in lockstep
+instead, where the achieved speedup is what lockstep costs (issue 15).
 """
 
 from __future__ import annotations
@@ -28,12 +30,14 @@ __all__ = ["main", "bench_one"]
 
 
 def bench_one(count: int, speedup: float, duration: float, planner: str,
-              scenario: str | None, extra: list[str] | None = None) -> dict:
+              scenario: str | None, extra: list[str] | None = None,
+              lockstep: bool = False) -> dict:
     """One flight (``extra``: more gcs flags); returns its figures."""
     from .cli import _fly, build_parser, summary
     record = any(a.startswith("--record") for a in extra or ())  # --gcs-arg=--record=F
     argv = ["--sitl", str(count), "--airborne", "--speedup", repr(speedup), "--duration",
             repr(duration), "--planner", planner, "--quiet",
+            "--lockstep" if lockstep else "--no-lockstep",
             *([] if record else ["--no-record"]), *(extra or ())]
     if scenario:
         argv += ["--scenario", scenario]
@@ -49,6 +53,7 @@ def bench_one(count: int, speedup: float, duration: float, planner: str,
     achieved = sim.get("achieved_speedup")
     out = {
         "count": count, "speedup": speedup, "duration_s": duration, "planner": planner,
+        "lockstep": lockstep,
         "ticks": s.get("ticks"), "missed_ticks": s.get("missed_ticks"),
         "latency_ms_median": round(float(np.median(lat)), 3) if lat.size else None,
         "latency_ms_p99": round(float(np.percentile(lat, 99)), 3) if lat.size else None,
@@ -75,17 +80,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scenario", help="default paper-49 (paper-5 for 5 vehicles or fewer)")
     p.add_argument("--gcs-arg", action="append", default=[], metavar="ARG",
                    help="extra gcs flag (repeatable, e.g. --gcs-arg=--no-predict)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="fly in lockstep (default: the wall clock, as real vehicles)")
     p.add_argument("--one", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.one:  # one flight in this process (each flight gets a fresh process)
         row = bench_one(args.count, args.speedup[0], args.duration, args.planner,
-                        args.scenario, args.gcs_arg)
+                        args.scenario, args.gcs_arg, args.lockstep)
         print(json.dumps(row), flush=True)
         return 0
     for k in args.speedup:
         cmd = [sys.executable, "-m", "gcs.bench", "--one", "--count", str(args.count),
                "--speedup", repr(k), "--duration", repr(args.duration), "--planner",
                args.planner] + (["--scenario", args.scenario] if args.scenario else []) \
+            + (["--lockstep"] if args.lockstep else []) \
             + [f"--gcs-arg={a}" for a in args.gcs_arg]
         res = subprocess.run(cmd, capture_output=True, text=True)
         lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]

@@ -71,6 +71,12 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--ekf-delay", type=float, default=3.0,
                    help="s before the position estimate is ready (arming refused before)")
     t.add_argument("--duration", type=float, help="stop after this many simulated s")
+    t.add_argument("--lockstep", action="store_true",
+                   help="advance simulated time only as far as the ground station on the "
+                        "first --gcs link grants (gcs --lockstep; sim/lockstep.py)")
+    t.add_argument("--lockstep-timeout", type=float, default=10.0, metavar="S",
+                   help="wall s without a grant before running free (default 10; 6x that "
+                        "for the first grant)")
     t.add_argument("--body-radius", type=float, default=1.0, help="collision radius, m")
     t.add_argument("--airframe", default=None, metavar="NAME",
                    help="response to velocity setpoints: ideal (the paper's eqs 1-3), "
@@ -170,6 +176,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         bind_host=args.bind, speedup=args.speedup, airframe=airframe,
         airframe_name=args.airframe,
         ekf_delay=args.ekf_delay, duration=args.duration, faults=faults,
+        lockstep=args.lockstep, lockstep_timeout=args.lockstep_timeout,
         params=tuple(params),
         signing_key=load_key(args.signing_key) if args.signing_key else None)
 
@@ -203,7 +210,7 @@ def _describe(sim: Simulator) -> str:
         parts.append(f"udp {cfg.bind_host}:{cfg.udp_base}+i")
     if cfg.udp_out_base is not None:
         parts.append(f"udp out -> {cfg.bind_host}:{cfg.udp_out_base}+i")
-    parts.append(f"speedup {cfg.speedup:g}")
+    parts.append(f"speedup {cfg.speedup:g}" + (", lockstep" if cfg.lockstep else ""))
     return ", ".join(parts)
 
 

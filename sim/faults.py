@@ -16,7 +16,10 @@
 
 from __future__ import annotations
 
+import asyncio
 import math
+from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -92,6 +95,36 @@ class Faults:
         self.dropped = 0
         self.reordered = 0
         """Datagrams held back behind their channel's next one (``reorder``)."""
+        self.delay_steps = 0
+        """In lockstep (:meth:`use_steps`): the delay in physics steps."""
+        self._steps: Callable[[], int] | None = None
+        self._pending: deque[tuple[int, Callable[[bytes], None], bytes]] = deque()
+
+    def use_steps(self, steps: Callable[[], int] | None, dt: float = 0.02) -> None:
+        """Delay in simulated time (``steps()``: the physics step now, ``dt`` s each), as in
+        lockstep, where wall time says nothing; None: back to the wall clock (what is
+        still pending is sent at once)."""
+        if steps is None:
+            self._steps = None
+            self.flush(1 << 62)
+            return
+        self._steps = steps
+        self.delay_steps = int(round(self.cfg.latency_ms / 1000.0 / dt))
+
+    def later(self, send: Callable[[bytes], None], buf: bytes) -> None:
+        """``send(buf)`` after the latency: at the step ``delay_steps`` on in lockstep, else
+        ``delay`` wall s on."""
+        if self._steps is not None:
+            self._pending.append((self._steps() + self.delay_steps, send, buf))
+        else:
+            asyncio.get_running_loop().call_later(self.delay, send, buf)
+
+    def flush(self, step: int) -> None:
+        """Send what :meth:`later` held for steps up to ``step``."""
+        pending = self._pending
+        while pending and pending[0][0] <= step:
+            _, send, buf = pending.popleft()
+            send(buf)
 
     def hold(self) -> bool:
         """True if this sent datagram is to be held back behind the next (``reorder``)."""

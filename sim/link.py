@@ -84,8 +84,8 @@ class Channel:
             return
         if faults.cfg.reorder:
             self._swap(buf)
-        elif faults.delay > 0:
-            asyncio.get_running_loop().call_later(faults.delay, self._write_safe, buf)
+        elif faults.cfg.latency_ms > 0:
+            faults.later(self._write_safe, buf)
         else:
             self._write(buf)
 
@@ -101,8 +101,8 @@ class Channel:
             self._deliver(held)
 
     def _deliver(self, buf: bytes) -> None:
-        if self.faults.delay > 0:
-            asyncio.get_running_loop().call_later(self.faults.delay, self._write_safe, buf)
+        if self.faults.cfg.latency_ms > 0:
+            self.faults.later(self._write_safe, buf)
         else:
             self._write_safe(buf)
 
@@ -144,8 +144,8 @@ class Channel:
         buf = frames[0] if len(frames) == 1 else b"".join(frames)
         if faults.cfg.reorder:
             self._swap(buf)
-        elif faults.delay > 0:
-            asyncio.get_running_loop().call_later(faults.delay, self._write_safe, buf)
+        elif faults.cfg.latency_ms > 0:
+            faults.later(self._write_safe, buf)
         else:
             self._write(buf)
 

@@ -12,6 +12,7 @@ at once), beyond that the simulated clock slows (measured as ``achieved_speedup`
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import time
 from collections import deque
@@ -26,6 +27,7 @@ from .errors import LinkError, SimConfigError
 from .faults import FaultConfig, Faults
 from .geo import FlatEarth
 from .link import Channel, SharedUdpLink, VehicleTcpServer, VehicleUdpLink, new_parser
+from .lockstep import REPEAT, REPORT, Lockstep, pack
 from .modes import profile_named
 from .params import ParamStore
 from .physics import GROUND, AirframeConfig, Fleet, contacts
@@ -114,6 +116,12 @@ class SimConfig:
     faults: FaultConfig = field(default_factory=FaultConfig)
     params: tuple[tuple[str, float], ...] = ()
     """Parameter overrides applied to every vehicle."""
+    lockstep: bool = False
+    """Advance simulated time only as far as the ground station on the shared link
+    grants (:mod:`sim.lockstep`); needs ``gcs``."""
+    lockstep_timeout: float = 10.0
+    """Wall s without a grant (after the first) before lockstep is given up and the
+    simulator runs free; six times as long for the first grant."""
     signing_key: bytes | None = field(default=None, repr=False)
     """MAVLink 2 signing key (32 bytes, :mod:`sim.signing`): with it only correctly
     signed, fresh frames reach the vehicles and telemetry is signed; None: no signing.
@@ -127,6 +135,10 @@ class SimConfig:
                 or self.sysid_offset + n > 250:
             raise SimConfigError("--sysid-offset", self.sysid_offset,
                                  f"an integer >= 0 with offset + {n} vehicles <= 250")
+        if not (math.isfinite(self.lockstep_timeout) and 0.1 <= self.lockstep_timeout <= 3600):
+            raise SimConfigError("--lockstep-timeout", self.lockstep_timeout, "0.1 to 3600 s")
+        if self.lockstep and self.gcs is None:
+            raise SimConfigError("--lockstep", True, "a shared ground-station link (--gcs)")
         if self.autopilot not in ("ardupilot", "px4"):
             raise SimConfigError("--autopilot", self.autopilot, "ardupilot or px4")
         shaped = airframe_named(self.airframe_name or DEFAULT_AIRFRAME[self.autopilot],
@@ -234,6 +246,12 @@ class Simulator:
         self.wall_start = 0.0
         self.wall_elapsed = 0.0
         self.cpu_elapsed = 0.0
+        self.lockstep = Lockstep(cfg.airframe.dt, cfg.lockstep_timeout,
+                                 6 * cfg.lockstep_timeout) if cfg.lockstep else None
+        """The lockstep state (None: free running)."""
+        self._granted = asyncio.Event()
+        if self.lockstep is not None:
+            self.faults.use_steps(lambda: self.steps, cfg.airframe.dt)
         if cfg.airborne:
             self._start_airborne()
 
@@ -333,8 +351,16 @@ class Simulator:
     # ------------------------------------------------------------------ input
     def receive(self, link: Any, addr: Any, data: bytes, channels: dict[int, Channel]) -> None:
         """Bytes from ``addr`` on ``link``: parse, then hand each message to its vehicle."""
+        ls = self.lockstep
+        if ls is not None and self.links and link is self.links[0] and ls.on_datagram(data):
+            self._granted.set()
+            return
         faults = self.faults
         if faults.cfg.loss and faults.drop():
+            return
+        if ls is not None and ls.active and self._clock_map is not None:
+            # in lockstep: from the next step on (after the latency, in steps)
+            self._inbox.append((self.steps + faults.delay_steps, link, addr, data, channels))
             return
         if faults.delay > 0:
             asyncio.get_running_loop().call_later(faults.delay, self._arrive, link, addr, data,
@@ -446,6 +472,8 @@ class Simulator:
                     if snap is None:
                         snap = tel.snapshot()
                     ch.pump(now, tel, snap)
+        if self.lockstep is not None:
+            self.faults.flush(self.steps)
 
     def _check_collisions(self) -> None:
         f = self.fleet
@@ -493,20 +521,30 @@ class Simulator:
         end_step = None if duration is None else self.steps + int(round(duration / dt))
         try:
             while end_step is None or self.steps < end_step:
-                target = self._step0 + int((loop.time() - wall0) * k / dt)
-                if end_step is not None:
-                    target = min(target, end_step)
-                todo = target - self.steps
-                if todo > max_catchup:  # cannot keep up: let the simulated clock slip
-                    self.stats["lag_events"] += 1
-                    slip = todo - max_catchup
-                    self._step0 -= slip
-                    self._inbox = deque((max(a - slip, 0), *rest) for a, *rest in self._inbox)
-                    todo = max_catchup
+                ls = self.lockstep if self.lockstep is not None and self.lockstep.active \
+                    else None
+                if ls is not None:
+                    todo = await self._lockstep_quantum(ls, end_step, wall0)
+                    if todo is None:
+                        continue
+                else:
+                    target = self._step0 + int((loop.time() - wall0) * k / dt)
+                    if end_step is not None:
+                        target = min(target, end_step)
+                    todo = target - self.steps
+                    if todo > max_catchup:  # cannot keep up: let the simulated clock slip
+                        self.stats["lag_events"] += 1
+                        slip = todo - max_catchup
+                        self._step0 -= slip
+                        self._inbox = deque((max(a - slip, 0), *rest)
+                                            for a, *rest in self._inbox)
+                        todo = max_catchup
                 for _ in range(todo):
                     self._handle_inbox(self.steps)
                     self.step()
                 self._handle_inbox(self.steps)
+                if ls is not None:
+                    continue
                 now = loop.time()
                 next_wall = max(wall0 + (self.steps + 1 - self._step0) * dt / k,
                                 now + min_period)
@@ -516,6 +554,45 @@ class Simulator:
             self._handle_inbox(1 << 62)
             self.wall_elapsed = loop.time() - wall0
             self.cpu_elapsed = time.process_time() - cpu0
+
+    async def _lockstep_quantum(self, ls: Lockstep, end_step: int | None,
+                                wall0: float) -> int | None:
+        """In lockstep: the steps to take now, all at once (None: waited instead).
+
+        A granted stretch is stepped in one go when the wall clock reaches its end (at
+        ``speedup``), so nothing from the ground station can arrive in the middle of it:
+        what it sends after a report acts from the step after the report, on any machine.
+        More than 0.25 wall s behind, the schedule slips rather than race to catch up."""
+        goal = ls.granted if end_step is None else min(ls.granted, end_step)
+        if self.steps >= goal:
+            await self._await_grant(ls)
+            return None
+        loop = asyncio.get_running_loop()
+        k, dt = self.cfg.speedup, self.cfg.airframe.dt
+        now = loop.time()
+        due = wall0 + (goal - self._step0) * dt / k
+        if due - now > 0.0005:
+            await asyncio.sleep(due - now)
+            return None
+        if now - due > 0.25:
+            self._step0 = goal - int((now - wall0) * k / dt)
+        return goal - self.steps
+
+    async def _await_grant(self, ls: Lockstep) -> None:
+        """At the granted step: report it (repeated while unanswered) and wait for the
+        next grant, or give the ground station up (:meth:`Lockstep.check_alive`)."""
+        if ls.report_due(self.steps):
+            self.links[0].write(pack(REPORT, self.t))
+        self._granted.clear()
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(self._granted.wait(), REPEAT)
+        ls.check_alive()
+        if not ls.active:  # running free from here: latency on the wall clock again
+            self.faults.use_steps(None)
+            if self._clock_map is not None:  # the wall clock maps to this step from now
+                wall0, k_dt = self._clock_map
+                now = asyncio.get_running_loop().time()
+                self._step0 = self.steps - int((now - wall0) * k_dt)
 
     @property
     def achieved_speedup(self) -> float:
@@ -539,6 +616,7 @@ class Simulator:
             "nonfinite_physics_steps": self.fleet.nonfinite_steps,
             **({f"signing_{k}": v for k, v in self.signing.counters.items()}
                if self.signing is not None else {}),
+            **(self.lockstep.stats() if self.lockstep is not None else {}),
             **self.stats, **counters,
             "min_distance_m": round(self.stats["min_distance_m"], 3)
             if math.isfinite(self.stats["min_distance_m"]) else None,

@@ -41,7 +41,8 @@ async def _fly(path: str, tmp: Path, autopilot: str = "ardupilot") -> dict:
     bridge = Bridge(["udpin:127.0.0.1:0"], sc, planner,
                     MissionConfig(expect=5, airborne=True, on_exit="hold", duration=FLIGHT,
                                   expect_sysids=(1, 2, 3, 4, 5)),
-                    ControlConfig(), speedup=10.0, origin=HOME[:2], flock=FlockConfig())
+                    ControlConfig(), speedup=10.0, origin=HOME[:2], flock=FlockConfig(),
+                    lockstep=True)
     await bridge.open()
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
@@ -64,8 +65,8 @@ async def _fly(path: str, tmp: Path, autopilot: str = "ardupilot") -> dict:
         assert bus.nodes() == ["shadow"]
         procs.append(subprocess.Popen(
             [PY, "-m", "sim", "--gcs", f"udp:127.0.0.1:{bridge.links.links[0].local_port}",
-             "--speedup", "10", "--scenario", path, "--airborne", "--airborne-alt", "20",
-             "--autopilot", autopilot, "--home=" + ",".join(map(repr, HOME))],
+             "--speedup", "10", "--lockstep", "--scenario", path, "--airborne",
+             "--airborne-alt", "20", "--autopilot", autopilot, "--home=" + ",".join(map(repr, HOME))],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         served = attach_bus(bridge, bus)
         flight = asyncio.ensure_future(bridge.fly())

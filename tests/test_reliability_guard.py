@@ -121,11 +121,12 @@ async def _fly(path: str) -> tuple:
     bridge = Bridge(["udpin:127.0.0.1:0"], sc, planner,
                     MissionConfig(expect=3, airborne=True, on_exit="hold",
                                   expect_sysids=(1, 2, 3)),
-                    ControlConfig(), speedup=10.0, origin=HOME[:2], flock=FlockConfig())
+                    ControlConfig(), speedup=10.0, origin=HOME[:2], flock=FlockConfig(),
+                    lockstep=True)
     await bridge.open()
     sim = subprocess.Popen(
         [sys.executable, "-m", "sim", "--gcs",
-         f"udp:127.0.0.1:{bridge.links.links[0].local_port}", "--speedup", "10",
+         f"udp:127.0.0.1:{bridge.links.links[0].local_port}", "--speedup", "10", "--lockstep",
          "--scenario", path, "--airborne", "--home=" + ",".join(map(repr, HOME)), "--stats"],
         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:

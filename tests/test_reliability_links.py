@@ -45,11 +45,11 @@ async def _fly_with_a_kill(path: str, rrd: str) -> tuple:
                     MissionConfig(expect=5, airborne=True, on_exit="hold",
                                   expect_sysids=(1, 2, 3, 4, 5)),
                     ControlConfig(), speedup=10.0, origin=HOME[:2], flock=FlockConfig(),
-                    recorder=recorder)
+                    recorder=recorder, lockstep=True)
     await bridge.open()
     sim = subprocess.Popen(
         [sys.executable, "-m", "sim", "--gcs",
-         f"udp:127.0.0.1:{bridge.links.links[0].local_port}", "--speedup", "10",
+         f"udp:127.0.0.1:{bridge.links.links[0].local_port}", "--speedup", "10", "--lockstep",
          "--scenario", path, "--airborne", "--home=" + ",".join(map(repr, HOME)),
          "--kill", "3@4:9", "--stats"],
         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
@@ -104,11 +104,12 @@ async def _fly_paper5_kill(kill: str) -> tuple:
     bridge = Bridge(["udpin:127.0.0.1:0"], sc, planner,
                     MissionConfig(expect=5, airborne=True, on_exit="hold", duration=40.0,
                                   expect_sysids=(1, 2, 3, 4, 5)),
-                    ControlConfig(), speedup=10.0, origin=HOME[:2], flock=FlockConfig())
+                    ControlConfig(), speedup=10.0, origin=HOME[:2], flock=FlockConfig(),
+                    lockstep=True)
     await bridge.open()
     sim = subprocess.Popen(
         [sys.executable, "-m", "sim", "--gcs",
-         f"udp:127.0.0.1:{bridge.links.links[0].local_port}", "--speedup", "10",
+         f"udp:127.0.0.1:{bridge.links.links[0].local_port}", "--speedup", "10", "--lockstep",
          "--scenario", "paper-5", "--airborne", "--home=" + ",".join(map(repr, HOME)),
          "--kill", kill, "--stats"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
         text=True)
