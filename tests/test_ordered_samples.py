@@ -5,6 +5,10 @@ answers TIMESYNC with the time of the receipt."""
 from __future__ import annotations
 
 import asyncio
+import json
+import socket
+import subprocess
+import sys
 from types import SimpleNamespace
 
 import pytest
@@ -163,6 +167,30 @@ def test_reorder_swaps_a_held_datagram_with_its_channel_s_next_one():
     assert again == wire
 
 
+def test_reorder_in_lockstep_with_latency_keeps_the_swap_and_the_step_delay():
+    faults = Faults(FaultConfig(reorder=0.3, latency_ms=40.0, seed=3))
+    step = [0]
+    faults.use_steps(lambda: step[0], 0.02)   # lockstep: the delay in steps (2)
+    wire: list[bytes] = []
+    ch = _channel(faults, wire)
+    sent_at: dict[int, int] = {}
+    for s in range(20):                         # two datagrams a step
+        step[0] = s
+        for i in (2 * s, 2 * s + 1):
+            ch._out(bytes([i]))
+        faults.flush(s)
+        for b in wire[len(sent_at):]:
+            sent_at[b[0]] = s
+    want = list(range(40))
+    for i in (0, 2, 6, 10, 13, 21, 25, 27, 30, 37):   # seed 3's holds (above)
+        want[i], want[i + 1] = want[i + 1], want[i]
+    assert len(wire) == 36 and [b[0] for b in wire] == want[:36]   # queued by step 17
+    # datagram 0 is held until 1 goes (both step 0) and both leave 2 steps later, at 2;
+    # 2 is held until 3 goes (step 1): out at step 3; 4 (step 2) goes alone, at step 4
+    assert sent_at[0] == sent_at[1] == 2 and sent_at[2] == sent_at[3] == 3
+    assert sent_at[4] == 4
+    # 13 (step 6) waits for 14 (step 7): both out at step 9, 12 at 8
+    assert sent_at[12] == 8 and sent_at[13] == sent_at[14] == 9
 
 
 def test_a_held_datagram_leaves_when_its_vehicle_falls_silent():
@@ -208,6 +236,16 @@ def test_timesync_answers_with_the_receipt_time_not_the_step_s(monkeypatch):
     assert abs(tc1 - 2_013_000_000) < 1000      # 2.013 s, not the step's 2.000 s
 
 
+def test_timesync_in_lockstep_answers_with_the_step_s_time():
+    sim = Simulator(SimConfig(count=1, gcs=("127.0.0.1", 9), lockstep=True))
+    for _ in range(100):
+        sim.step()
+    sim._clock_map, sim._step0 = (1000.0, 50.0), 100   # run() is on
+
+    def feed(data, channels):
+        sim.receive(LINK, ADDR, data, channels)   # in lockstep: stamped with step 100
+        sim._handle_inbox(100)
+    assert _timesync_reply(sim, feed) == 2_000_000_000
 
 
 def test_timesync_outside_the_run_loop_answers_with_now():
@@ -216,3 +254,44 @@ def test_timesync_outside_the_run_loop_answers_with_now():
         sim.step()
     assert _timesync_reply(sim, lambda data, chans: sim.receive(LINK, ADDR, data, chans)) \
         == 1_000_000_000
+
+
+# ---------------------------------------------------------------------- a flight
+
+
+def test_a_flight_over_a_reordering_link_drops_the_late_samples_and_lands(tmp_path):
+    """``flock-sim --reorder 0.2`` and the bridge as processes (on the wall clock until
+    the bridge's ``--lockstep`` flag is in)."""
+    from flight_files import HOME, short_scenario
+    path = tmp_path / "short.toml"
+    path.write_text(short_scenario(8.0, 300.0))
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "sim", "--home=" + ",".join(map(str, HOME)), "--count", "5",
+         "--speedup", "10", "--gcs", f"udp:127.0.0.1:{port}", "--reorder",
+         "0.2", "--seed", "1", "--stats"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        res = subprocess.run(
+            [sys.executable, "-m", "gcs", "--connect", f"udpin:127.0.0.1:{port}",
+             "--expect", "5", f"--origin={HOME[0]},{HOME[1]}", "--scenario", str(path),
+             "--planner", "fixed", "--speedup", "10", "--alt", "5", "--no-record", "--json",
+             "--quiet"], capture_output=True, text=True, timeout=240)
+    finally:
+        sim.terminate()
+        try:
+            out, _ = sim.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+            out, _ = sim.communicate(timeout=5)
+    assert res.returncode == 0, res.stderr[-2000:]
+    s = json.loads([ln for ln in res.stdout.splitlines() if ln.startswith("{")][-1])
+    stats = json.loads([ln for ln in out.splitlines() if ln.startswith("{")][-1])
+    assert stats["reordered_by_faults"] > 0
+    assert s["samples_out_of_order"] > 0 and s["vehicle_reboots"] == 0
+    assert s["landed"] == [1, 2, 3, 4, 5] and s["collisions"] == 0
+    assert stats["collisions"] == 0 and stats["min_distance_m"] > 2.0
+    assert s["link_quality_min"] > 0.5     # a swapped frame is not 255 frames lost
+    assert res.stderr.count("dropped (a reordering link") <= 5   # once per vehicle at most
