@@ -24,7 +24,7 @@ import errno
 import os
 import re
 import socket
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -32,10 +32,15 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from .errors import LinkOpenError, LinkUrlError
 
-__all__ = ["Endpoint", "parse_url", "Link", "LinkManager", "new_parser", "GCS_COMPID"]
+__all__ = ["Endpoint", "parse_url", "Link", "LinkManager", "new_parser", "GCS_COMPID",
+           "BATCH_BYTES"]
 
 GCS_COMPID = 190
 """MAV_COMP_ID_MISSIONPLANNER: the bridge's component id."""
+
+BATCH_BYTES = 1200
+"""Largest datagram of batched frames (:meth:`Link.begin_batch`), bytes: under a
+1500-byte Ethernet MTU with IP, UDP and VPN headers, so a batch is never fragmented."""
 
 OnMessage = Callable[["Link", Any, Any], None]
 """``on_message(link, remote_address, msg)``."""
@@ -150,6 +155,7 @@ class Link:
         """Socket errors (ICMP unreachable, send failures)."""
         self.closed = False
         self._reconnect: asyncio.Task | None = None
+        self._batch: dict[Any, list[bytes]] | None = None
         self.on_raw: Callable[[Link, bytes, Any], bool] | None = None
         """Sees every datagram before the parser; True: it was not MAVLink and is handled
         (the lockstep reports, :mod:`gcs.lockstep`)."""
@@ -295,8 +301,38 @@ class Link:
         mav.seq = (mav.seq + 1) & 0xFF
         return buf
 
+    def begin_batch(self) -> None:
+        """Hold frames sent to one address (:meth:`send_bytes` with ``addr``) until
+        :meth:`end_batch`, which sends them several to a datagram (or one write): a
+        tick's setpoints to the vehicles behind one address cost a few system calls, not
+        one each. MAVLink parsers (ArduPilot's, PX4's, pymavlink's) take several frames
+        per read."""
+        if self._batch is None:
+            self._batch = {}
+
+    def end_batch(self) -> None:
+        """Send what :meth:`begin_batch` held, in order, at most ``BATCH_BYTES`` a datagram."""
+        batch, self._batch = self._batch, None
+        for addr, frames in (batch or {}).items():
+            chunk: list[bytes] = []
+            size = 0
+            for f in frames:
+                if chunk and size + len(f) > BATCH_BYTES:
+                    self._send_now(b"".join(chunk), addr, len(chunk))
+                    chunk, size = [], 0
+                chunk.append(f)
+                size += len(f)
+            if chunk:
+                self._send_now(b"".join(chunk), addr, len(chunk))
+
     def send_bytes(self, buf: bytes, addr: Any = None) -> None:
         """Send packed bytes to ``addr`` (UDP; default: every remote) or the peer."""
+        if self._batch is not None and addr is not None:
+            self._batch.setdefault(addr, []).append(buf)
+            return
+        self._send_now(buf, addr)
+
+    def _send_now(self, buf: bytes, addr: Any = None, frames: int = 1) -> None:
         kind = self.endpoint.kind
         try:
             if kind in ("udpin", "udpout"):
@@ -312,7 +348,7 @@ class Link:
         except OSError:
             self.errors += 1
             return
-        self.tx += 1
+        self.tx += frames
 
     def send(self, msg: Any, addr: Any = None) -> None:
         """Encode and send one message (see :meth:`send_bytes`)."""
@@ -348,6 +384,17 @@ class LinkManager:
     def close(self) -> None:
         for link in self.links:
             link.close()
+
+    @contextlib.contextmanager
+    def batch(self) -> Iterator[None]:
+        """Batch every link's sends to an address inside the block (:meth:`Link.begin_batch`)."""
+        for link in self.links:
+            link.begin_batch()
+        try:
+            yield
+        finally:
+            for link in self.links:
+                link.end_batch()
 
     def broadcast(self, msg: Any) -> None:
         """Send ``msg`` on every link to every remote (e.g. the GCS HEARTBEAT)."""
