@@ -77,7 +77,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--speedup", type=float, nargs="+", default=[1.0, 10.0])
     p.add_argument("--duration", type=float, default=30.0, help="mission s per flight")
     p.add_argument("--planner", default="nn", choices=("nn", "mopso", "fixed"))
-    p.add_argument("--scenario", help="default paper-49 (paper-5 for 5 vehicles or fewer)")
+    p.add_argument("--scenario", help="default paper-49 for 49, paper-5 for 5 vehicles or "
+                   "fewer, else paper-N (the paper-49 mission for N)")
     p.add_argument("--gcs-arg", action="append", default=[], metavar="ARG",
                    help="extra gcs flag (repeatable, e.g. --gcs-arg=--no-predict)")
     p.add_argument("--lockstep", action="store_true",

@@ -91,8 +91,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="with --signing-key: accept unsigned frames from vehicles that "
                      "do not sign yet (counted; never from one heard signed)")
     fl = p.add_argument_group("flight")
-    fl.add_argument("--scenario", help="paper-5, paper-49, train or a TOML path (default: "
-                    "paper-5 for 5 vehicles or fewer, else paper-49)")
+    fl.add_argument("--scenario", help="paper-5, paper-49, paper-N (the paper-49 mission "
+                    "for N = 2..1000), train or a TOML path (default: paper-5 for 5 "
+                    "vehicles or fewer, paper-49 for 49, else paper-N)")
     fl.add_argument("--planner", choices=("nn", "mopso", "fixed", "remote"), default="nn",
                     help="remote: planner nodes on the Zenoh bus, with --fallback-planner "
                     "for any UAV whose plan is older than --remote-age")
@@ -172,7 +173,7 @@ def _load(args: argparse.Namespace, n: int | None) -> tuple[Any, Any]:
     from planner.cli import make_planner
     from planner.errors import PlannerError
     from planner.scenario import load_scenario
-    name = args.scenario or ("paper-5" if (n or 1) <= 5 else "paper-49")
+    name = args.scenario or _default_scenario(n)
     try:
         scenario = load_scenario(name)
     except PlannerError as exc:
@@ -188,6 +189,15 @@ def _load(args: argparse.Namespace, n: int | None) -> tuple[Any, Any]:
     _quiet_runtime(local)
     _warm_up(scenario, planner, n or scenario.n)
     return scenario, planner
+
+
+def _default_scenario(n: int | None) -> str:
+    """paper-5 for 5 vehicles or fewer, paper-49 for 49, else paper-N (the paper-49
+    mission generated for N, planner.scenario.paper_scenario; issue 17)."""
+    if (n or 1) <= 5:
+        return "paper-5"
+    from planner.scenario import PAPER_N_MAX
+    return f"paper-{n}" if n != 49 and n <= PAPER_N_MAX else "paper-49"
 
 
 def _quiet_runtime(planner_name: str) -> None:

@@ -17,7 +17,7 @@ from .config import FlockConfig, MopsoConfig
 from .errors import PlannerError
 from .metrics import PART_NAMES, Metrics, phase_settling, save_run, settling_text, summarise
 from .runner import run
-from .scenario import Scenario, load_scenario, scenario_names
+from .scenario import PAPER_N_MAX, PAPER_N_MIN, Scenario, load_scenario, scenario_names
 from .weights import FixedWeights, MopsoWeights, WeightPlanner
 
 __all__ = ["main", "make_planner", "PAPER"]
@@ -215,6 +215,8 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
     for name in scenario_names():
         s = load_scenario(name)
         print(f"{name:10} {s.n:3d} UAVs, {len(s.obstacles):2d} obstacles, {s.t_max:6.1f} s")
+    print(f"paper-N    the paper-49 mission for N = {PAPER_N_MIN}..{PAPER_N_MAX} UAVs "
+          "(generated; the obstacle field spans the flock's width)")
     return 0
 
 
@@ -233,7 +235,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     r = sub.add_parser("run", help="fly a scenario offline (Algorithm 1, no MAVLink)")
-    r.add_argument("--scenario", default="paper-5", help="packaged name or TOML path")
+    r.add_argument("--scenario", default="paper-5",
+                   help="packaged name, paper-N (the paper-49 mission for N = 2..1000) "
+                   "or TOML path")
     r.add_argument("--planner", default="mopso", choices=("fixed", "mopso", "nn"))
     r.add_argument("--seed", type=int, default=0, help="seed of numpy's default_rng")
     r.add_argument("--out", type=_out_file, help="write the time series to this .npz")

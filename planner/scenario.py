@@ -11,11 +11,16 @@ A phase covers mission times ``start < t <= end`` (the first phase also covers t
 schedule: ``dcore = {kind = "constant", deg = X}`` or ``{kind = "sine", amplitude_deg = A,
 period = T, t0 = T0}`` for A sin(2 pi (t - T0) / T). ``c_delta`` (m, or "inf") applies
 without a current obstacle, ``c_delta_avoiding`` while one is avoided (eq 23).
+
+``paper-N`` (N = 2..1000, issue 17) is not a file: it is the paper-49 mission generated for
+N UAVs by :func:`paper_scenario` (the rules are in its docstring). The packaged files win:
+``paper-5`` is section 5.1's scenario and ``paper-49`` the file itself.
 """
 
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
@@ -25,7 +30,11 @@ import numpy as np
 
 from .errors import ScenarioError
 
-__all__ = ["Phase", "RandomStart", "Scenario", "load_scenario", "scenario_names"]
+__all__ = ["PAPER_N_MAX", "PAPER_N_MIN", "Phase", "RandomStart", "Scenario", "load_scenario",
+           "paper_scenario", "scenario_names"]
+
+PAPER_N_MIN, PAPER_N_MAX = 2, 1000
+"""The N that ``paper-N`` accepts."""
 
 
 @dataclass(frozen=True)
@@ -155,8 +164,13 @@ def scenario_names() -> list[str]:
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
-    """Load a packaged scenario by name (``paper-5``) or a TOML file by path."""
-    text, source = _read(str(name_or_path))
+    """Load a packaged scenario by name (``paper-5``), ``paper-N`` (the paper-49 mission for
+    N UAVs, :func:`paper_scenario`) or a TOML file by path."""
+    spec = str(name_or_path)
+    n = _paper_n(spec)
+    if n is not None:
+        return paper_scenario(n)
+    text, source = _read(spec)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -166,7 +180,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
 
 def _read(spec: str) -> tuple[str, str]:
     path = Path(spec)
-    if path.suffix == ".toml" or path.exists() or "/" in spec:
+    if _is_path(spec):
         try:
             return path.read_text(encoding="utf-8"), str(path)
         except FileNotFoundError:
@@ -175,8 +189,91 @@ def _read(spec: str) -> tuple[str, str]:
             raise ScenarioError(str(path), None, f"cannot be read ({exc})") from None
     names = scenario_names()
     if spec not in names:
-        raise ScenarioError(spec, None, f"unknown scenario; known: {', '.join(names)}")
+        raise ScenarioError(spec, None, f"unknown scenario; known: {', '.join(names)}, "
+                            f"paper-N (N = {PAPER_N_MIN}..{PAPER_N_MAX})")
     return (resources.files("planner") / "scenarios" / f"{spec}.toml").read_text("utf-8"), spec
+
+
+def _is_path(spec: str) -> bool:
+    return Path(spec).suffix == ".toml" or Path(spec).exists() or "/" in spec
+
+
+def _paper_n(spec: str) -> int | None:
+    """N of a well-formed, in-range ``paper-N`` name that is not a packaged file or a path."""
+    m = re.fullmatch(r"paper-([1-9][0-9]{0,3})", spec)
+    if m is None or _is_path(spec) or spec in scenario_names():
+        return None
+    n = int(m.group(1))
+    return n if PAPER_N_MIN <= n <= PAPER_N_MAX else None
+
+
+# paper-49's layout (planner/scenarios/paper-49.toml, docs/model.md), the rules of paper-N
+_D_D = 10.0           # grid spacing, m (D_d)
+_CORE_EAST = 115.0    # east of the grid's centre line, m
+_PITCH = 35.0         # Table 1's column pitch, m
+_WEST_MARGIN = 45.0   # first obstacle column this far west of the flock's west column, m
+_EAST_MARGIN = 70.0   # last column at least this far east of the flock's east column, m
+_AHEAD = 560.0        # first obstacle row this far north of the flock's front row, m
+_ROWS = (0.0, 65.0, 130.0, 195.0)  # Table 1's staggered rows: (0, 130) even, (65, 195) odd
+
+
+def paper_scenario(n: int) -> Scenario:
+    """The paper-49 mission (section 5.2: track, cross the obstacle field by eq 10, track)
+    for ``n`` UAVs (2..1000), named ``paper-<n>``; ``load_scenario("paper-<n>")`` returns it
+    for every n but 5 and 49, whose packaged files are loaded instead.
+
+    Everything but the layout is paper-49.toml's (t_max, ts, the initial velocity V^e for
+    every UAV, the phases). The layout follows paper-49's rules:
+
+    - the flock: a near-square grid at D_d = 10 m, ``cols = ceil(sqrt(n))`` east by
+      ``rows = ceil(n / cols)`` north, filled row by row from north 0 (index k: row
+      k // cols, column k % cols), centred on east 115 m; a short last (front) row is
+      centred on the same line. Width W = 10 (cols - 1) m, front row at north
+      F = 10 (rows - 1) m.
+    - the obstacles: Table 1's pattern (radius 5 m, columns every 35 m, rows staggered:
+      even columns at F + 560 and F + 690 m north, odd ones at F + 625 and F + 755 m), with
+      as many columns as it takes to span the flock's width with paper-49's margins: the
+      first column 45 m west of the flock's west column, the last at least 70 m east of
+      its east column, i.e. ``ceil((W + 115) / 35) + 1`` columns (2 per column).
+
+    The check: n = 49 gives cols = rows = 7, W = F = 60, the grid north 0..60, east
+    85..145, six columns at east 40..215 and rows 620, 685, 750, 815 m north: paper-49.toml's
+    positions, velocities, obstacles (in its order), phases, t_max and ts exactly, and its
+    name and source (``paper-49``); only the description differs
+    (tests/test_scenario_n.py). The front-row rule keeps the distance from the flock's
+    leading row to the field as in paper-49, so a deep flock (32 rows at n = 1000) is not
+    already inside the field when the avoid phase starts at t = 60 s.
+    """
+    name = f"paper-{n}"
+    if isinstance(n, bool) or not isinstance(n, int) or not PAPER_N_MIN <= n <= PAPER_N_MAX:
+        raise ScenarioError(name, None, f"N of paper-N a whole number "
+                            f"{PAPER_N_MIN}..{PAPER_N_MAX}")
+    cols = math.isqrt(n - 1) + 1  # ceil(sqrt(n))
+    rows = -(-n // cols)
+    positions = []
+    for k in range(n):
+        r, c = divmod(k, cols)
+        in_row = min(cols, n - r * cols)
+        east = _CORE_EAST + _D_D * (c - (in_row - 1) / 2)
+        positions.append([_D_D * r, east])
+    width, front = _D_D * (cols - 1), _D_D * (rows - 1)
+    columns = math.ceil((width + _WEST_MARGIN + _EAST_MARGIN) / _PITCH - 1e-9) + 1
+    west = _CORE_EAST - width / 2 - _WEST_MARGIN
+    obstacles = [[front + _AHEAD + _ROWS[(k % 2) + j], west + _PITCH * k, 5.0]
+                 for k in range(columns) for j in (0, 2)]
+    data = tomllib.loads((resources.files("planner") / "scenarios" / "paper-49.toml")
+                         .read_text("utf-8"))
+    data["name"] = name
+    data["description"] = (
+        f"The paper-49 mission (He & Wang section 5.2) for {n} UAVs, generated "
+        f"(planner.scenario.paper_scenario): a {rows}-row x {cols}-column grid at D_d = 10 m "
+        f"(north 0..{front:g}, east {_CORE_EAST - width / 2:g}..{_CORE_EAST + width / 2:g} m) "
+        f"at V^e, {columns} columns of Table 1's obstacles spanning the flock's width "
+        f"(east {west:g}..{west + _PITCH * (columns - 1):g} m, first row {_AHEAD:g} m ahead "
+        "of the front row), paper-49's phases.")
+    data["obstacles"] = obstacles
+    data["start"]["positions"] = positions
+    return _parse(data, name)
 
 
 class _Fields:

@@ -38,8 +38,9 @@ def build_parser() -> argparse.ArgumentParser:
                 "vehicles in one process (ArduPilot or PX4 conventions).")
     g = p.add_argument_group("fleet")
     g.add_argument("--count", type=int, default=None, help="number of vehicles (default 1)")
-    g.add_argument("--scenario", help="planner scenario (paper-5, paper-49, train, or a "
-                   "TOML path): homes at its initial positions, its obstacles")
+    g.add_argument("--scenario", help="planner scenario (paper-5, paper-49, paper-N for "
+                   "N = 2..1000, train, or a TOML path): homes at its initial "
+                   "positions, its obstacles")
     g.add_argument("--sysid-offset", type=int, default=0,
                    help="vehicle i has sysid OFFSET + i + 1 (default 0)")
     g.add_argument("--home", default="-35.363261,149.165230,584",

@@ -76,6 +76,6 @@ def test_bad_files_name_file_and_field(tmp_path, text, field):
 
 def test_unknown_name_and_missing_file():
     with pytest.raises(ScenarioError, match="unknown scenario"):
-        load_scenario("paper-6")
+        load_scenario("paper-six")  # paper-6 is paper-N (tests/test_scenario_n.py)
     with pytest.raises(ScenarioError, match="no such file"):
         load_scenario("/nonexistent/x.toml")

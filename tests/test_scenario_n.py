@@ -1,0 +1,114 @@
+"""paper-N (issue 17): the paper-49 mission generated for N UAVs, the obstacle field sized
+to the flock's width; paper-N at N = 49 is paper-49.toml."""
+
+import math
+import subprocess
+import sys
+from dataclasses import fields
+
+import numpy as np
+import pytest
+
+from planner.errors import ScenarioError
+from planner.scenario import load_scenario, paper_scenario
+
+
+def _nearest(p):
+    d = np.hypot(*(p[:, None] - p[None]).T)
+    d[np.eye(len(p), dtype=bool)] = np.inf
+    return d.min(axis=0)
+
+
+def test_paper_n_at_49_is_paper_49():
+    gen, toml = paper_scenario(49), load_scenario("paper-49")
+    for f in fields(toml):
+        a, b = getattr(gen, f.name), getattr(toml, f.name)
+        if f.name == "description":
+            assert a != b and "49 UAVs" in a  # the one documented difference
+        elif isinstance(b, np.ndarray):
+            assert a.shape == b.shape and np.array_equal(a, b), f.name  # exactly, in order
+        else:
+            assert a == b, f.name
+
+
+def test_packaged_files_win():
+    assert load_scenario("paper-49").source == "paper-49"
+    assert load_scenario("paper-5").n == 5  # section 5.1's scenario, not paper-N
+    assert paper_scenario(5).n == 5 and paper_scenario(5).t_max == 180.0
+
+
+@pytest.mark.parametrize("n,cols,rows", [(2, 2, 1), (50, 8, 7), (250, 16, 16),
+                                         (1000, 32, 32)])
+def test_grid_count_and_spacing(n, cols, rows):
+    s = load_scenario(f"paper-{n}")
+    p49 = load_scenario("paper-49")
+    assert s.name == s.source == f"paper-{n}" and s.n == n
+    p = s.initial_positions
+    assert p.shape == (n, 2) and len({tuple(x) for x in p}) == n
+    assert np.allclose(_nearest(p), 10.0)  # every UAV at D_d from its nearest neighbour
+    assert np.allclose(np.unique(p[:, 0]), 10.0 * np.arange(rows))
+    assert len(np.unique(p[:, 1])) >= cols and np.ptp(p[:, 1]) == 10.0 * (cols - 1)
+    assert math.isclose((p[:, 1].min() + p[:, 1].max()) / 2, 115.0)  # paper-49's centre line
+    assert np.array_equal(s.initial_velocities, np.tile([10.0, 0.0], (n, 1)))
+    assert s.phases == p49.phases and s.t_max == p49.t_max and s.ts == p49.ts
+    assert s.segments() == p49.segments()
+
+
+@pytest.mark.parametrize("n", [2, 49, 50, 250, 1000])
+def test_obstacle_field_spans_the_flock(n):
+    s = paper_scenario(n)
+    p, ob = s.initial_positions, s.obstacles
+    west, east, front = p[:, 1].min(), p[:, 1].max(), p[:, 0].max()
+    columns = np.unique(ob[:, 1])
+    assert np.allclose(np.diff(columns), 35.0) and (ob[:, 2] == 5.0).all()
+    assert len(ob) == 2 * len(columns)
+    assert math.isclose(columns[0], west - 45.0)  # paper-49: 40 = 85 - 45
+    assert east + 70.0 <= columns[-1] < east + 70.0 + 35.0  # paper-49: 215 = 145 + 70
+    assert sorted(np.unique(ob[:, 0]) - front) == [560.0, 625.0, 690.0, 755.0]
+    for k, c in enumerate(columns):  # Table 1's stagger
+        rows = sorted(ob[ob[:, 1] == c, 0] - front)
+        assert rows == ([560.0, 690.0] if k % 2 == 0 else [625.0, 755.0])
+
+
+def test_field_grows_with_width():
+    widths = {n: np.ptp(paper_scenario(n).obstacles[:, 1]) for n in (2, 49, 250, 1000)}
+    assert widths[49] == 175.0 and widths[2] < widths[49] < widths[250] < widths[1000]
+
+
+@pytest.mark.parametrize("name", ["paper-0", "paper-1", "paper-x", "paper-1001", "paper-049",
+                                  "paper--3", "paper-2.5", "paper-", "paper-10000"])
+def test_bad_names_one_line(name):
+    with pytest.raises(ScenarioError) as exc:
+        load_scenario(name)
+    msg = str(exc.value)
+    assert msg.startswith(f"{name}: unknown scenario; known: ") and "paper-N (N = 2..1000)" in msg
+    assert "\n" not in msg
+
+
+@pytest.mark.parametrize("n", [0, 1, 1001, 2.0, True, "7"])
+def test_paper_scenario_validates(n):
+    with pytest.raises(ScenarioError):
+        paper_scenario(n)
+
+
+def test_gcs_default_scenario():
+    from gcs.cli import _default_scenario
+    assert [_default_scenario(n) for n in (None, 1, 3, 5, 49)] == \
+        ["paper-5", "paper-5", "paper-5", "paper-5", "paper-49"]
+    assert [_default_scenario(n) for n in (6, 48, 50, 100, 250)] == \
+        ["paper-6", "paper-48", "paper-50", "paper-100", "paper-250"]
+
+
+def test_flock_sim_takes_paper_n():
+    from sim.cli import build_parser, config_from_args
+    cfg = config_from_args(build_parser().parse_args(["--scenario", "paper-100"]))
+    assert cfg.count == 100 and len(cfg.positions) == 100
+    assert len(cfg.obstacles) == len(paper_scenario(100).obstacles)
+
+
+def test_planner_run_paper_100_flies():
+    p = subprocess.run([sys.executable, "-m", "planner.cli", "run", "--scenario", "paper-100",
+                        "--planner", "fixed", "--duration", "2", "--json", "--quiet"],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert '"scenario": "paper-100"' in p.stdout
