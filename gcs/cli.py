@@ -135,6 +135,9 @@ def build_parser() -> argparse.ArgumentParser:
     fl.add_argument("--no-predict", action="store_true",
                     help="plan from the snapshot, not from each vehicle's state predicted "
                     "to when the setpoint acts (TIMESYNC-measured delay, docs/reliability.md)")
+    fl.add_argument("--no-overrun", action="store_true",
+                    help="fly every plan however late the bridge is (no caution or hold "
+                    "levels, docs/reliability.md)")
     fl.add_argument("--seed", type=int, default=0, help="seed of the planner's generator")
     fl.add_argument("--wall-clock", action="store_true",
                     help="--sitl: do not follow the simulator's clock when it slips")
@@ -359,7 +362,7 @@ def summary(result: FlightResult, bridge: Bridge) -> dict:
                               "hold": bridge.controller.guard_stats.hold,
                               "raised": bridge.controller.guard_stats.raised,
                               "cleared": bridge.controller.guard_stats.cleared},
-            "missed_ticks": int(fl.missed_ticks),
+            "missed_ticks": int(fl.missed_ticks), "overrun": fl.overrun,  # issue 15
             "prediction_ms_median": float(np.median(bridge.controller.prediction_s) * 1e3)
             if bridge.controller.prediction_s else None,
             **_residual_figures(bridge.controller.residuals),
@@ -474,7 +477,8 @@ async def _fly(args: argparse.Namespace) -> tuple[FlightResult, Bridge, dict]:
         expect_sysids=tuple(range(1, expect + 1)))
     control = ControlConfig(setpoint_rate=args.setpoint_rate, stale_after=args.stale_after,
                             extrapolate=not args.no_extrapolate, predict=not args.no_predict,
-                            burst=args.setpoint_burst, shaped_lead=args.shaped_lead)
+                            burst=args.setpoint_burst, shaped_lead=args.shaped_lead,
+                            overrun=not args.no_overrun)
     signing = None
     if args.allow_unsigned and not args.signing_key:
         raise GcsConfigError("--allow-unsigned", True, "only with --signing-key")

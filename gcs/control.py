@@ -43,12 +43,21 @@ from .clock import Clock
 from .errors import GcsConfigError
 from .fleet import Fleet, Vehicle
 from .guard import (
+    CAUTION,
+    HOLD,
+    ON_TIME,
     GuardStats,
+    OverrunStats,
+    degrade_setpoints,
+    flock_stalled,
+    held_vehicles,
     keep_clear,
+    overrun_level,
     plan_guarded,
     predicted_holds,
     report_cleared,
     report_substitutions,
+    sample_ages,
 )
 from .predict import MAX_WINDOW, Commanded, median_rtt, warm_up
 from .response import ResponseModels
@@ -97,6 +106,39 @@ class ControlConfig:
     """Wall s the loop busy-waits before each tick (at most 4 % of a tick): a core idle
     for half a second is slow to wake, and at real time the planner's p99 measured here
     was 6.9 ms after a plain sleep, 5.6 ms after a 5 ms spin, 3.2 ms after 20 ms."""
+    overrun: bool = True
+    """Degrade on purpose when the bridge is late (real time, no lockstep;
+    docs/reliability.md "Overruns"): the levels below, by :func:`gcs.guard.overrun_level`.
+    False flies every plan however late (the behaviour before issue 15)."""
+    late_caution: float = 0.05
+    """Vehicle s the tick's sends may be past its instant before the tick is flown at
+    CAUTION (planned for the instant the late setpoints will act rather than the one
+    past, the flock slowed, a wider berth to silent vehicles): the lead (at most
+    ``max_lead``, the same 0.05 s) puts the sends at the instant on an idle machine, so
+    later than this the bridge was starved."""
+    late_hold: float = 0.5
+    """Vehicle s past the instant after which the tick's plan is not flown: every vehicle
+    is sent zero velocity (brakes) until the next tick. One ts: a plan sent that late was
+    made for states a whole tick old."""
+    age_caution: float = 0.5
+    """Vehicle s: a median sample age at the tick's instant (the downlink taken off,
+    :func:`gcs.guard.sample_ages`) above this flies the tick at CAUTION. One ts; the
+    samples come at 10 Hz, so on time the median is about 0.1 s plus the uplink."""
+    age_hold: float = 1.0
+    """Vehicle s: a vehicle whose own sample is older than this at the tick's instant (two
+    ts) is sent zero velocity (it brakes) instead of its row of the plan; it stays in the
+    plan as the others' neighbour."""
+    caution_margin: float = 2.0
+    """m added at CAUTION (or with a vehicle held) to the radius the setpoints keep clear
+    of silent vehicles (5 m, :func:`gcs.guard.keep_clear`): a tick up to ts late with
+    relative velocities of 4 m/s is 2 m of error. Not to the flock's separation radius
+    d_s: the closed loop on the arducopter airframe keeps 2.35 m at d_s = 6 m and 1.75 m
+    at 8 m (a stiffer loop on a slower actuator, docs/reliability.md section 9)."""
+    caution_speed: float = 0.8
+    """Factor on the flock's common velocity at CAUTION (the mean setpoint; each vehicle's
+    difference from it, the separation and collision pushes, is kept whole, so no
+    relative velocity is made or weakened by it): a late flock reaches obstacles and new
+    phases later, at 8 m/s rather than 10."""
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.setpoint_rate) and 1.0 <= self.setpoint_rate <= 100.0):
@@ -113,6 +155,21 @@ class ControlConfig:
             raise GcsConfigError("max_lead", self.max_lead, "0 to 1 s")
         if not (math.isfinite(self.shaped_lead) and 0.0 <= self.shaped_lead <= 2.0):
             raise GcsConfigError("shaped_lead", self.shaped_lead, "0 to 2 s")
+        for name, lo, hi, unit in (("late_caution", 0.0, 10.0, "s"),
+                                   ("late_hold", 0.0, 10.0, "s"),
+                                   ("age_caution", 0.0, 10.0, "s"),
+                                   ("age_hold", 0.0, 10.0, "s"),
+                                   ("caution_margin", 0.0, 10.0, "m"),
+                                   ("caution_speed", 0.1, 1.0, "(a factor)")):
+            x = getattr(self, name)
+            if not (isinstance(x, (int, float)) and math.isfinite(x) and lo <= x <= hi):
+                raise GcsConfigError(name, x, f"{lo:g} to {hi:g} {unit}")
+        if self.late_hold < self.late_caution:
+            raise GcsConfigError("late_hold", self.late_hold,
+                                 f"at least late_caution = {self.late_caution:g} s")
+        if self.age_hold < self.age_caution:
+            raise GcsConfigError("age_hold", self.age_hold,
+                                 f"at least age_caution = {self.age_caution:g} s")
 
 
 def guard_setpoints(v: np.ndarray, fallback: np.ndarray | None, v_max: float
@@ -186,6 +243,14 @@ class FlightLog:
     residual: np.ndarray | None = None
     """(K, P) m: each vehicle's prediction residual at tick k (NaN where none was
     measured; :meth:`FlockController._residual`)."""
+    late: np.ndarray | None = None
+    """(K,) vehicle s each tick's sends were past its instant (negative: early, the lead;
+    issue 15's overrun levels, :func:`gcs.guard.overrun_level`)."""
+    level: np.ndarray | None = None
+    """(K,) the overrun level each tick was flown at (0 on time, 1 caution, 2 hold; -1
+    not flown)."""
+    overrun: dict = field(default_factory=dict)
+    """The degradations counted (:class:`gcs.guard.OverrunStats`)."""
     setpoints_sent: int = 0
     guarded: int = 0
     """Setpoints the guard had to replace or scale."""
@@ -212,7 +277,8 @@ class FlightLog:
                    obj1=np.full((k, p), nan), obj2=np.full((k, p), nan),
                    obstacle=np.full(k + 1, -1), included=np.zeros((k + 1, p), dtype=bool),
                    latency=np.full(k, nan), obstacles=np.asarray(obstacles, float).reshape(-1, 3),
-                   plan_latency=np.full(k, nan), residual=np.full((k, p), nan))
+                   plan_latency=np.full(k, nan), residual=np.full((k, p), nan),
+                   late=np.full(k, nan), level=np.full(k, -1))
 
     def truncated(self, k: int) -> FlightLog:
         """The log up to sample ``k`` (a flight stopped early)."""
@@ -224,7 +290,9 @@ class FlightLog:
                        weights=self.weights[s0], obj1=self.obj1[s0], obj2=self.obj2[s0],
                        obstacle=self.obstacle[s1], included=self.included[s1],
                        latency=self.latency[s0], plan_latency=self.plan_latency[s0],
-                       residual=self.residual[s0])
+                       residual=self.residual[s0],
+                       late=None if self.late is None else self.late[s0],
+                       level=None if self.level is None else self.level[s0])
 
     def executed(self) -> np.ndarray:
         """Samples actually taken (a missed tick leaves its row empty), bool (K+1,)."""
@@ -287,6 +355,13 @@ class FlockController:
         it a hold streams zero velocity."""
         self.guard_stats = GuardStats()
         """Planner faults substituted (:mod:`gcs.guard`)."""
+        self.overrun_stats = OverrunStats()
+        """The degradations of late ticks (:func:`gcs.guard.overrun_level`)."""
+        self._level = ON_TIME
+        """The highest level of the degradation episode under way (events)."""
+        self._on_time = 0
+        """Ticks on time in a row (4 end an episode)."""
+        self._degraded_since: float | None = None
         self.commanded = Commanded()
         """The setpoints of the recent ticks (:mod:`gcs.predict`)."""
         self.response = ResponseModels()
@@ -514,6 +589,72 @@ class FlockController:
         self._previous = prev
         return out
 
+    # ------------------------------------------------------------------ overruns
+    def _hold_all(self, k: int, t_k: float, late: float) -> None:
+        """A tick missed (more than ts late): the setpoints in force were planned from
+        states two ticks old, so every vehicle being streamed is sent zero velocity (it
+        brakes) until the next tick flies (issue 15, :data:`gcs.guard.HOLD`)."""
+        vehicles = [v for v in self._stream_vehicles if v.slot in self.targets]
+        for v in vehicles:
+            self.targets[v.slot] = np.zeros(2)
+            self._send(v, self.targets[v.slot])
+        if vehicles:
+            self.commanded.record(self.clock.now(), [v.slot for v in vehicles],
+                                  np.zeros((len(vehicles), 2)))
+        if self.log is not None and k < len(self.log.late):
+            self.log.late[k], self.log.level[k] = late, HOLD
+        st = self.overrun_stats
+        st.hold_ticks += 1
+        st.late_max_s = max(st.late_max_s, late)
+        self._report_level(t_k, HOLD, late, math.nan, 0)
+
+    def _count_overrun(self, k: int, t_k: float, level: int, late: float, ages: np.ndarray,
+                       held: np.ndarray, fresh: list[Vehicle]) -> None:
+        """Count one tick's degradations (:class:`gcs.guard.OverrunStats`) and report a
+        change of level as one event."""
+        st = self.overrun_stats
+        st.late_max_s = max(st.late_max_s, late)
+        if ages.size:
+            st.age_max_s = max(st.age_max_s, float(np.nanmax(ages)))
+        if level == CAUTION:
+            st.caution_ticks += 1
+        elif level >= HOLD:
+            st.hold_ticks += 1
+        n_held = int(held.sum()) if level < HOLD else 0
+        st.held_vehicles += n_held
+        age = float(np.median(ages)) if ages.size else math.nan
+        self._report_level(t_k, level, late, age, n_held,
+                           [v.sysid for v, h in zip(fresh, held, strict=True) if h])
+
+    def _report_level(self, t_k: float, level: int, late: float, age: float, n_held: int,
+                      sysids: list[int] | None = None) -> None:
+        """One event when the tick's degradation rises (from on time, or to a higher
+        level), one when it is back on time (4 ticks in a row: a flapping level is one
+        episode, not an event a tick)."""
+        from .fleet import sysid_ranges
+        eff = max(level, CAUTION if n_held else ON_TIME)
+        self._on_time = self._on_time + 1 if eff == ON_TIME else 0
+        if eff > self._level:
+            if self._level == ON_TIME:
+                self.overrun_stats.episodes += 1
+                self._degraded_since = t_k
+            what = {CAUTION: f"caution (planned for the late sends, the flock's speed "
+                             f"x{self.cfg.caution_speed:g}, silent vehicles kept "
+                             f"{self.cfg.caution_margin:g} m further clear)",
+                    HOLD: "hold (zero velocity to every vehicle, the plan not flown)"}[eff]
+            if level < HOLD and n_held:
+                what += f"; vehicles {sysid_ranges(sysids or [])} held (samples older than " \
+                        f"{self.cfg.age_hold:g} s)"
+            ages = "" if not math.isfinite(age) else f", median sample {age * 1e3:.0f} ms old"
+            self.fleet.event("overrun", 0, f"late at t = {t_k:.1f} s: sends {late * 1e3:.0f} "
+                             f"ms past the tick{ages}: {what}", "warning")
+            self._level = eff
+        elif self._level > ON_TIME and self._on_time >= 4:  # 2 s on time: the episode ends
+            since = self._degraded_since if self._degraded_since is not None else t_k
+            self.fleet.event("overrun", 0, f"back on time at t = {t_k:.1f} s (degraded "
+                             f"since t = {since:.1f} s)")
+            self._level = ON_TIME
+
     async def run(self, participants: list[Vehicle], t0: float, steps: int) -> FlightLog:
         """Fly ``steps`` ticks with mission time 0 at clock time ``t0``."""
         sc, fl, ts = self.scenario, self.flock, self.scenario.ts
@@ -556,6 +697,8 @@ class FlockController:
                         break
                 if 0 < k < steps and self.clock.now() >= at + ts - lead:
                     log.missed_ticks += 1  # the next tick is due already: run that one
+                    if self.cfg.overrun:  # the setpoints in force were planned 2 ts ago
+                        self._hold_all(k, t_k, self.clock.now() - at)
                     continue
                 started = time.perf_counter()
                 last = k
@@ -574,6 +717,14 @@ class FlockController:
                         reported.discard(v.slot)
                         self.fleet.event("fresh", v.sysid, f"vehicle {v.sysid} back in the plan "
                                          f"at t = {t_k:.1f} s")
+                silent = [v for v in stale if not v.lost]
+                if self.cfg.overrun and flock_stalled(len(silent), len(participants)):
+                    # most of the flock silent at once is the bridge (or the clock it shares
+                    # with them) late, not their links: brake all rather than fly old plans
+                    for v in silent:
+                        self.targets[v.slot] = np.zeros(2)
+                    self._hold_all(k, t_k, self.clock.now() - at)
+                    continue
                 if not fresh:
                     continue
                 cols = np.fromiter((col[v.slot] for v in fresh), dtype=np.intp)
@@ -597,8 +748,18 @@ class FlockController:
                         self.on_tick(k, t_k, data)
                     break
                 planned = time.perf_counter()
-                ppos, pvel, pspeed, pyaw = self._predicted(fresh, at, fl) if self.cfg.predict \
-                    else (pos, vel, speed, yaw)
+                # issue 15: how late the tick is and how old its samples are, before the plan
+                ages = sample_ages(at, self.fleet.sample_start(fresh), median_rtt(fresh))
+                level = overrun_level(self.clock.now() - at, ages, self.cfg) \
+                    if self.cfg.overrun else ON_TIME
+                held = held_vehicles(ages, self.cfg) if self.cfg.overrun \
+                    else np.zeros(len(fresh), dtype=bool)
+                margin = self.cfg.caution_margin if level >= CAUTION or held.any() else 0.0
+                # late: plan for when these setpoints will act (now and the usual send
+                # latency), not for the instant already past
+                acts = max(at, self.clock.now() + self.lead) if level >= CAUTION else at
+                ppos, pvel, pspeed, pyaw = self._predicted(fresh, acts, fl) \
+                    if self.cfg.predict else (pos, vel, speed, yaw)
                 self.tick_vehicles = fresh
                 data.update(plan_positions=ppos, plan_velocities=pvel, plan_yaw=pyaw)
                 guarded = plan_guarded(sc, t_k, ppos, pvel, obstacle, self.planner, fl,
@@ -608,9 +769,18 @@ class FlockController:
                 obstacle = tick.obstacle
                 safe, changed = guard_setpoints(guarded.v_target, vel, fl.v_max)
                 report_substitutions(self.fleet, fresh, guarded.source, t_k, self.guard_stats)
-                safe, cleared = keep_clear(safe, ppos, predicted_holds(self.fleet, stale, at))
+                # the held stay in the plan (its separation keeps the others clear of them)
+                safe, cleared = keep_clear(safe, ppos, predicted_holds(self.fleet, stale, at),
+                                           radius=5.0 + margin)
                 self.guard_stats.cleared += int(cleared.sum())
                 report_cleared(self.fleet, fresh, cleared, t_k, self.guard_stats)
+                late = self.clock.now() - at
+                if self.cfg.overrun:
+                    level = max(level, overrun_level(late, ages, self.cfg))
+                    safe, _ = guard_setpoints(degrade_setpoints(safe, level, held, self.cfg),
+                                              None, fl.v_max)
+                    self._count_overrun(k, t_k, level, late, ages, held, fresh)
+                log.late[k], log.level[k] = late, level
                 self.commanded.record(self.clock.now(), [v.slot for v in fresh], safe)
                 for j, v in enumerate(fresh):
                     sp = safe[j]
@@ -646,6 +816,11 @@ class FlockController:
         finally:
             self.running = self.paused = False
             log.setpoints_sent = self.sent
+            done = log.late[np.isfinite(log.late)]
+            log.overrun = {**self.overrun_stats.as_dict(),
+                           "late_ms_median": float(np.median(done) * 1e3) if done.size else None,
+                           "late_ms_p99": float(np.percentile(done, 99) * 1e3)
+                           if done.size else None}
             log.wall_time = time.perf_counter() - wall0
             log.cpu_time = time.process_time() - cpu0
             if last < steps:

@@ -37,7 +37,8 @@ from .errors import GcsConfigError
 __all__ = ["GuardConfig", "GuardStats", "GuardedTick", "plan_guarded", "faulty_rows",
            "report_substitutions", "report_cleared", "predicted_holds", "keep_clear",
            "SETPOINT_TIMEOUT",
-           "BRAKE_DECEL"]
+           "BRAKE_DECEL", "OverrunStats", "ON_TIME", "CAUTION", "HOLD", "sample_ages",
+           "overrun_level", "held_vehicles", "degrade_setpoints", "flock_stalled"]
 
 
 @dataclass(frozen=True)
@@ -274,3 +275,99 @@ def keep_clear(v: np.ndarray, pos: np.ndarray, others: np.ndarray, radius: float
             v[i] = best[1]
             changed[i] = True
     return v, changed
+
+
+# ---------------------------------------------------------------------- overruns (issue 15)
+ON_TIME, CAUTION, HOLD = 0, 1, 2
+"""Overrun levels of a tick (:func:`overrun_level`, ``ControlConfig.late_caution`` ...):
+fly the plan; fly it with a wider separation margin and slower setpoints; hold (zero
+velocity) instead of flying it."""
+
+
+@dataclass
+class OverrunStats:
+    """Counters of the bridge's lateness over a flight (real time, no lockstep)."""
+
+    caution_ticks: int = 0
+    """Ticks flown at :data:`CAUTION` (wider margin, slower setpoints)."""
+    hold_ticks: int = 0
+    """Ticks whose plan was not flown: every vehicle sent zero velocity (the sends
+    later than ``late_hold``)."""
+    held_vehicles: int = 0
+    """Vehicle-ticks sent zero velocity because that vehicle's sample was older than
+    ``age_hold`` (its row of the plan not flown)."""
+    late_max_s: float = 0.0
+    """Largest lateness of a tick's sends past its instant, vehicle s."""
+    age_max_s: float = 0.0
+    """Largest sample age at a tick's instant, vehicle s."""
+    episodes: int = 0
+    """Times the level rose from :data:`ON_TIME` (one event each)."""
+
+    @property
+    def degradations(self) -> int:
+        """Every degradation counted: caution ticks, hold ticks and held vehicle-ticks."""
+        return self.caution_ticks + self.hold_ticks + self.held_vehicles
+
+    def as_dict(self) -> dict:
+        return {"caution_ticks": self.caution_ticks, "hold_ticks": self.hold_ticks,
+                "held_vehicles": self.held_vehicles, "episodes": self.episodes,
+                "degradations": self.degradations, "late_max_s": self.late_max_s,
+                "age_max_s": self.age_max_s}
+
+
+def sample_ages(at: float, start: np.ndarray, rtt: float | None) -> np.ndarray:
+    """(K,) vehicle s: how old each vehicle's last sample is at the tick's instant ``at``
+    (bridge clock s). ``start`` (K,) is when setpoints sent act on the sample
+    (:meth:`gcs.fleet.Fleet.sample_start`: its vehicle time less phi, which holds the
+    downlink), so ``at - start`` is the prediction window; the downlink (half the round
+    trip ``rtt``, as :meth:`gcs.control.FlockController._nowcast` takes it) is not the
+    sample's age and is taken off. Never negative."""
+    down = 0.5 * rtt if rtt is not None and math.isfinite(rtt) else 0.0
+    return np.clip(at - np.asarray(start, dtype=float) - down, 0.0, None)
+
+
+def overrun_level(late: float, ages: np.ndarray, cfg: Any) -> int:
+    """The level of one tick from its lateness ``late`` (vehicle s its sends are past
+    the tick's instant) and its vehicles' sample ages (K,) vehicle s, with the bounds of
+    ``cfg`` (a :class:`gcs.control.ControlConfig`): :data:`HOLD` past ``late_hold``;
+    :data:`CAUTION` past ``late_caution`` or with the median age past ``age_caution``;
+    else :data:`ON_TIME`. A single vehicle's old sample does not slow the flock (a
+    per-vehicle slow-down is a relative velocity): :func:`held_vehicles` holds it."""
+    if not math.isfinite(late) or late > cfg.late_hold:
+        return HOLD
+    ages = np.asarray(ages, dtype=float)
+    if late > cfg.late_caution or (ages.size and float(np.median(ages)) > cfg.age_caution):
+        return CAUTION
+    return ON_TIME
+
+
+def held_vehicles(ages: np.ndarray, cfg: Any) -> np.ndarray:
+    """(K,) bool: vehicles whose sample is older than ``cfg.age_hold`` (or not finite):
+    the plan's row for them is made from a state known to be stale."""
+    ages = np.asarray(ages, dtype=float)
+    return ~np.isfinite(ages) | (ages > cfg.age_hold)
+
+
+def degrade_setpoints(v: np.ndarray, level: int, held: np.ndarray, cfg: Any) -> np.ndarray:
+    """The setpoints (N, 2) m/s actually sent at ``level``: unchanged at :data:`ON_TIME`;
+    at :data:`CAUTION` the flock's common velocity (the mean of the rows not held) times
+    ``cfg.caution_speed``, every row's difference from it kept (the pushes apart keep
+    their strength); every row zero at :data:`HOLD`; and, at any level, zero for the
+    ``held`` (N,) rows. The caller clamps to v_max again."""
+    out = np.array(v, dtype=float, copy=True).reshape(-1, 2)
+    held = np.asarray(held, dtype=bool)
+    if level >= HOLD:
+        return np.zeros_like(out)
+    if level == CAUTION and (~held).any():
+        out -= (1.0 - cfg.caution_speed) * out[~held].mean(axis=0)
+    out[held] = 0.0
+    return out
+
+
+def flock_stalled(silent: int, participants: int) -> bool:
+    """True when more than half of the ``participants`` are ``silent`` (no position within
+    ``stale_after``, yet not lost) at once: one link failing leaves one vehicle out, but a
+    flock going quiet together is the bridge starved (its datagrams unread) or the clock it
+    shares with the vehicles stalled. The tick is then a :data:`HOLD` (every vehicle heard
+    sent zero velocity), not a plan over the few left, nor the old setpoints flown on."""
+    return participants > 0 and 2 * silent > participants
