@@ -140,7 +140,15 @@ def build_parser() -> argparse.ArgumentParser:
                     "levels, docs/reliability.md)")
     fl.add_argument("--seed", type=int, default=0, help="seed of the planner's generator")
     fl.add_argument("--wall-clock", action="store_true",
-                    help="--sitl: do not follow the simulator's clock when it slips")
+                    help="--sitl --no-lockstep: do not follow the simulator's clock when it "
+                    "slips")
+    fl.add_argument("--lockstep", action=argparse.BooleanOptionalAction, default=None,
+                    help="the simulator steps only as far as the bridge has caught up, so a "
+                    "busy machine slows the flight and never changes it (default: on with "
+                    "--sitl; with --connect the simulator needs --lockstep too; docs/sim.md)")
+    fl.add_argument("--lockstep-timeout", type=_num(float, 0.1, 3600), default=10.0,
+                    metavar="S", help="wall s without a report from the simulator before "
+                    "the bridge leaves lockstep (default 10; 6x that for the first)")
     out = p.add_argument_group("output")
     out.add_argument("--record", metavar="PATH", help="recording file (default "
                      "flights/<date-time>.rrd)")
@@ -239,6 +247,15 @@ def _flock_config(args: argparse.Namespace) -> Any:
     from planner.config import FlockConfig
 
     return FlockConfig(c_s=0.0) if args.no_separation else FlockConfig()
+
+
+def _lockstep(args: argparse.Namespace) -> bool:
+    """--lockstep as given, else on with --sitl (and its simulator told so)."""
+    on = args.lockstep if args.lockstep is not None else args.sitl is not None
+    if on and args.sitl is not None and "--lockstep" not in args.sim_arg:
+        args.sim_arg = [*args.sim_arg, "--lockstep",
+                        f"--lockstep-timeout={args.lockstep_timeout!r}"]
+    return on
 
 
 def _origin(text: str | None) -> tuple[float, float] | None:
@@ -505,7 +522,8 @@ async def _fly(args: argparse.Namespace) -> tuple[FlightResult, Bridge, dict]:
     bridge = Bridge(urls, scenario, planner, mission, control, sysid=args.sysid,
                     speedup=args.speedup, origin=origin, seed=args.seed, recorder=recorder,
                     table=table, follow_clock=n is not None and not args.wall_clock,
-                    flock=_flock_config(args))
+                    flock=_flock_config(args), lockstep=_lockstep(args),
+                    lockstep_timeout=args.lockstep_timeout)
     if signing is not None:
         from .signing import enable_signing
         enable_signing(bridge.links, signing, allow_unsigned=args.allow_unsigned)
@@ -649,6 +667,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if getattr(remote, "name", None) == "remote":  # --planner remote: how the plans came
         s["remote_ticks_exact"] = len(remote.exact_ticks)
     s["clock_slip_s"] = bridge.clock.slip
+    if bridge.lockstep is not None:
+        s["lockstep"] = bridge.lockstep.stats()
     gate = getattr(bridge.links, "signature_check", None)
     if gate is not None:
         s["signing"] = dict(gate.counters)
@@ -658,7 +678,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                                             "collisions", "setpoints", "setpoints_ignored",
                                             "setpoints_nonfinite", "lag_events",
                                             "min_distance_m", "min_distance_at_s")}
-        s["sim"].update({k: v for k, v in sim.items() if k.startswith("signing_")})
+        s["sim"].update({k: v for k, v in sim.items() if k.startswith(("signing_",
+                                                                         "lockstep_"))})
     if args.json:
         print(json.dumps(_plain(s)))
     else:
