@@ -260,8 +260,7 @@ def test_timesync_outside_the_run_loop_answers_with_now():
 
 
 def test_a_flight_over_a_reordering_link_drops_the_late_samples_and_lands(tmp_path):
-    """``flock-sim --reorder 0.2`` and the bridge as processes (on the wall clock until
-    the bridge's ``--lockstep`` flag is in)."""
+    """``flock-sim --reorder 0.2`` and the bridge as processes, both in lockstep."""
     from flight_files import HOME, short_scenario
     path = tmp_path / "short.toml"
     path.write_text(short_scenario(8.0, 300.0))
@@ -270,12 +269,12 @@ def test_a_flight_over_a_reordering_link_drops_the_late_samples_and_lands(tmp_pa
         port = s.getsockname()[1]
     sim = subprocess.Popen(
         [sys.executable, "-m", "sim", "--home=" + ",".join(map(str, HOME)), "--count", "5",
-         "--speedup", "10", "--gcs", f"udp:127.0.0.1:{port}", "--reorder",
+         "--speedup", "10", "--gcs", f"udp:127.0.0.1:{port}", "--lockstep", "--reorder",
          "0.2", "--seed", "1", "--stats"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         res = subprocess.run(
-            [sys.executable, "-m", "gcs", "--connect", f"udpin:127.0.0.1:{port}",
+            [sys.executable, "-m", "gcs", "--connect", f"udpin:127.0.0.1:{port}", "--lockstep",
              "--expect", "5", f"--origin={HOME[0]},{HOME[1]}", "--scenario", str(path),
              "--planner", "fixed", "--speedup", "10", "--alt", "5", "--no-record", "--json",
              "--quiet"], capture_output=True, text=True, timeout=240)
