@@ -682,6 +682,9 @@ class FlockController:
                 # in lockstep the simulator waits for the tick: no lead, no spin (a busy
                 # wait would never see the lockstep clock move)
                 stepped = getattr(self.clock, "lockstep", False)
+                # overrun levels on the wall clock only: in lockstep no tick is late (a
+                # late first tick is an airborne start's t0 in the past, not a stall)
+                degrade = self.cfg.overrun and not stepped
                 lead = self.lead if self.cfg.lead and not stepped else 0.0
                 spin = 0.0 if stepped else min(self.cfg.spin, 0.04 * ts / self.clock.speedup)
                 await self.clock.until(at - lead - self.clock.speedup * spin)
@@ -697,7 +700,7 @@ class FlockController:
                         break
                 if 0 < k < steps and self.clock.now() >= at + ts - lead:
                     log.missed_ticks += 1  # the next tick is due already: run that one
-                    if self.cfg.overrun:  # the setpoints in force were planned 2 ts ago
+                    if degrade:  # the setpoints in force were planned 2 ts ago
                         self._hold_all(k, t_k, self.clock.now() - at)
                     continue
                 started = time.perf_counter()
@@ -718,7 +721,7 @@ class FlockController:
                         self.fleet.event("fresh", v.sysid, f"vehicle {v.sysid} back in the plan "
                                          f"at t = {t_k:.1f} s")
                 silent = [v for v in stale if not v.lost]
-                if self.cfg.overrun and flock_stalled(len(silent), len(participants)):
+                if degrade and flock_stalled(len(silent), len(participants)):
                     # most of the flock silent at once is the bridge (or the clock it shares
                     # with them) late, not their links: brake all rather than fly old plans
                     for v in silent:
@@ -751,8 +754,8 @@ class FlockController:
                 # issue 15: how late the tick is and how old its samples are, before the plan
                 ages = sample_ages(at, self.fleet.sample_start(fresh), median_rtt(fresh))
                 level = overrun_level(self.clock.now() - at, ages, self.cfg) \
-                    if self.cfg.overrun else ON_TIME
-                held = held_vehicles(ages, self.cfg) if self.cfg.overrun \
+                    if degrade else ON_TIME
+                held = held_vehicles(ages, self.cfg) if degrade \
                     else np.zeros(len(fresh), dtype=bool)
                 margin = self.cfg.caution_margin if level >= CAUTION or held.any() else 0.0
                 # late: plan for when these setpoints will act (now and the usual send
@@ -775,7 +778,7 @@ class FlockController:
                 self.guard_stats.cleared += int(cleared.sum())
                 report_cleared(self.fleet, fresh, cleared, t_k, self.guard_stats)
                 late = self.clock.now() - at
-                if self.cfg.overrun:
+                if degrade:
                     level = max(level, overrun_level(late, ages, self.cfg))
                     safe, _ = guard_setpoints(degrade_setpoints(safe, level, held, self.cfg),
                                               None, fl.v_max)

@@ -66,7 +66,8 @@ async def _fly(path: str, tmp: Path, autopilot: str = "ardupilot") -> dict:
         procs.append(subprocess.Popen(
             [PY, "-m", "sim", "--gcs", f"udp:127.0.0.1:{bridge.links.links[0].local_port}",
              "--speedup", "10", "--lockstep", "--scenario", path, "--airborne",
-             "--airborne-alt", "20", "--autopilot", autopilot, "--home=" + ",".join(map(repr, HOME))],
+             "--airborne-alt", "20", "--autopilot", autopilot,
+             "--home=" + ",".join(map(repr, HOME))],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         served = attach_bus(bridge, bus)
         flight = asyncio.ensure_future(bridge.fly())
