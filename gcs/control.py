@@ -24,6 +24,7 @@ snapshot to the last setpoint sent is measured every tick (wall seconds).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import time
 from collections import deque
@@ -380,6 +381,9 @@ class FlockController:
         self.residuals: list[float] = []
         """Every prediction residual measured (m, :meth:`_residual`)."""
         self._stream: asyncio.Task | None = None
+        self.batch: Callable[[], contextlib.AbstractContextManager] = contextlib.nullcontext
+        """Around each round of sends: the links' batching (:meth:`gcs.link.LinkManager.batch`,
+        set by the bridge), so the setpoints to one address leave a few to a datagram."""
         self._burst: asyncio.Task | None = None
         self._stream_vehicles: list[Vehicle] = []
         self._stream_slots: set[int] = set()
@@ -400,10 +404,11 @@ class FlockController:
             await self.clock.until(nxt)
             if self.clock.now() > nxt + 5 * period:  # fell behind: do not burst
                 nxt = self.clock.now()
-            for v in participants:
-                sp = self.targets.get(v.slot)
-                if sp is not None:
-                    self._send(v, sp)
+            with self.batch():
+                for v in participants:
+                    sp = self.targets.get(v.slot)
+                    if sp is not None:
+                        self._send(v, sp)
 
     def _start_burst(self, vehicles: list[Vehicle]) -> None:
         """Send the tick's new setpoints ``burst - 1`` times more, ``burst_gap`` apart
@@ -419,10 +424,11 @@ class FlockController:
             t = self.clock.now()
             for c in range(1, self.cfg.burst):
                 await self.clock.until(t + c * self.cfg.burst_gap)
-                for v in vehicles:
-                    sp = self.targets.get(v.slot)
-                    if sp is not None and sp is sent[v.slot]:
-                        self._send(v, sp)
+                with self.batch():
+                    for v in vehicles:
+                        sp = self.targets.get(v.slot)
+                        if sp is not None and sp is sent[v.slot]:
+                            self._send(v, sp)
         self._burst = asyncio.ensure_future(burst())
 
     @property
@@ -785,10 +791,11 @@ class FlockController:
                     self._count_overrun(k, t_k, level, late, ages, held, fresh)
                 log.late[k], log.level[k] = late, level
                 self.commanded.record(self.clock.now(), [v.slot for v in fresh], safe)
-                for j, v in enumerate(fresh):
-                    sp = safe[j]
-                    self.targets[v.slot] = sp
-                    self._send(v, sp)
+                with self.batch():
+                    for j, v in enumerate(fresh):
+                        sp = safe[j]
+                        self.targets[v.slot] = sp
+                        self._send(v, sp)
                 latency = time.perf_counter() - started
                 self._start_burst(fresh)
                 log.latency[k] = latency

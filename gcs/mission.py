@@ -192,6 +192,7 @@ class Bridge:
         self.controller = FlockController(self.fleet, self.clock, scenario, planner,
                                           self.flock, control, np.random.default_rng(seed),
                                           on_tick=self._on_tick)
+        self.controller.batch = self.links.batch
         self.reports: dict[int, VehicleReport] = {}
         self._tasks: list[asyncio.Task] = []
         self._streams_set: set[tuple] = set()
