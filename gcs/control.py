@@ -690,7 +690,9 @@ class FlockController:
                 stepped = getattr(self.clock, "lockstep", False)
                 # overrun levels on the wall clock only: in lockstep no tick is late (a
                 # late first tick is an airborne start's t0 in the past, not a stall)
-                degrade = self.cfg.overrun and not stepped
+                # nor at the first tick flown, on the wall clock either: a resumed or
+                # airborne start's first instant is already past by up to ts
+                degrade = self.cfg.overrun and not stepped and k > first
                 lead = self.lead if self.cfg.lead and not stepped else 0.0
                 spin = 0.0 if stepped else min(self.cfg.spin, 0.04 * ts / self.clock.speedup)
                 await self.clock.until(at - lead - self.clock.speedup * spin)
