@@ -270,6 +270,17 @@ def _origin(text: str | None) -> tuple[float, float] | None:
     return lat, lon
 
 
+SIM_PRIORITY = 10
+"""Nice levels the built-in simulator runs above the bridge, where the system allows
+(root, CAP_SYS_NICE): it stands in for vehicles with CPUs of their own, which a busy
+ground station never starves; only the bridge should feel a busy machine."""
+
+
+def _above_us() -> None:  # in the child, before exec
+    with contextlib.suppress(OSError):
+        os.nice(-SIM_PRIORITY)
+
+
 class Sitl:
     """The built-in simulator as a subprocess (``python -m sim``)."""
 
@@ -289,7 +300,7 @@ class Sitl:
         self.log = tempfile.TemporaryFile()
         try:
             self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=self.log,
-                                         stderr=subprocess.STDOUT)
+                                         stderr=subprocess.STDOUT, preexec_fn=_above_us)
         except OSError as exc:
             raise SitlError(f"cannot start: {exc}") from None
 
