@@ -648,6 +648,10 @@ def compose_setpoints(sysids: Sequence[int], remote: dict[int, np.ndarray],
     return v, sources
 
 
+LOCKSTEP_WAIT = 2.0
+"""Wall s :class:`RemoteWeights` waits for the live nodes' plans in lockstep."""
+
+
 class RemoteWeights:
     """A weight planner for the bridge's controller that plans on the bus (``--planner
     remote`` with no edit of :mod:`gcs.control`): :meth:`weights` puts the tick's snapshot
@@ -697,7 +701,11 @@ class RemoteWeights:
                                tick=k, scenario=getattr(bridge.scenario, "name", None),
                                want_weights=True,
                                guidance=getattr(bridge.controller, "guidance", None))
-        deadline = time.monotonic() + self.wait
+        # in lockstep the simulator waits too: a busy machine's slow node costs wall time,
+        # not a fallback row
+        wait = max(self.wait, LOCKSTEP_WAIT) if getattr(bridge.clock, "lockstep", False) \
+            else self.wait
+        deadline = time.monotonic() + wait
         while True:  # blocks the loop at most ``wait`` s (the round trip is ~5-10 ms)
             rows = self.bus.remote_weights(ids, max_age=self.max_age)
             # wait only for the UAVs whose planners are alive (a fresh plan of any tick)

@@ -183,7 +183,8 @@ async def _fly_remote(path: str) -> dict:
     bridge = Bridge(["udpin:127.0.0.1:0"], sc, planner,
                     MissionConfig(expect=5, airborne=True, on_exit="land", duration=25.0,
                                   expect_sysids=(1, 2, 3, 4, 5)),
-                    ControlConfig(), speedup=10.0, origin=HOME[:2], flock=FlockConfig())
+                    ControlConfig(), speedup=10.0, origin=HOME[:2], flock=FlockConfig(),
+                    lockstep=True)
     await bridge.open()
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
@@ -212,8 +213,9 @@ async def _fly_remote(path: str) -> dict:
         assert bus.nodes() == ["a", "b"]
         procs["sim"] = subprocess.Popen(
             [PY, "-m", "sim", "--gcs", f"udp:127.0.0.1:{bridge.links.links[0].local_port}",
-             "--speedup", "10", "--scenario", path, "--airborne", "--airborne-alt", "20",
-             "--home=" + ",".join(map(repr, HOME))], stdout=subprocess.DEVNULL,
+             "--speedup", "10", "--lockstep", "--scenario", path, "--airborne",
+             "--airborne-alt", "20", "--home=" + ",".join(map(repr, HOME))],
+            stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL)
         served = attach_bus(bridge, bus, remote=True, max_age=1.0, wait=0.03)
         flight = asyncio.ensure_future(bridge.fly())

@@ -11,9 +11,14 @@ from planner.datagen import parts_dir
 from planner.training import save_dataset
 
 
+def _default_sigint() -> None:  # in the child: a shell's background job ignores SIGINT,
+    signal.signal(signal.SIGINT, signal.SIG_DFL)  # and an ignored SIGINT stays ignored
+
+
 def start(*args):
     return subprocess.Popen([sys.executable, "-m", "planner.cli", *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_sigint)
 
 
 def test_training_interrupted_keeps_best_weights(tmp_path):

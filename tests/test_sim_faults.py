@@ -180,10 +180,13 @@ def test_input_takes_effect_at_its_arrival_step_whatever_the_batching():
         await asyncio.sleep(0.033)  # mid-batch, most likely
         loop = asyncio.get_running_loop()
         wall0, k_dt = sim._clock_map
-        expected = sim._step0 + int((loop.time() - wall0) * k_dt)
+        earliest = sim._step0 + int((loop.time() - wall0) * k_dt)
         sim._arrive("link", ("127.0.0.1", 1), data, {1: Chan()})
+        # the step it was stamped with (a busy machine may pass steps between the two reads)
+        stamped = sim._inbox[-1][0]
+        assert stamped >= earliest
         await task
-        return expected
+        return stamped
 
     expected = asyncio.run(main())
     first = next(s for s, ve in seen if ve == 7.0)
