@@ -49,7 +49,7 @@ class Lockstep:
     the first report (the simulator is starting).
     """
 
-    def __init__(self, clock: Clock, quantum: float = 0.05, timeout: float = 10.0,
+    def __init__(self, clock: Clock, quantum: float = 0.1, timeout: float = 10.0,
                  first_timeout: float = 60.0) -> None:
         if not clock.lockstep:
             raise ValueError("the clock must be a lockstep clock")

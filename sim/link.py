@@ -29,6 +29,9 @@ from .wire import pack_fields
 __all__ = ["Channel", "SharedUdpLink", "VehicleUdpLink", "VehicleTcpServer", "new_parser",
            "TCP_BUFFER_LIMIT"]
 
+BATCH_BYTES = 1200
+"""Largest datagram a shared link batches a step's frames into, bytes (under a 1500-byte
+MTU with IP, UDP and VPN headers)."""
 TCP_BUFFER_LIMIT = 256 * 1024
 """Bytes queued to a TCP client beyond which telemetry is dropped (a client not reading)."""
 
@@ -183,6 +186,7 @@ class SharedUdpLink:
         self.receive = receive
         self.channels: dict[int, Channel] = {}
         self.transport: asyncio.DatagramTransport | None = None
+        self._held: list[bytes] | None = None
 
     async def open(self) -> None:
         loop = asyncio.get_running_loop()
@@ -198,8 +202,32 @@ class SharedUdpLink:
         return self.transport.get_extra_info("sockname")[1]
 
     def write(self, buf: bytes) -> None:
-        if self.transport is not None:
+        if self._held is not None:
+            self._held.append(buf)
+        elif self.transport is not None:
             self.transport.sendto(buf, self.dest)
+
+    def hold(self) -> None:
+        """Collect what is written until :meth:`release` (one physics step's telemetry of
+        every vehicle on this link leaves a few vehicles to a datagram, as a MAVLink router
+        or a radio multiplexes several systems on one stream)."""
+        if self._held is None:
+            self._held = []
+
+    def release(self) -> None:
+        """Send what :meth:`hold` collected, in order, at most ``BATCH_BYTES`` a datagram."""
+        held, self._held = self._held, None
+        if not held or self.transport is None:
+            return
+        chunk: list[bytes] = []
+        size = 0
+        for buf in held:
+            if chunk and size + len(buf) > BATCH_BYTES:
+                self.transport.sendto(b"".join(chunk), self.dest)
+                chunk, size = [], 0
+            chunk.append(buf)
+            size += len(buf)
+        self.transport.sendto(b"".join(chunk), self.dest)
 
     def _on_data(self, data: bytes, addr: Any) -> None:
         self.receive(self, addr, data, self.channels)

@@ -229,6 +229,7 @@ class Simulator:
         self._touching = np.zeros((n, n), dtype=bool)
         self._touching_obst = np.zeros((n, len(self.obstacles)), dtype=bool)
         self.links: list[Any] = []
+        self._shared: list[SharedUdpLink] = []
         self._sent_closed = 0
         self._inbox: deque[tuple] = deque()
         self._clock_map: tuple[float, float] | None = None
@@ -315,6 +316,7 @@ class Simulator:
                 link = SharedUdpLink(dest, bind, self.receive)
                 await link.open()
                 self.links.append(link)
+                self._shared.append(link)
                 for v in self.vehicles:
                     link.channels[v.sysid] = self._new_channel(v, f"shared{k}", link.write)
             for v in self.vehicles:
@@ -347,6 +349,7 @@ class Simulator:
         for link in self.links:
             link.close()
         self.links.clear()
+        self._shared.clear()
 
     # ------------------------------------------------------------------ input
     def receive(self, link: Any, addr: Any, data: bytes, channels: dict[int, Channel]) -> None:
@@ -439,7 +442,10 @@ class Simulator:
 
     # ------------------------------------------------------------------ clock
     def step(self) -> None:
-        """One physics step, the autopilot timers when due, collisions, telemetry."""
+        """One physics step, the autopilot timers when due, collisions, telemetry (the
+        step's frames on a shared link leave together, :meth:`SharedUdpLink.hold`)."""
+        for link in self._shared:
+            link.hold()
         self.fleet.step()
         self.steps += 1
         self.t = self.steps * self.cfg.airframe.dt
@@ -474,6 +480,8 @@ class Simulator:
                     ch.pump(now, tel, snap)
         if self.lockstep is not None:
             self.faults.flush(self.steps)
+        for link in self._shared:
+            link.release()
 
     def _check_collisions(self) -> None:
         f = self.fleet
