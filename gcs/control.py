@@ -696,8 +696,8 @@ class FlockController:
                 lead = self.lead if self.cfg.lead and not stepped else 0.0
                 spin = 0.0 if stepped else min(self.cfg.spin, 0.04 * ts / self.clock.speedup)
                 await self.clock.until(at - lead - self.clock.speedup * spin)
-                while self.clock.now() < at - lead:  # wake the core before the tick
-                    pass
+                while not stepped and self.clock.now() < at - lead:  # wake the core
+                    pass  # (never in lockstep: the lockstep clock cannot move while we spin)
                 if self.paused and not self.stop:  # an operator's hold: time stands still
                     t0 += await self._hold(participants, t_k)
                     at, self.t0 = t0 + t_k, t0
