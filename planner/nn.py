@@ -17,10 +17,11 @@ How the ``k``-UAV network is applied to N UAVs (``mode="auto"``, the default):
 - **N < k**: the flock is padded to k UAVs with *virtual* UAVs that cannot influence the
   control law: they fly the flock's mean velocity and mean efv and sit on the flock's
   lateral axis (perpendicular to the mean velocity), alternating sides, at distance
-  ``R + D_c + D_d/2 + m D_d`` from the flock centre (R = largest distance of a real UAV
-  from the centre, m = 0, 0, 1, 1, ... per side), so every virtual UAV is farther than
-  D_c from every real one (no u_f, u_av or u_c term) and virtual UAVs stay D_d apart on
-  each side (no coincident inputs). The padded flock is then treated as N == k (real UAVs
+  ``R + D_c + D_d/2 + m D_d/2`` from the flock centre (R = largest distance of a real UAV
+  from the centre, m = 0, 1, 2, ...), so every virtual UAV is farther than D_c from every
+  real one (no u_f, u_av or u_c term), virtual UAVs stay D_d apart on each side (no
+  coincident inputs) and no two are equally far from the centre (a tie would leave their
+  slot order, and so the weights, to rounding). The padded flock is then treated as N == k (real UAVs
   in slots 1..N, in order) and ``W`` is the real-by-real block. N == 1 gives ``W = [[w]]``
   with w the predicted self weight.
 
@@ -176,7 +177,7 @@ def pad_virtual(
                    if 0 < speed < np.inf else np.array([0.0, 1.0]))
         m = np.arange(k - n)
         side = np.where(m % 2 == 0, 1.0, -1.0)
-        dist = radius + flock.d_c + 0.5 * flock.d_d + (m // 2) * flock.d_d
+        dist = radius + flock.d_c + 0.5 * flock.d_d + m * (0.5 * flock.d_d)
         pv = centre + (side * dist)[:, None] * lateral
         vv = np.broadcast_to(v_mean, (k - n, 2))
         ev = np.broadcast_to(e.mean(axis=0), (k - n, 2))

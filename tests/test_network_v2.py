@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from planner.config import FlockConfig, MopsoConfig
@@ -108,6 +108,7 @@ def _ego_model(seed: int = 0) -> WeightModel:
 
 @settings(max_examples=40, deadline=None)
 @given(st.integers(1, 30), st.integers(0, 2**31), st.floats(1e-3, 1e6))
+@example(1, 0, 36.0)  # found by a CI run: two virtual UAVs equally far (a padding tie)
 def test_ego_weights_are_bounded_translation_and_order_free(n, seed, scale):
     rng = np.random.default_rng(seed)
     model = _ego_model(seed % 5)
