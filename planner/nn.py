@@ -21,9 +21,9 @@ How the ``k``-UAV network is applied to N UAVs (``mode="auto"``, the default):
   from the centre, m = 0, 1, 2, ...), so every virtual UAV is farther than D_c from every
   real one (no u_f, u_av or u_c term), virtual UAVs stay D_d apart on each side (no
   coincident inputs) and no two are equally far from the centre (a tie would leave their
-  slot order, and so the weights, to rounding). The padded flock is then treated as N == k (real UAVs
-  in slots 1..N, in order) and ``W`` is the real-by-real block. N == 1 gives ``W = [[w]]``
-  with w the predicted self weight.
+  slot order, and so the weights, to rounding). The padded flock is then treated as
+  N == k (real UAVs in slots 1..N, in order) and ``W`` is the real-by-real block. N == 1
+  gives ``W = [[w]]`` with w the predicted self weight.
 
 ``mode="neighbourhood"`` can also be asked for when N <= k (each UAV then sees the whole,
 possibly padded, flock ordered by distance from itself); ``mode="fixed"`` needs N <= k.
