@@ -85,12 +85,14 @@ class Channel:
         faults = self.faults
         if faults.cfg.loss and faults.drop():
             return
-        if faults.cfg.reorder:
+        self._route(buf)
+
+    def _route(self, buf: bytes) -> None:
+        """One datagram through the faults that delay or reorder (loss is drawn before)."""
+        if self.faults.cfg.reorder:
             self._swap(buf)
-        elif faults.cfg.latency_ms > 0:
-            faults.later(self._write_safe, buf)
         else:
-            self._write(buf)
+            self._deliver(buf)
 
     def _swap(self, buf: bytes) -> None:
         """``--reorder``: send ``buf`` then the datagram held back before it, if any; else
@@ -144,13 +146,7 @@ class Channel:
             return
         # The messages due together leave in one datagram (one TCP write), as an
         # autopilot's serial buffer flush does; MAVLink parsers take several frames a read.
-        buf = frames[0] if len(frames) == 1 else b"".join(frames)
-        if faults.cfg.reorder:
-            self._swap(buf)
-        elif faults.cfg.latency_ms > 0:
-            faults.later(self._write_safe, buf)
-        else:
-            self._write(buf)
+        self._route(frames[0] if len(frames) == 1 else b"".join(frames))
 
 
 Receive = Callable[[Any, Any, bytes, dict[int, Channel]], None]

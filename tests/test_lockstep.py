@@ -86,9 +86,8 @@ def test_the_lockstep_clock_moves_only_with_reports():
         clock.advance(100.0)  # the simulator's time at the bridge's 0
         assert clock.origin == 100.0 and clock.next_deadline() == pytest.approx(0.1)
         clock.advance(100.12)
-        await asyncio.sleep(0)
-        await asyncio.sleep(0)
-        assert woke == [("a", pytest.approx(0.12))]
+        await asyncio.wait_for(tasks[1], 5.0)  # "a" wakes (and ends); "b" still sleeps
+        assert woke == [("a", pytest.approx(0.12))] and not tasks[0].done()
         assert clock.next_deadline() == pytest.approx(0.3)
         clock.advance(100.5)
         await asyncio.gather(*tasks)
@@ -150,13 +149,16 @@ def test_the_bridge_grants_up_to_its_next_deadline_once_idle():
             await clock.until(0.1)
             sent_at.append(len(link.sent))
             await clock.until(0.13)
+        async def granted(n: int) -> None:  # the bridge idle (we wait on a timer): it grants
+            while len(link.sent) < n:
+                await asyncio.sleep(0.001)
         task = asyncio.ensure_future(tick())
-        await asyncio.sleep(0)
+        await asyncio.sleep(0)  # the tick registers its wait
         assert ls.on_datagram(link, sls.pack(sls.REPORT, 10.0), addr)  # origin 10 s
-        await asyncio.sleep(0.01)  # the bridge is idle: the grant goes out
+        await asyncio.wait_for(granted(1), 5.0)
         assert gls._FORMAT.unpack_from(link.sent[-1][0], 4) == (2, 10_050_000)  # quantum
         ls.on_datagram(link, sls.pack(sls.REPORT, 10.1), addr)
-        await asyncio.sleep(0.01)  # the bridge is idle: the grant goes out
+        await asyncio.wait_for(granted(2), 5.0)
         assert sent_at == [1]  # the tick ran before the second grant was sent
         assert gls._FORMAT.unpack_from(link.sent[-1][0], 4) == (2, 10_130_000)  # deadline
         assert link.sent[-1][1] == addr and ls.grants == 2 and ls.reports == 2
