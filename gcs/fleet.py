@@ -410,9 +410,15 @@ class Fleet:
         not the shortest: a link whose delay grows would otherwise have its samples taken
         for newer than they are); the arrival time while no reply has come."""
         out = np.empty(len(vehicles))
+        # lockstep: a frame is read while the clock still shows the simulator's previous
+        # report (up to a grant, 0.1 s, before the sample's instant), so its arrival is no
+        # bound; its stamp less phi is exact, and never past the clock's present
+        lockstep = getattr(self.clock, "lockstep", False)
         for j, v in enumerate(vehicles):
             phi, rtt, arrived = v.timesync.phi, v.timesync.rtt_max, self.t_pos[v.slot]
-            if phi is None or rtt is None:
+            if lockstep and phi is not None:
+                out[j] = min(self.clock.now(), v.time_boot - phi)
+            elif phi is None or rtt is None:
                 out[j] = arrived
             else:
                 out[j] = min(arrived, max(arrived - rtt - slack, v.time_boot - phi))

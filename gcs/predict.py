@@ -69,8 +69,11 @@ class TimeSync:
             return False
         sent = ts1_ns * 1e-9
         rtt = now - sent
-        if not (0.0 <= rtt <= 10.0):
+        # a reply within the same instant (lockstep: the simulator answers before the
+        # bridge's clock moves) reads the request's 1 ns stamp offset as a round trip of -1 ns
+        if not (-1e-6 <= rtt <= 10.0):
             return False
+        rtt = max(rtt, 0.0)
         for q, x in ((self.phis, tc1_ns * 1e-9 - sent), (self.rtts, rtt)):
             q.append(x)
             while len(q) > self.keep:

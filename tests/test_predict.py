@@ -44,6 +44,10 @@ def test_timesync_keeps_the_last_eight_and_rejects_what_is_not_a_reply():
     assert not ts.add(5_000_000_000, 2_000_000_000, now=1.0)  # answered before it was sent
     assert not ts.add(5_000_000_000, 1_000_000_000, now=20.0)  # a 19 s round trip
     assert ts.phi is None and ts.rtt is None
+    # lockstep: answered within the instant it was sent (the request's stamp is 1 ns on)
+    assert ts.add(1_000_000_000, 1_000_000_001, now=1.0) and ts.rtt == 0.0
+    assert ts.phi == pytest.approx(0.0, abs=1e-8)
+    ts = TimeSync()
     phis = [9.0, 1.0, 2.0, 2.5, 2.0, 1.5, 3.0, 2.5, 2.0]
     for k, phi in enumerate(phis):
         sent = 10.0 + k
@@ -266,6 +270,32 @@ def test_sample_start_is_the_vehicle_stamp_less_phi_within_a_round_trip_of_arriv
     assert fleet.sample_start([v])[0] == pytest.approx(10.0 - 0.9 - 0.05)  # the longest
     v.time_boot = 104.0                              # 104.0 - median(95.1, 94.2) = 9.35
     assert fleet.sample_start([v])[0] == pytest.approx(9.35)
+
+
+def test_sample_start_in_lockstep_is_the_stamp_less_phi_even_after_the_arrival():
+    """In lockstep a frame is read while the clock still shows the simulator's previous
+    report: its arrival (here 0.08 s before its instant) bounds nothing; the stamp less
+    phi is the instant, never past the clock's present."""
+    from pymavlink.dialects.v20 import ardupilotmega as M
+
+    from gcs.clock import Clock
+    from gcs.fleet import Fleet
+
+    clock = Clock(lockstep=True)
+    fleet = Fleet(clock)
+    link = type("L", (), {"name": "l", "send": lambda *a: None})()
+    hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                     0, 0, 0, 3)
+    hb._header = M.MAVLink_header(hb.id, srcSystem=1, srcComponent=1)
+    v = fleet.handle(link, ("127.0.0.1", 1), hb)
+    clock.advance(0.0)
+    clock.advance(20.0)                                  # the clock reads 20.0 s
+    fleet.t_pos[v.slot], v.time_boot = 19.84, 19.92
+    assert fleet.sample_start([v])[0] == 19.84           # no TIMESYNC yet: the arrival
+    assert v.timesync.add(int(1.0e9), int(1.0e9) + 1, now=1.0)  # answered in its instant
+    assert fleet.sample_start([v])[0] == pytest.approx(19.92)
+    v.time_boot = 20.3                                   # never past the present
+    assert fleet.sample_start([v])[0] == pytest.approx(20.0)
 
 
 @settings(max_examples=40, deadline=None)
