@@ -62,6 +62,7 @@ from .guard import (
 )
 from .predict import MAX_WINDOW, Commanded, median_rtt, warm_up
 from .response import ResponseModels
+from .threads import single_blas_thread
 
 __all__ = ["VELOCITY_MASK", "ControlConfig", "FlightLog", "guard_setpoints",
            "velocity_setpoint", "FlockController"]
@@ -369,6 +370,7 @@ class FlockController:
         """Each vehicle's response model, identified online (:mod:`gcs.response`)."""
         if cfg.predict:
             warm_up(self.flock)  # compile the predictor now, not at the first tick
+        single_blas_thread()  # the network's products: one thread, not two waiting (issue 17)
         self.tick_vehicles: list[Vehicle] = []
         """The vehicles (rows) the tick being planned plans."""
         self.prediction_s: list[float] = []

@@ -1,6 +1,7 @@
 """The planner guard (issue 7): a planner fault never reaches a vehicle.
 
-:func:`plan_guarded` wraps :func:`planner.runner.plan_tick` for one control tick. A row
+:func:`plan_guarded` wraps :func:`planner.runner.plan_tick` (computed over neighbour pairs,
+:func:`planner.sparse.plan_tick_sparse`: the same tick, linear in N) for one control tick. A row
 of v* is a *planner fault* when it is not finite, or when the UAV's row of weights is not
 finite or outside [0, ``GuardConfig.max_weight``] (default 10, ten times the paper's
 bound of 1.1: the way a broken planner makes v* huge); so is a planner that raises. A
@@ -29,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from planner.runner import plan_tick
+from planner.sparse import plan_tick_sparse as plan_tick
 from planner.weights import FixedWeights
 
 from .errors import GcsConfigError
