@@ -33,7 +33,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from planner.config import FlockConfig
 from planner.dynamics import speed_yaw_of, velocity_of
@@ -60,16 +59,14 @@ from .guard import (
     report_substitutions,
     sample_ages,
 )
+from .link import Link
 from .predict import MAX_WINDOW, Commanded, median_rtt, warm_up
 from .response import ResponseModels
 from .threads import single_blas_thread
+from .wire import VELOCITY_MASK, velocity_message
 
 __all__ = ["VELOCITY_MASK", "ControlConfig", "FlightLog", "guard_setpoints",
            "velocity_setpoint", "FlockController"]
-
-M = mavlink2
-VELOCITY_MASK = 3527
-"""type_mask: position, acceleration, yaw and yaw rate ignored; velocity used."""
 
 
 @dataclass(frozen=True)
@@ -209,9 +206,7 @@ def guard_setpoints(v: np.ndarray, fallback: np.ndarray | None, v_max: float
 def velocity_setpoint(target_system: int, target_component: int, vn: float, ve: float,
                       time_boot_ms: int = 0) -> Any:
     """SET_POSITION_TARGET_LOCAL_NED, LOCAL_NED, velocity only (vn, ve m/s, vd 0)."""
-    return M.MAVLink_set_position_target_local_ned_message(
-        time_boot_ms & 0xFFFFFFFF, target_system, target_component, M.MAV_FRAME_LOCAL_NED,
-        VELOCITY_MASK, 0.0, 0.0, 0.0, vn, ve, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    return velocity_message(target_system, target_component, vn, ve, time_boot_ms)
 
 
 @dataclass
@@ -392,10 +387,20 @@ class FlockController:
         self._recent: deque[float] = deque(maxlen=20)
 
     # ------------------------------------------------------------------ sending
-    def _send(self, v: Vehicle, sp: np.ndarray) -> None:
-        v.send(velocity_setpoint(v.sysid, v.compid, float(sp[0]), float(sp[1]),
-                                 int(self.clock.now() * 1000)))
-        v.setpoint_t = self.clock.now()
+    def _send(self, v: Vehicle, sp: np.ndarray, now: float | None = None) -> None:
+        """One velocity setpoint to ``v`` (``now``: the clock, read once per round of
+        sends by the caller). On a bridge link it is framed by :mod:`gcs.wire` (the
+        bytes pymavlink would give, without its objects); a stand-in vehicle with only
+        ``send(msg)`` gets the pymavlink message."""
+        now = self.clock.now() if now is None else now
+        link = getattr(v, "link", None)
+        if isinstance(link, Link):
+            link.send_velocity(v.addr, v.sysid, v.compid, float(sp[0]), float(sp[1]),
+                               int(now * 1000))
+        else:
+            v.send(velocity_setpoint(v.sysid, v.compid, float(sp[0]), float(sp[1]),
+                                     int(now * 1000)))
+        v.setpoint_t = now
         self.sent += 1
 
     async def _resend(self, participants: list[Vehicle]) -> None:
@@ -407,10 +412,11 @@ class FlockController:
             if self.clock.now() > nxt + 5 * period:  # fell behind: do not burst
                 nxt = self.clock.now()
             with self.batch():
+                now = self.clock.now()
                 for v in participants:
                     sp = self.targets.get(v.slot)
                     if sp is not None:
-                        self._send(v, sp)
+                        self._send(v, sp, now)
 
     def _start_burst(self, vehicles: list[Vehicle]) -> None:
         """Send the tick's new setpoints ``burst - 1`` times more, ``burst_gap`` apart
@@ -427,10 +433,11 @@ class FlockController:
             for c in range(1, self.cfg.burst):
                 await self.clock.until(t + c * self.cfg.burst_gap)
                 with self.batch():
+                    now = self.clock.now()
                     for v in vehicles:
                         sp = self.targets.get(v.slot)
                         if sp is not None and sp is sent[v.slot]:
-                            self._send(v, sp)
+                            self._send(v, sp, now)
         self._burst = asyncio.ensure_future(burst())
 
     @property
@@ -490,13 +497,15 @@ class FlockController:
         start = self.clock.now()
         self.commanded.clear()  # the vehicles fly their hold mode, not these setpoints
         self._previous = None
+        self.response.forget_state()
         held = [v for v in participants if not v.lost]
         for v in held:
             self.targets.pop(v.slot, None)
         refused = held if self.set_modes is None else await self.set_modes(held, "hold")
-        for v in refused:
-            self.targets[v.slot] = np.zeros(2)
-            self._send(v, self.targets[v.slot])
+        with self.batch():
+            for v in refused:
+                self.targets[v.slot] = np.zeros(2)
+                self._send(v, self.targets[v.slot])
         self.fleet.event("hold", 0, f"holding at t = {t_k:.1f} s: {len(held) - len(refused)} "
                          f"vehicles in their hold mode, {len(refused)} streamed zero "
                          "velocity; mission clock stopped")
@@ -525,8 +534,9 @@ class FlockController:
         speed, course = speed_yaw_of(vel)
         yaw = np.where(speed > 0.5, course, hdg)
         start = self.fleet.sample_start(fresh)
-        times, targets = self.commanded.history([v.slot for v in fresh],
-                                                since=float(start.min()) if len(start) else 0.0)
+        slots = [v.slot for v in fresh]  # since: back to the shaped model's kept state too
+        times, targets = self.commanded.history(slots, since=self.response.since(slots, start)
+                                                if len(start) else 0.0)
         self.prediction_s.append(float(np.median(np.clip(at - start, 0.0, None))))
         self._inputs = (fresh, pos, speed, yaw, start, times, targets)
         p, s, a = self._fly(fresh, pos, speed, yaw, start, times, targets, at, fl)
@@ -603,9 +613,11 @@ class FlockController:
         states two ticks old, so every vehicle being streamed is sent zero velocity (it
         brakes) until the next tick flies (issue 15, :data:`gcs.guard.HOLD`)."""
         vehicles = [v for v in self._stream_vehicles if v.slot in self.targets]
-        for v in vehicles:
-            self.targets[v.slot] = np.zeros(2)
-            self._send(v, self.targets[v.slot])
+        with self.batch():
+            now = self.clock.now()
+            for v in vehicles:
+                self.targets[v.slot] = np.zeros(2)
+                self._send(v, self.targets[v.slot], now)
         if vehicles:
             self.commanded.record(self.clock.now(), [v.slot for v in vehicles],
                                   np.zeros((len(vehicles), 2)))
@@ -796,10 +808,11 @@ class FlockController:
                 log.late[k], log.level[k] = late, level
                 self.commanded.record(self.clock.now(), [v.slot for v in fresh], safe)
                 with self.batch():
+                    now = self.clock.now()
                     for j, v in enumerate(fresh):
                         sp = safe[j]
                         self.targets[v.slot] = sp
-                        self._send(v, sp)
+                        self._send(v, sp, now)
                 latency = time.perf_counter() - started
                 self._start_burst(fresh)
                 log.latency[k] = latency

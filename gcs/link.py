@@ -31,6 +31,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from .errors import LinkOpenError, LinkUrlError
+from .wire import velocity_frame
 
 __all__ = ["Endpoint", "parse_url", "Link", "LinkManager", "new_parser", "GCS_COMPID",
            "BATCH_BYTES"]
@@ -353,6 +354,15 @@ class Link:
     def send(self, msg: Any, addr: Any = None) -> None:
         """Encode and send one message (see :meth:`send_bytes`)."""
         self.send_bytes(self.encode(msg), addr)
+
+    def send_velocity(self, addr: Any, target_system: int, target_component: int, vn: float,
+                      ve: float, time_boot_ms: int) -> None:
+        """:meth:`send` of :func:`gcs.wire.velocity_message` (a velocity setpoint), framed
+        by :func:`gcs.wire.velocity_frame` (the same bytes, without pymavlink's objects)."""
+        mav = self.mav
+        buf = velocity_frame(mav, target_system, target_component, vn, ve, time_boot_ms)
+        mav.seq = (mav.seq + 1) & 0xFF
+        self.send_bytes(buf, addr)
 
 
 def _reason(exc: OSError) -> str:
