@@ -23,6 +23,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from .airframe import DEFAULT_AIRFRAME, airframe_named
+from .contacts import contact_pairs
 from .errors import LinkError, SimConfigError
 from .faults import FaultConfig, Faults
 from .geo import FlatEarth
@@ -30,7 +31,7 @@ from .link import Channel, SharedUdpLink, VehicleTcpServer, VehicleUdpLink, new_
 from .lockstep import REPEAT, REPORT, Lockstep, pack
 from .modes import profile_named
 from .params import ParamStore
-from .physics import GROUND, AirframeConfig, Fleet, contacts
+from .physics import GROUND, AirframeConfig, Fleet
 from .signing import KEY_BYTES, SigningGate, signing_time
 from .telemetry import StreamTable, Telemetry, default_rates
 from .vehicle import Vehicle
@@ -226,7 +227,8 @@ class Simulator:
         self.by_sysid = {v.sysid: v for v in self.vehicles}
         self._kills = sorted(((t, s) for s, t in cfg.faults.kills), reverse=True)
         self._revives = sorted(((t, s) for s, t in cfg.faults.revives), reverse=True)
-        self._touching = np.zeros((n, n), dtype=bool)
+        self._touching: set[tuple[int, int]] = set()
+        """Slot pairs (i < j) touching at the last step (:func:`sim.contacts.contact_pairs`)."""
         self._touching_obst = np.zeros((n, len(self.obstacles)), dtype=bool)
         self.links: list[Any] = []
         self._shared: list[SharedUdpLink] = []
@@ -487,22 +489,21 @@ class Simulator:
         f = self.fleet
         airborne = (f.motion != GROUND) & (f.alt > 0.3)
         if not airborne.any():
-            self._touching[:] = False
+            self._touching = set()
             self._touching_obst[:] = False
             return
-        pairs, obst, closest = contacts(f.pos, f.alt, airborne,
-                                        self.cfg.airframe.body_radius, self.obstacles)
+        pairs, obst, closest = contact_pairs(f.pos, f.alt, airborne,
+                                             self.cfg.airframe.body_radius, self.obstacles)
         if closest < self.stats["min_distance_m"]:
             self.stats["min_distance_m"] = closest
             self.stats["min_distance_at_s"] = round(self.t, 3)
-        new = pairs & ~self._touching
-        if new.any():
-            for i, j in zip(*np.nonzero(np.triu(new)), strict=True):
-                self.stats["collisions"] += 1
-                vi, vj = self.vehicles[i], self.vehicles[j]
-                vi.report_collision(f"vehicle {vj.sysid}")
-                vj.report_collision(f"vehicle {vi.sysid}")
-        self._touching = pairs
+        touching = set(map(tuple, pairs.tolist())) if len(pairs) else set()
+        for i, j in sorted(touching - self._touching):
+            self.stats["collisions"] += 1
+            vi, vj = self.vehicles[i], self.vehicles[j]
+            vi.report_collision(f"vehicle {vj.sysid}")
+            vj.report_collision(f"vehicle {vi.sysid}")
+        self._touching = touching
         if obst.size:
             new_o = obst & ~self._touching_obst
             for i, k in zip(*np.nonzero(new_o), strict=True):
