@@ -66,7 +66,10 @@ from .threads import single_blas_thread
 from .wire import VELOCITY_MASK, velocity_message
 
 __all__ = ["VELOCITY_MASK", "ControlConfig", "FlightLog", "guard_setpoints",
-           "velocity_setpoint", "FlockController"]
+           "velocity_setpoint", "FlockController", "LOG_WEIGHTS_MAX"]
+
+LOG_WEIGHTS_MAX = 100
+"""Largest flock whose weight matrices the flight log keeps (issue 17)."""
 
 
 @dataclass(frozen=True)
@@ -216,8 +219,9 @@ class FlightLog:
 
     t (K+1,) mission s; positions (K+1, P, 2) m; velocities (K+1, P, 2) m/s; speed, yaw,
     delta (K+1, P); dcore (K+1,); v_target (K, P, 2) m/s (as sent); obj1, obj2 (K, P);
-    weights (K, P, P); obstacle (K+1,); latency (K,) wall s from snapshot to last
-    setpoint sent; included (K+1, P) bool."""
+    weights (K, P, P) (empty, (K, 0, 0), above :data:`LOG_WEIGHTS_MAX` vehicles: the
+    matrix is P^2 a tick, 2.9 GB for a 1000-vehicle mission); obstacle (K+1,); latency
+    (K,) wall s from snapshot to last setpoint sent; included (K+1, P) bool."""
 
     sysids: list[int]
     t: np.ndarray
@@ -266,11 +270,12 @@ class FlightLog:
     def empty(cls, sysids: list[int], k: int, obstacles: np.ndarray, ts: float) -> FlightLog:
         p = len(sysids)
         nan = np.nan
+        wshape = (k, p, p) if p <= LOG_WEIGHTS_MAX else (k, 0, 0)
         return cls(sysids=list(sysids), t=np.arange(k + 1) * ts,
                    positions=np.full((k + 1, p, 2), nan), velocities=np.full((k + 1, p, 2), nan),
                    speed=np.full((k + 1, p), nan), yaw=np.full((k + 1, p), nan),
                    delta=np.full((k + 1, p), nan), dcore=np.full(k + 1, nan),
-                   v_target=np.full((k, p, 2), nan), weights=np.full((k, p, p), nan),
+                   v_target=np.full((k, p, 2), nan), weights=np.full(wshape, nan),
                    obj1=np.full((k, p), nan), obj2=np.full((k, p), nan),
                    obstacle=np.full(k + 1, -1), included=np.zeros((k + 1, p), dtype=bool),
                    latency=np.full(k, nan), obstacles=np.asarray(obstacles, float).reshape(-1, 3),
@@ -833,7 +838,8 @@ class FlockController:
                 log.obstacle[k] = obstacle
                 log.v_target[k, cols] = safe
                 log.obj1[k, cols], log.obj2[k, cols] = tick.obj1, tick.obj2
-                log.weights[k, cols[:, None], cols[None, :]] = tick.weights
+                if log.weights.shape[1]:
+                    log.weights[k, cols[:, None], cols[None, :]] = tick.weights
                 data.update(delta=tick.delta, v_target=safe, obj1=tick.obj1, obj2=tick.obj2,
                             efv=tick.efv, final=False)
                 if self.on_tick is not None:
