@@ -241,6 +241,9 @@ class FlightLog:
     obstacles: np.ndarray
     plan_latency: np.ndarray | None = None
     """(K,) wall s inside plan_tick alone."""
+    tick_cpu: np.ndarray | None = None
+    """(K,) CPU s the bridge's thread spent from the snapshot to the last setpoint sent (the
+    tick's own cost: on a busy machine its wall latency also counts the waits for a core)."""
     residual: np.ndarray | None = None
     """(K, P) m: each vehicle's prediction residual at tick k (NaN where none was
     measured; :meth:`FlockController._residual`)."""
@@ -279,7 +282,8 @@ class FlightLog:
                    obj1=np.full((k, p), nan), obj2=np.full((k, p), nan),
                    obstacle=np.full(k + 1, -1), included=np.zeros((k + 1, p), dtype=bool),
                    latency=np.full(k, nan), obstacles=np.asarray(obstacles, float).reshape(-1, 3),
-                   plan_latency=np.full(k, nan), residual=np.full((k, p), nan),
+                   plan_latency=np.full(k, nan), tick_cpu=np.full(k, nan),
+                   residual=np.full((k, p), nan),
                    late=np.full(k, nan), level=np.full(k, -1))
 
     def truncated(self, k: int) -> FlightLog:
@@ -292,6 +296,7 @@ class FlightLog:
                        weights=self.weights[s0], obj1=self.obj1[s0], obj2=self.obj2[s0],
                        obstacle=self.obstacle[s1], included=self.included[s1],
                        latency=self.latency[s0], plan_latency=self.plan_latency[s0],
+                       tick_cpu=None if self.tick_cpu is None else self.tick_cpu[s0],
                        residual=self.residual[s0],
                        late=None if self.late is None else self.late[s0],
                        level=None if self.level is None else self.level[s0])
@@ -731,6 +736,7 @@ class FlockController:
                         self._hold_all(k, t_k, self.clock.now() - at)
                     continue
                 started = time.perf_counter()
+                started_cpu = time.thread_time()
                 last = k
                 self.fleet.check_lost()
                 fresh, stale = self.fleet.fresh(participants, self.cfg.stale_after)
@@ -819,6 +825,7 @@ class FlockController:
                         self.targets[v.slot] = sp
                         self._send(v, sp, now)
                 latency = time.perf_counter() - started
+                log.tick_cpu[k] = time.thread_time() - started_cpu
                 self._start_burst(fresh)
                 log.latency[k] = latency
                 now = self._nowcast(at, fl) if self.cfg.predict else None

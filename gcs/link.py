@@ -31,7 +31,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from .errors import LinkOpenError, LinkUrlError
-from .wire import velocity_frame
+from .wire import parse_datagram, velocity_frame, velocity_message
 
 __all__ = ["Endpoint", "parse_url", "Link", "LinkManager", "new_parser", "GCS_COMPID",
            "BATCH_BYTES"]
@@ -277,7 +277,8 @@ class Link:
             if addr not in self.remotes:
                 self.remotes.append(addr)
         try:
-            msgs = parser.parse_buffer(data) or ()
+            msgs = parse_datagram(parser, data) if self.mav.signing.secret_key is None \
+                else parser.parse_buffer(data) or ()
         except Exception:  # robust parsing should not raise; never let a peer crash us
             self.bad += 1
             self.parsers.pop(addr, None)
@@ -360,6 +361,10 @@ class Link:
         """:meth:`send` of :func:`gcs.wire.velocity_message` (a velocity setpoint), framed
         by :func:`gcs.wire.velocity_frame` (the same bytes, without pymavlink's objects)."""
         mav = self.mav
+        if mav.signing.sign_outgoing:  # this link's encode (signing keeps its timestamp)
+            self.send(velocity_message(target_system, target_component, vn, ve,
+                                       time_boot_ms), addr)
+            return
         buf = velocity_frame(mav, target_system, target_component, vn, ve, time_boot_ms)
         mav.seq = (mav.seq + 1) & 0xFF
         self.send_bytes(buf, addr)
