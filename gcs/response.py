@@ -29,41 +29,64 @@ import numpy as np
 
 from planner.config import FlockConfig
 from planner.dynamics import speed_yaw_of, velocity_of, wrap_angle
+from planner.kernels import HAVE_NUMBA
 
 from .predict import MAX_BACK, MAX_WINDOW, propagate
+from .speedlimit import FLOCK_ACCEL, FLOCK_JERK
 
-__all__ = ["Response", "PRIORS", "CANDIDATES", "ResponseModels", "propagate_lag"]
+if HAVE_NUMBA:  # pragma: no cover - whichever the machine has
+    import numba
+
+__all__ = ["Response", "EQ1", "SHAPED_PRIOR", "PRIORS", "CANDIDATES", "ResponseModels",
+           "propagate_lag", "propagate_shaped", "propagate_shaped_numpy", "warm_up"]
 
 
 @dataclass(frozen=True)
 class Response:
-    """One response model."""
+    """One response model: the lag model (``jerk_max`` inf) or the shaped one."""
 
     tau: float
-    """Velocity time constant, s (> 0)."""
+    """Velocity time constant, s (> 0): the lag model's, or the shaped model's airframe lag
+    behind its shaped velocity."""
     accel_max: float
     """Acceleration limit, m/s^2 (> 0; inf: none)."""
+    jerk_max: float = math.inf
+    """Jerk limit, m/s^3 (> 0); finite: the shaped model (:func:`propagate_shaped`)."""
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.tau) and self.tau > 0):
             raise ValueError(f"tau must be a number > 0 s, not {self.tau!r}")
         if not (self.accel_max > 0):
             raise ValueError(f"accel_max must be > 0 m/s^2, not {self.accel_max!r}")
+        if not (self.jerk_max > 0):
+            raise ValueError(f"jerk_max must be > 0 m/s^3, not {self.jerk_max!r}")
+        if math.isfinite(self.jerk_max) and not math.isfinite(self.accel_max):
+            raise ValueError("a shaped model needs a finite accel_max")
 
     @property
     def is_eq1(self) -> bool:
         """The paper's airframe (tau 1 s, no acceleration limit)."""
         return self.tau == 1.0 and math.isinf(self.accel_max)
 
+    @property
+    def shaped(self) -> bool:
+        """The jerk-limited shaped model (:func:`propagate_shaped`)."""
+        return math.isfinite(self.jerk_max)
+
 
 EQ1 = Response(1.0, math.inf)
-PRIORS: dict[str, Response] = {"ardupilot": Response(0.7, 2.5), "px4": Response(0.7, 3.0)}
-"""Starting model by autopilot (the autopilots' default acceleration limits); others: eq 1."""
-CANDIDATES: tuple[Response, ...] = (EQ1, Response(0.5, math.inf), Response(0.7, math.inf)) + \
-    tuple(Response(t, a) for t in (0.35, 0.5, 0.7, 1.0, 1.4)
-          for a in (1.5, 2.0, 2.5, 3.0, 4.0, 6.0))
+SHAPED_PRIOR = Response(0.2, FLOCK_ACCEL, FLOCK_JERK)
+"""The limits :mod:`gcs.speedlimit` raises every vehicle to, behind a 0.2 s lag."""
+PRIORS: dict[str, Response] = {"ardupilot": SHAPED_PRIOR, "px4": SHAPED_PRIOR}
+"""Starting model by autopilot (the shaped response at the limits the bridge sets); others:
+eq 1."""
+CANDIDATES: tuple[Response, ...] = (EQ1,) + tuple(
+    Response(0.2, a, j) for a in (2.5, 3.0, 4.0, 5.0) for j in (5.0, 10.0, 20.0)) + tuple(
+    Response(t, a, j) for t in (0.1, 0.35) for a, j in ((2.5, 5.0), (5.0, 20.0)))
 """The grid identified over (eq 1 first: it wins a tie, e.g. a flight that never reaches
-an acceleration limit)."""
+an acceleration limit): the autopilots' defaults (ArduCopter WPNAV_ACCEL 2.5 m/s^2,
+PSC_JERK_XY 5 m/s^3; PX4 MPC_ACC_HOR 3, MPC_JERK_AUTO 4) up to the bridge's raised limits
+(5, 20), the lag 0.1-0.35 s."""
 
 
 def propagate_lag(positions: np.ndarray, vel: np.ndarray, start: np.ndarray,
@@ -80,6 +103,181 @@ def propagate_lag(positions: np.ndarray, vel: np.ndarray, start: np.ndarray,
     most :data:`MAX_BACK` s). Heun steps of at most ``step`` s. Returns (positions,
     velocities) at ``end``.
     """
+    p, v, t, end, times, targets, n = _window(positions, vel, start, times, targets, end, step)
+    rows = np.arange(len(p))
+    for _ in range(n):
+        h = np.minimum(step, end - t)
+        vt = _setpoint(times, targets, t, rows, v)
+        a1 = _accel(v, vt, tau, accel_max)
+        v1 = _cap(v + a1 * h[:, None], v_max)
+        a2 = _accel(v1, vt, tau, accel_max)
+        v2 = _cap(v + 0.5 * (a1 + a2) * h[:, None], v_max)
+        p = p + 0.5 * (v + v2) * h[:, None]
+        v, t = v2, t + h
+    return p, v
+
+
+def propagate_shaped_numpy(positions: np.ndarray, vel: np.ndarray, vel_d: np.ndarray,
+                     acc_d: np.ndarray, start: np.ndarray, times: np.ndarray,
+                     targets: np.ndarray, end: np.ndarray, lag: np.ndarray,
+                     accel_max: np.ndarray, jerk_max: np.ndarray, v_max: float,
+                     step: float = 0.05) -> tuple[np.ndarray, ...]:
+    """Fly each row from its sample to ``end`` with the shaped model: the autopilot's
+    velocity shaping as ArduCopter's AC_PosControl (``shape_vel_accel_xy``) and PX4's
+    multicopter position control do it, and the airframe behind it.
+
+    The shaping's hidden state is the desired velocity ``vel_d`` and acceleration
+    ``acc_d`` (K, 2): a square-root controller of gain J / A on the velocity error (the
+    setpoint, its length capped at ``v_max``, less ``vel_d``) asks an acceleration, its
+    length limited to ``accel_max``; ``acc_d`` moves toward it by at most ``jerk_max`` per
+    s; ``vel_d`` integrates ``acc_d``. The vehicle's velocity follows ``vel_d`` with the
+    first-order lag ``lag`` (K,) s (exact over each step). Other arguments as
+    :func:`propagate_lag`; before ``times[0]`` and for NaN the setpoint is ``vel_d`` (the
+    vehicle keeps what it was asked). Returns (positions, velocities, vel_d, acc_d) at
+    ``end``. The straightforward version (numpy over the rows), kept as the oracle of
+    the compiled one.
+    """
+    p, v, t, end, times, targets, n = _window(positions, vel, start, times, targets, end, step)
+    # complex North + i East: a vector's length is abs(), one array operation per line
+    zp, zv = p[:, 0] + 1j * p[:, 1], v[:, 0] + 1j * v[:, 1]
+    vd = np.array(vel_d, dtype=float).reshape(-1, 2)
+    ad = np.array(acc_d, dtype=float).reshape(-1, 2)
+    zd, za = vd[:, 0] + 1j * vd[:, 1], ad[:, 0] + 1j * ad[:, 1]
+    lag = np.asarray(lag, dtype=float)
+    acc = np.asarray(accel_max, dtype=float)
+    jerk = np.asarray(jerk_max, dtype=float)
+    gain = jerk / acc
+    linear = jerk / (gain * gain)
+    zt = targets[..., 0] + 1j * targets[..., 1] if len(times) else targets[..., 0]
+    rows = np.arange(len(p))
+    for _ in range(n):
+        h = np.minimum(step, end - t)
+        goal = _setpoint_z(times, zt, t, rows, zd)
+        g = np.abs(goal)
+        goal = goal * np.minimum(1.0, v_max / np.maximum(g, 1e-12))
+        err = goal - zd
+        e = np.abs(err)
+        far = np.sqrt(2.0 * jerk * np.maximum(e - 0.5 * linear, 0.0))
+        c = np.minimum(np.where(e > linear, far, e * gain), e / np.maximum(h, 1e-9))
+        da = err * (np.minimum(c, acc) / np.maximum(e, 1e-12)) - za
+        dn = np.abs(da)
+        za = za + da * np.minimum(1.0, jerk * h / np.maximum(dn, 1e-12))
+        cap = np.maximum(v_max, np.abs(zd))
+        zn = zd + za * h
+        zn = zn * np.minimum(1.0, cap / np.maximum(np.abs(zn), 1e-12))
+        # v' = (vd - v) / lag with vd linear over the step: exact
+        k = -np.expm1(-h / lag)
+        r = np.where(h > 0, k * lag / np.maximum(h, 1e-12), 1.0)
+        vn = zn + (zv - zd) * (1.0 - k) - (zn - zd) * r
+        zp = zp + 0.5 * (zv + vn) * h
+        zv, zd, t = vn, zn, t + h
+    return (np.stack([zp.real, zp.imag], axis=1), np.stack([zv.real, zv.imag], axis=1),
+            np.stack([zd.real, zd.imag], axis=1), np.stack([za.real, za.imag], axis=1))
+
+
+def _setpoint_z(times, zt, t, rows, keep):
+    """:func:`_setpoint` on complex setpoints ``zt`` (M, K)."""
+    if not len(times):
+        return keep
+    m = np.searchsorted(times, t + 1e-9, side="right") - 1
+    vt = zt[np.maximum(m, 0), rows]
+    return np.where((m < 0) | ~np.isfinite(vt), keep, vt)
+
+
+def _shaped_kernel(p, v, vd, ad, t, end, times, targets, lag, acc, jerk, v_max, step
+                   ):  # pragma: no cover - compiled (its oracle: propagate_shaped_numpy)
+    """:func:`propagate_shaped_numpy`'s loop one row at a time, in place."""
+    m_count = len(times)
+    for i in range(len(t)):
+        n = int(math.ceil((end[i] - t[i]) / step - 1e-9))
+        ti = t[i]
+        m = -1
+        px, py, vx, vy = p[i, 0], p[i, 1], v[i, 0], v[i, 1]
+        dx, dy, axx, ayy = vd[i, 0], vd[i, 1], ad[i, 0], ad[i, 1]
+        j, a, lg = jerk[i], acc[i], lag[i]
+        gain = j / a
+        linear = j / (gain * gain)
+        k_full = -math.expm1(-step / lg)  # the lag's factors over a whole step
+        r_full = k_full * lg / step
+        for _ in range(n):
+            h = min(step, end[i] - ti)
+            if h == step:
+                k, r = k_full, r_full
+            else:
+                k = -math.expm1(-h / lg)
+                r = k * lg / h if h > 0 else 1.0
+            while m + 1 < m_count and times[m + 1] <= ti + 1e-9:
+                m += 1
+            gx, gy = dx, dy  # no setpoint yet, or NaN: the shaped velocity kept
+            if m >= 0 and math.isfinite(targets[m, i, 0]) and math.isfinite(targets[m, i, 1]):
+                gx, gy = targets[m, i, 0], targets[m, i, 1]
+            g = math.sqrt(gx * gx + gy * gy)
+            if g > v_max:
+                gx, gy = gx * v_max / g, gy * v_max / g
+            ex, ey = gx - dx, gy - dy
+            e = math.sqrt(ex * ex + ey * ey)
+            if e > linear:
+                c = math.sqrt(2.0 * j * (e - 0.5 * linear))
+            else:
+                c = e * gain
+            c = min(c, e / max(h, 1e-9), a)
+            f = c / max(e, 1e-12)
+            dax, day = ex * f - axx, ey * f - ayy
+            dn = math.sqrt(dax * dax + day * day)
+            if dn > j * h:
+                f = j * h / dn
+                dax, day = dax * f, day * f
+            axx, ayy = axx + dax, ayy + day
+            cap = max(v_max, math.sqrt(dx * dx + dy * dy))
+            nx, ny = dx + axx * h, dy + ayy * h
+            nn = math.sqrt(nx * nx + ny * ny)
+            if nn > cap:
+                nx, ny = nx * cap / nn, ny * cap / nn
+            wx = nx + (vx - dx) * (1.0 - k) - (nx - dx) * r
+            wy = ny + (vy - dy) * (1.0 - k) - (ny - dy) * r
+            px, py = px + 0.5 * (vx + wx) * h, py + 0.5 * (vy + wy) * h
+            vx, vy, dx, dy = wx, wy, nx, ny
+            ti += h
+        p[i, 0], p[i, 1], v[i, 0], v[i, 1] = px, py, vx, vy
+        vd[i, 0], vd[i, 1], ad[i, 0], ad[i, 1] = dx, dy, axx, ayy
+
+
+if HAVE_NUMBA:
+    _shaped_compiled = numba.njit(cache=True)(_shaped_kernel)
+
+
+def propagate_shaped(positions: np.ndarray, vel: np.ndarray, vel_d: np.ndarray,
+                     acc_d: np.ndarray, start: np.ndarray, times: np.ndarray,
+                     targets: np.ndarray, end: np.ndarray, lag: np.ndarray,
+                     accel_max: np.ndarray, jerk_max: np.ndarray, v_max: float,
+                     step: float = 0.05) -> tuple[np.ndarray, ...]:
+    """:func:`propagate_shaped_numpy` (its arguments and result), compiled with numba
+    where the machine has it."""
+    if not HAVE_NUMBA:
+        return propagate_shaped_numpy(positions, vel, vel_d, acc_d, start, times, targets,
+                                      end, lag, accel_max, jerk_max, v_max, step)
+    p, v, t, end, times, targets, _ = _window(positions, vel, start, times, targets, end, step)
+    k = len(p)
+    vd = np.array(vel_d, dtype=float).reshape(-1, 2).copy()
+    ad = np.array(acc_d, dtype=float).reshape(-1, 2).copy()
+    def row(x):  # (K,) float64, C order, writable: the one compiled signature
+        return np.array(np.broadcast_to(np.asarray(x, dtype=float), (k,)), order="C")
+
+    _shaped_compiled(p, v, vd, ad, row(t), row(end), np.array(times, dtype=float, order="C"),
+                     np.array(targets, dtype=float, order="C"), row(lag), row(accel_max),
+                     row(jerk_max), float(v_max), float(step))
+    return p, v, vd, ad
+
+
+def warm_up() -> None:
+    """Compile :func:`propagate_shaped` now (not at the first tick)."""
+    z = np.zeros((1, 2))
+    propagate_shaped(z, z, z, z, np.zeros(1), np.zeros(1), np.zeros((1, 1, 2)), np.ones(1),
+                     np.full(1, 0.2), np.full(1, 5.0), np.full(1, 20.0), 15.0)
+
+
+def _window(positions, vel, start, times, targets, end, step):
+    """Shared set-up of the propagations: (p, v, t, end, times, targets, steps)."""
     p = np.array(positions, dtype=float).reshape(-1, 2)
     v = np.array(vel, dtype=float).reshape(-1, 2)
     end = np.broadcast_to(np.asarray(end, dtype=float), (len(p),)).copy()
@@ -90,21 +288,19 @@ def propagate_lag(positions: np.ndarray, vel: np.ndarray, start: np.ndarray,
     t = np.where(back, end, t)
     times = np.asarray(times, dtype=float).reshape(-1)
     targets = np.asarray(targets, dtype=float).reshape(len(times), len(p), 2)
-    rows = np.arange(len(p))
     n = int(math.ceil(float(np.max(end - t, initial=0.0)) / step - 1e-9))
-    for _ in range(n):
-        h = np.minimum(step, end - t)
-        m = np.searchsorted(times, t + 1e-9, side="right") - 1
-        vt = targets[np.maximum(m, 0), rows] if len(times) else v
-        keep = (m < 0) | ~np.isfinite(vt).all(axis=1)
-        vt = np.where(keep[:, None], v, vt)
-        a1 = _accel(v, vt, tau, accel_max)
-        v1 = _cap(v + a1 * h[:, None], v_max)
-        a2 = _accel(v1, vt, tau, accel_max)
-        v2 = _cap(v + 0.5 * (a1 + a2) * h[:, None], v_max)
-        p = p + 0.5 * (v + v2) * h[:, None]
-        v, t = v2, t + h
-    return p, v
+    return p, v, t, end, times, targets, n
+
+
+def _setpoint(times, targets, t, rows, keep_v):
+    """The setpoint in force at ``t`` (K,) for each row; ``keep_v`` before the first one
+    and where it is NaN."""
+    if not len(times):
+        return keep_v
+    m = np.searchsorted(times, t + 1e-9, side="right") - 1
+    vt = targets[np.maximum(m, 0), rows]
+    keep = (m < 0) | ~np.isfinite(vt).all(axis=1)
+    return np.where(keep[:, None], keep_v, vt)
 
 
 def _accel(v: np.ndarray, vt: np.ndarray, tau: np.ndarray, accel_max: np.ndarray
@@ -120,90 +316,361 @@ def _cap(v: np.ndarray, v_max: float) -> np.ndarray:
 
 
 class ResponseModels:
-    """The response model of each vehicle (by fleet slot), identified online."""
+    """The response model of each vehicle (by fleet slot), identified online, and the
+    shaped model's hidden state (the desired velocity and acceleration of the autopilot's
+    shaping, which no sample carries) estimated from each vehicle's samples.
 
-    def __init__(self, forget: float = 0.9, prior_weight: float = 0.5) -> None:
+    The hidden state is kept at each vehicle's two newest samples. At a new sample the
+    state at the one before is flown through the setpoints sent to the new one's instant
+    and corrected by what the vehicle did: the velocity's error is added to the desired
+    velocity, and ``accel_gain`` / interval times it to the desired acceleration (an
+    observer; exact on a vehicle that flies the model). Identification scores every
+    candidate from that state over the interval, every ``every`` new samples."""
+
+    def __init__(self, forget: float = 0.9, prior_weight: float = 0.5, every: int = 1,
+                 accel_gain: float = 0.0, step: float = 0.05, position_weight: float = 10.0
+                 ) -> None:
         if not 0.0 < forget < 1.0:
             raise ValueError(f"forget must be in (0, 1), not {forget!r}")
+        if not (isinstance(every, int) and every >= 1):
+            raise ValueError(f"every must be an integer >= 1, not {every!r}")
+        if not (math.isfinite(step) and 0.001 <= step <= 0.2):
+            raise ValueError(f"step must be 0.001 to 0.2 s, not {step!r}")
         self.forget = float(forget)
-        """Each tick's score is multiplied by this before the new error is added."""
+        """Each identification's score is multiplied by this before the new error is added."""
         self.prior_weight = float(prior_weight)
         """(m/s)^2 of head start the prior gets over the other candidates."""
+        self.every = every
+        """Identify at every ``every``-th :meth:`observe` (the tick's cost: docs/sim.md)."""
+        self.accel_gain = float(accel_gain)
+        self.position_weight = float(position_weight)
+        """Weight of the position's error (per s of the interval) beside the velocity's in
+        a candidate's score."""
+        self.step = float(step)
+        """s: the propagations' step."""
         self._tau = np.array([c.tau for c in CANDIDATES])
         self._acc = np.array([c.accel_max for c in CANDIDATES])
+        self._jerk = np.array([c.jerk_max for c in CANDIDATES])
+        self._is_shaped = np.array([c.shaped for c in CANDIDATES])
         self._scores = np.zeros((0, len(CANDIDATES)))
         self._autopilot: list[str] = []
+        # hidden state by slot at its two newest samples ([:, 0] the newest): bridge time,
+        # velocity, desired velocity, desired acceleration
+        self._ht = np.zeros((0, 2))
+        self._hp = np.zeros((0, 2, 2))
+        self._hv = np.zeros((0, 2, 2))
+        self._hvd = np.zeros((0, 2, 2))
+        self._had = np.zeros((0, 2, 2))
+        self._flown = np.zeros((0, 4))
+        """By slot: the newest sample's position and velocity as flown from the one before
+        (NaN: not flown): the residual's flight, done once."""
+        self._choice = np.zeros(0, dtype=np.intp)
+        self._ct = np.zeros(0)
+        self._cvd = np.zeros((0, len(CANDIDATES), 2))
+        self._cad = np.zeros((0, len(CANDIDATES), 2))
+        """By slot: each candidate's own hidden state at the sample ``_ct`` (identification)."""
+        """By slot: the index of the candidate that predicts it."""
+        self._observed = 0
+        self._cfg: FlockConfig | None = None
+        warm_up()  # compile the shaped flight now, not at the first tick
 
     def _grow(self, slots: np.ndarray, autopilots: list[str]) -> None:
         size = int(slots.max()) + 1 if len(slots) else 0
         if size > len(self._scores):
+            more = size - len(self._scores)
             self._scores = np.concatenate(
-                [self._scores, np.full((size - len(self._scores), len(CANDIDATES)), np.nan)])
-            self._autopilot += [""] * (size - len(self._autopilot))
-        for s, ap in zip(slots, autopilots, strict=True):
+                [self._scores, np.full((more, len(CANDIDATES)), np.nan)])
+            self._autopilot += [""] * more
+            self._ht = np.concatenate([self._ht, np.full((more, 2), np.nan)])
+            self._hp, self._hv, self._hvd, self._had = (
+                np.concatenate([x, np.zeros((more, 2, 2))])
+                for x in (self._hp, self._hv, self._hvd, self._had))
+            self._flown = np.concatenate([self._flown, np.full((more, 4), np.nan)])
+            self._choice = np.concatenate([self._choice, np.zeros(more, dtype=np.intp)])
+            self._ct = np.concatenate([self._ct, np.full(more, np.nan)])
+            self._cvd, self._cad = (np.concatenate([x, np.zeros((more, len(CANDIDATES), 2))])
+                                    for x in (self._cvd, self._cad))
+        new = np.flatnonzero(np.isnan(self._scores[slots, 0]))
+        for s, ap in ((slots[j], autopilots[j]) for j in new):
             if np.isnan(self._scores[s, 0]):
                 prior = PRIORS.get(ap, EQ1)
                 self._scores[s] = self.prior_weight
                 self._scores[s, CANDIDATES.index(prior)] = 0.0
                 self._autopilot[s] = ap
+                self._choice[s] = CANDIDATES.index(prior)
 
     def shaped(self, slots) -> np.ndarray:
-        """(K,) bool: True where vehicle ``slots[k]`` is predicted with a lag model (an
-        autopilot's shaped response), False where with eq 1."""
-        return np.fromiter((not self.model(int(s)).is_eq1 for s in slots), dtype=bool,
-                           count=len(slots))
+        """(K,) bool: True where vehicle ``slots[k]`` is predicted with a lag or shaped
+        model (an autopilot's limited response), False where with eq 1."""
+        return self._best(slots) != 0
+
+    def _best(self, slots) -> np.ndarray:
+        """(K,) the candidate index of each slot (eq 1 for one never seen)."""
+        slots = np.asarray(slots, dtype=np.intp).reshape(-1)
+        out = np.zeros(len(slots), dtype=np.intp)
+        known = slots < len(self._choice)
+        out[known] = self._choice[slots[known]]
+        return out
 
     def model(self, slot: int) -> Response:
         """The model vehicle ``slot`` is predicted with."""
-        if slot >= len(self._scores) or np.isnan(self._scores[slot, 0]):
-            return EQ1
-        return CANDIDATES[int(np.argmin(self._scores[slot]))]
+        return CANDIDATES[int(self._best([slot])[0])]
+
+    def since(self, slots, start: np.ndarray) -> float:
+        """The earliest clock s the setpoints for :meth:`propagate` of these vehicles must
+        go back to: their samples' ``start`` and the newest sample whose hidden state is
+        kept (flown from there to ``start``)."""
+        slots = np.asarray(slots, dtype=np.intp)
+        t = float(np.min(start, initial=math.inf))
+        known = slots[slots < len(self._ht)]
+        old = self._ht[known, 0]
+        old = old[np.isfinite(old) & (old >= t - MAX_WINDOW)]
+        return float(min(t, np.min(old, initial=math.inf)))
+
+    def hidden(self, slots: np.ndarray, pos: np.ndarray, vel: np.ndarray, start: np.ndarray,
+               times: np.ndarray, targets: np.ndarray, v_max: float
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """(desired velocity, desired acceleration) (K, 2) of the shaping at each vehicle's
+        sample (position ``pos``, velocity ``vel`` (K, 2) at ``start`` (K,)): the kept state
+        where that is this sample, else the newest kept one flown here through the
+        setpoints and corrected (kept as the newest), else (``vel``, 0)."""
+        slots = np.asarray(slots, dtype=np.intp)
+        pos = np.asarray(pos, dtype=float).reshape(-1, 2)
+        vel = np.asarray(vel, dtype=float).reshape(-1, 2)
+        start = np.asarray(start, dtype=float).reshape(-1)
+        vd, ad = vel.copy(), np.zeros_like(vel)
+        if not len(slots):
+            return vd, ad
+        ht = self._ht[slots]
+        for j in (0, 1):
+            same = ht[:, j] == start
+            vd[same], ad[same] = self._hvd[slots[same], j], self._had[slots[same], j]
+        known = (ht == start[:, None]).any(axis=1)
+        newer = ~known & ~(ht[:, 0] >= start)  # NaN: no state kept yet
+        fly = newer & (start - ht[:, 0] <= MAX_WINDOW)
+        flown = np.full((len(slots), 4), np.nan)
+        if fly.any():
+            s = slots[fly]
+            models = self._best(s)
+            pp, vp, vdp, adp = propagate_shaped(
+                self._hp[s, 0], self._hv[s, 0], self._hvd[s, 0], self._had[s, 0],
+                self._ht[s, 0], times, targets[:, fly], start[fly], self._tau[models],
+                np.where(self._is_shaped[models], self._acc[models], FLOCK_ACCEL),
+                np.where(self._is_shaped[models], self._jerk[models], FLOCK_JERK), v_max,
+                self.step)
+            err = vel[fly] - vp
+            dt = np.maximum(start[fly] - self._ht[s, 0], 1e-3)
+            vd[fly] = vdp + err
+            ad[fly] = adp + self.accel_gain * err / dt[:, None]
+            flown[fly] = np.concatenate([pp, vp], axis=1)
+        if newer.any():  # kept as the newest; the newest so far becomes the one before
+            s = slots[newer]
+            for x in (self._ht, self._hp, self._hv, self._hvd, self._had):
+                x[s, 1] = x[s, 0]
+            self._ht[s, 0], self._hp[s, 0], self._hv[s, 0] = start[newer], pos[newer], \
+                vel[newer]
+            self._hvd[s, 0], self._had[s, 0] = vd[newer], ad[newer]
+            self._flown[s] = flown[newer]
+        return vd, ad
+
+    def _cached(self, slots: np.ndarray, pos: np.ndarray, start: np.ndarray,
+                end: np.ndarray) -> np.ndarray:
+        """(K,) bool: rows whose flight from ``start`` to ``end`` is the one :meth:`hidden`
+        flew (from the sample before the newest, at its position, to the newest)."""
+        ht = self._ht[slots]
+        return (ht[:, 1] == start) & (ht[:, 0] == end) & np.isfinite(
+            self._flown[slots, 0]) & (self._hp[slots, 1] == pos).all(axis=1)
 
     def propagate(self, slots: np.ndarray, autopilots: list[str], positions: np.ndarray,
                   speed: np.ndarray, yaw: np.ndarray, start: np.ndarray, times: np.ndarray,
                   targets: np.ndarray, end: float | np.ndarray, cfg: FlockConfig
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:func:`gcs.predict.propagate` for the vehicles in ``slots`` (K,), each with its
-        model: eq 1 where that is the model, :func:`propagate_lag` elsewhere. Same
+        model: eq 1 where that is the model, :func:`propagate_lag` or
+        :func:`propagate_shaped` (from the hidden state, :meth:`hidden`) elsewhere. Same
         arguments and result (positions (K, 2), speed (K,), yaw (K,))."""
         slots = np.asarray(slots, dtype=np.intp)
         self._grow(slots, autopilots)
-        models = [self.model(int(s)) for s in slots]
-        eq1 = np.fromiter((m.is_eq1 for m in models), dtype=bool, count=len(models))
-        p, s, a = propagate(positions, speed, yaw, start, times, targets, end, cfg) \
-            if eq1.all() else (np.array(positions, dtype=float).reshape(-1, 2),
-                               np.array(speed, dtype=float), np.array(yaw, dtype=float))
+        best = self._best(slots)
+        eq1 = best == 0
         if eq1.all():
-            return p, s, a
+            return propagate(positions, speed, yaw, start, times, targets, end, cfg)
+        p = np.array(positions, dtype=float).reshape(-1, 2)
+        s, a = np.array(speed, dtype=float), np.array(yaw, dtype=float)
+        start = np.asarray(start, dtype=float)
         endk = np.broadcast_to(np.asarray(end, dtype=float), s.shape)
         if eq1.any():
             q = propagate(p[eq1], s[eq1], a[eq1], start[eq1], times, targets[:, eq1],
                           endk[eq1], cfg)
             p[eq1], s[eq1], a[eq1] = q
-        lag = ~eq1
-        tau = np.array([m.tau for m, k in zip(models, lag, strict=True) if k])
-        acc = np.array([m.accel_max for m, k in zip(models, lag, strict=True) if k])
-        pl, vl = propagate_lag(p[lag], velocity_of(s[lag], a[lag]), start[lag], times,
-                               targets[:, lag], endk[lag], tau, acc, cfg.v_max)
-        sl, yl = speed_yaw_of(vl)
-        p[lag], s[lag], a[lag] = pl, sl, np.where(sl > 1e-3, yl, a[lag])
+        vel = velocity_of(s, a)
+        sh = self._is_shaped[best]
+        lag = ~eq1 & ~sh
+        if lag.any():
+            m = best[lag]
+            pl, vl = propagate_lag(p[lag], vel[lag], start[lag], times, targets[:, lag],
+                                   endk[lag], self._tau[m], self._acc[m], cfg.v_max)
+            self._put(p, s, a, lag, pl, vl)
+        if sh.any():
+            hit = np.zeros(len(slots), dtype=bool)
+            hit[sh] = self._cached(slots[sh], p[sh], start[sh], endk[sh])
+            if hit.any():  # the residual's flight: flown already
+                f = self._flown[slots[hit]]
+                self._put(p, s, a, hit, f[:, :2], f[:, 2:])
+            sh &= ~hit
+        if sh.any():
+            m = best[sh]
+            vd, ad = self.hidden(slots[sh], p[sh], vel[sh], start[sh], times,
+                                 targets[:, sh], cfg.v_max)
+            ps, vs, _, _ = propagate_shaped(p[sh], vel[sh], vd, ad, start[sh], times,
+                                            targets[:, sh], endk[sh], self._tau[m],
+                                            self._acc[m], self._jerk[m], cfg.v_max,
+                                            self.step)
+            self._put(p, s, a, sh, ps, vs)
         return p, s, wrap_angle(a)
+
+    @staticmethod
+    def _put(p, s, a, rows, pos, vel) -> None:
+        sp, yw = speed_yaw_of(vel)
+        p[rows], s[rows], a[rows] = pos, sp, np.where(sp > 1e-3, yw, a[rows])
 
     def observe(self, slots: np.ndarray, autopilots: list[str], p0: np.ndarray,
                 v0: np.ndarray, s0: np.ndarray, v1: np.ndarray, s1: np.ndarray,
-                times: np.ndarray, targets: np.ndarray, v_max: float) -> None:
-        """Score every candidate on each vehicle's last interval: its sample (``p0``,
-        velocity ``v0`` (K, 2), bridge time ``s0`` (K,)) flown to the next sample's time
-        ``s1`` through the setpoints (``times``, ``targets`` (M, K, 2)); the error is the
-        distance to the new velocity ``v1`` (K, 2), (m/s)^2."""
+                times: np.ndarray, targets: np.ndarray, v_max: float,
+                cfg: FlockConfig | None = None) -> None:
+        """Score every candidate on each vehicle's last interval (every :attr:`every`-th
+        call): its sample (``p0``, velocity ``v0`` (K, 2), bridge time ``s0`` (K,)) flown
+        to the next sample's time ``s1`` through the setpoints (``times``, ``targets``
+        (M, K, 2)), the shaped candidates from the hidden state at ``s0``; the error is
+        the distance to the new velocity ``v1`` (K, 2), (m/s)^2."""
         slots = np.asarray(slots, dtype=np.intp)
         if not len(slots):
             return
         self._grow(slots, autopilots)
+        self._observed += 1
+        if (self._observed - 1) % self.every:
+            return
         k, c = len(slots), len(CANDIDATES)
-        rep = np.repeat(np.arange(k), c)  # rows vehicle-major: (k0 c0, k0 c1, ...)
-        _, v = propagate_lag(p0[rep], v0[rep], s0[rep], times, targets[:, rep], s1[rep],
-                             np.tile(self._tau, k), np.tile(self._acc, k), v_max)
-        err = np.sum((v - v1[rep]) ** 2, axis=1).reshape(k, c)
-        # eq 1 within its speed band is the unit-gain lag: the same error, as it should be
-        self._scores[slots] = self._scores[slots] * self.forget + err
+        if cfg is None:
+            if self._cfg is None or self._cfg.v_max != v_max:
+                self._cfg = FlockConfig(v_max=v_max)
+            cfg = self._cfg
+        v0 = np.asarray(v0, dtype=float).reshape(-1, 2)
+        v1 = np.asarray(v1, dtype=float).reshape(-1, 2)
+        s0 = np.asarray(s0, dtype=float).reshape(-1)
+        vd0, ad0 = self.hidden(slots, p0, v0, s0, times, targets, v_max)
+        # the new sample's position, where its state is kept (the tick's plan flew from it)
+        s1 = np.asarray(s1, dtype=float).reshape(-1)
+        kept = self._ht[slots, 0] == s1
+        p1 = np.where(kept[:, None], self._hp[slots, 0], 0.0)
+        pw = np.where(kept, self.position_weight, 0.0)
+        err = np.empty((k, c))
+        for shaped in (False, True):
+            cand = np.flatnonzero(self._is_shaped == shaped)
+            rep = np.repeat(np.arange(k), len(cand))  # rows vehicle-major
+            tau, acc = np.tile(self._tau[cand], k), np.tile(self._acc[cand], k)
+            if shaped:
+                # each candidate its own observer: its state kept at the sample before
+                # (else the predicting model's), flown here and corrected
+                own = (self._ct[slots] == s0)[:, None]
+                cvd = np.where(own[:, :, None], self._cvd[slots][:, cand], vd0[:, None])
+                cad = np.where(own[:, :, None], self._cad[slots][:, cand], ad0[:, None])
+                q, v, vd, ad = propagate_shaped(p0[rep], v0[rep], cvd.reshape(-1, 2),
+                                                cad.reshape(-1, 2), s0[rep], times,
+                                                targets[:, rep], s1[rep], tau, acc,
+                                                np.tile(self._jerk[cand], k), v_max,
+                                                self.step)
+                sc = slots[:, None], cand[None, :]
+                self._cvd[sc] = (vd + v1[rep] - v).reshape(k, len(cand), 2)
+                self._cad[sc] = ad.reshape(k, len(cand), 2)
+                self._ct[slots] = s1
+            elif len(cand) == 1 and cand[0] == 0:  # eq 1 alone: its own (compiled) flight
+                sp, yw = speed_yaw_of(v0)
+                q, sp, yw = propagate(p0, sp, yw, s0, times, targets, s1, cfg)
+                v = velocity_of(sp, yw)
+            else:  # eq 1 within its speed band is the unit-gain lag: the same error
+                q, v = propagate_lag(p0[rep], v0[rep], s0[rep], times, targets[:, rep],
+                                     s1[rep], tau, acc, v_max)
+            # the velocity's error and the position's per second of the interval
+            dt = np.maximum(s1[rep] - s0[rep], 0.05)[:, None]
+            e2 = np.sum((v - v1[rep]) ** 2 + pw[rep, None] * ((q - p1[rep]) / dt) ** 2,
+                        axis=1)
+            err[:, cand] = e2.reshape(k, len(cand))
+        # below V_min eq 1 does not hold (gcs.predict flies such a sample straight): an
+        # interval that starts or ends there tells nothing of the airframe
+        slow = np.minimum(np.hypot(*v0.T), np.hypot(*np.asarray(v1, dtype=float).T)) < \
+            cfg.v_min
+        err[slow] = 0.0
+        self._scores[slots] = self._scores[slots] * np.where(slow, 1.0, self.forget)[:, None] \
+            + err
+        self._choice[slots] = np.argmin(self._scores[slots], axis=1)
+
+
+def bench(vehicles: int = 49, ticks: int = 120, seed: int = 0) -> dict[str, float]:
+    """The tick's cost of the response models, in process: ``vehicles`` flying the shaped
+    model (ArduCopter's limits, random setpoints every 0.5 s, samples 0.08 s before each
+    tick), each tick the control loop's calls (the plan's prediction, the residual's,
+    :meth:`ResponseModels.observe`). Returns per-tick ms: the median and mean of the
+    plan's call (on the tick's critical path) and of the residual and identification
+    (after the sends), and the residual's p99, m."""
+    import time
+
+    rng = np.random.default_rng(seed)
+    cfg = FlockConfig()
+    rm = ResponseModels()
+    cmd_t: list[float] = []
+    cmd_v: list[np.ndarray] = []
+    slots = np.arange(vehicles)
+    aps = ["ardupilot"] * vehicles
+    lim = (np.full(vehicles, 0.2), np.full(vehicles, 2.5), np.full(vehicles, 5.0))
+    p = rng.uniform(-200, 200, (vehicles, 2))
+    v = np.tile([10.0, 0.0], (vehicles, 1))
+    vd, ad = v.copy(), np.zeros_like(v)
+    heading = np.zeros(vehicles)
+    t, prev, plan, after, res = 0.0, None, [], [], []
+    for k in range(ticks):
+        tk = 0.5 * k
+        times = np.array(cmd_t[-8:])
+        targets = np.array(cmd_v[-8:]).reshape(len(times), vehicles, 2)
+        s = tk - 0.08  # the truth to the sample's instant (the model's own vehicle)
+        p, v, vd, ad = propagate_shaped(p, v, vd, ad, np.full(vehicles, t), times, targets,
+                                        np.full(vehicles, s), *lim, cfg.v_max, 0.02)
+        t = s
+        start = np.full(vehicles, s)
+        sp, yw = speed_yaw_of(v)
+        c0 = time.perf_counter()
+        rm.propagate(slots, aps, p, sp, yw, start, times, targets, tk + 0.05, cfg)
+        c1 = time.perf_counter()
+        if prev is not None:
+            p0, v0, s0 = prev
+            s0p, y0 = speed_yaw_of(v0)
+            q, _, _ = rm.propagate(slots, aps, p0, s0p, y0, s0, times, targets, start, cfg)
+            rm.observe(slots, aps, p0, v0, s0, v, start, times, targets, cfg.v_max)
+            if k > 10:
+                res.extend(np.hypot(*(q - p).T).tolist())
+        c2 = time.perf_counter()
+        if k > 2:  # the first ticks compile and settle
+            plan.append(c1 - c0)
+            after.append(c2 - c1)
+        prev = (p.copy(), v.copy(), start)
+        heading += rng.uniform(-0.5, 0.5, vehicles)
+        cmd_t.append(tk)
+        cmd_v.append(rng.uniform(6.0, 14.0, (vehicles, 1)) * np.c_[np.cos(heading),
+                                                                    np.sin(heading)])
+        p, v, vd, ad = propagate_shaped(p, v, vd, ad, np.full(vehicles, t), np.array(cmd_t),
+                                        np.array(cmd_v), np.full(vehicles, tk), *lim,
+                                        cfg.v_max, 0.02)
+        t = tk
+    return {"plan_ms_median": float(np.median(plan) * 1e3),
+            "plan_ms_mean": float(np.mean(plan) * 1e3),
+            "residual_and_identify_ms_median": float(np.median(after) * 1e3),
+            "residual_and_identify_ms_mean": float(np.mean(after) * 1e3),
+            "residual_m_p99": float(np.percentile(res, 99))}
+
+
+if __name__ == "__main__":  # python -m gcs.response: the benchmark
+    import json
+    import sys
+
+    n = int(sys.argv[1]) if len(sys.argv) > 1 else 49
+    print(json.dumps({"vehicles": n, "candidates": len(CANDIDATES), **bench(n)}))

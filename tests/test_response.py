@@ -10,7 +10,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gcs.predict import propagate
-from gcs.response import CANDIDATES, EQ1, PRIORS, Response, ResponseModels, propagate_lag
+from gcs.response import (
+    CANDIDATES,
+    EQ1,
+    PRIORS,
+    SHAPED_PRIOR,
+    Response,
+    ResponseModels,
+    propagate_lag,
+    propagate_shaped,
+    propagate_shaped_numpy,
+)
 from planner.config import FlockConfig
 from planner.dynamics import speed_yaw_of
 from sim.airframe import AIRFRAMES
@@ -76,7 +86,8 @@ def test_lag_model_invariants(v0, tgt, tau, acc, dur):
     assert np.hypot(*(v1 - v)[0]) <= acc * min(dur, 2.0) + 1e-9
 
 
-def _fly(airframe: str, seconds: float = 40.0, seed: int = 0):
+def _fly(airframe: str, seconds: float = 40.0, seed: int = 0, acc: float | None = None,
+         jerk: float | None = None):
     """One simulated vehicle (sim.physics) on ``airframe`` at 20 m, a new velocity setpoint
     every 0.5 s (speeds 6-14 m/s, turns up to 60 degrees), sampled at each tick as the
     bridge samples: (times (K,), positions (K, 2), velocities (K, 2), setpoints (K, 2))."""
@@ -84,6 +95,8 @@ def _fly(airframe: str, seconds: float = 40.0, seed: int = 0):
     fleet = Fleet(np.zeros((1, 2)))
     fleet.set_airframe(AIRFRAMES[airframe])
     fleet.vel_lim[:] = 15.0
+    if acc is not None:
+        fleet.acc_lim[:], fleet.jerk_lim[:] = acc, jerk
     fleet.place(0, np.zeros(2), 20.0, np.array([10.0, 0.0]))
     fleet.alt_cmd[:] = 20.0
     fleet.motion[:] = VEL
@@ -99,29 +112,86 @@ def _fly(airframe: str, seconds: float = 40.0, seed: int = 0):
     return t, p, v, u
 
 
-def _identify(airframe: str, autopilot: str):
-    t, p, v, u = _fly(airframe)
+def _identify(airframe: str, autopilot: str, acc: float | None = None,
+              jerk: float | None = None):
+    """The control loop's calls on one vehicle: at each tick the plan's prediction from the
+    new sample, the residual's from the one before to it (scored from tick 20 on, out of
+    sample: the model chosen so far, and eq 1 beside it), then :meth:`observe`."""
+    t, p, v, u = _fly(airframe, acc=acc, jerk=jerk)
     rm = ResponseModels()
     errs = {"model": [], "eq1": []}
-    for k in range(len(t) - 1):
-        sl = np.array([0])
-        times, targets = t[k:k + 1], u[k:k + 1, None, :]
-        if k >= 20:  # out of sample: predict with the model chosen so far, then learn
-            s, y = speed_yaw_of(v[k:k + 1])
-            q, _, _ = rm.propagate(sl, [autopilot], p[k:k + 1], s, y, t[k:k + 1], times,
-                                   targets, t[k + 1], CFG)
-            e, _, _ = propagate(p[k:k + 1], s, y, t[k:k + 1], times, targets, t[k + 1], CFG)
-            errs["model"].append(float(np.hypot(*(q - p[k + 1])[0])))
-            errs["eq1"].append(float(np.hypot(*(e - p[k + 1])[0])))
-        rm.observe(sl, [autopilot], p[k:k + 1], v[k:k + 1], t[k:k + 1], v[k + 1:k + 2],
-                   t[k + 1:k + 2], times, targets, 15.0)
+    sl = np.array([0])
+    for k in range(len(t)):
+        s, y = speed_yaw_of(v[k:k + 1])
+        rm.propagate(sl, [autopilot], p[k:k + 1], s, y, t[k:k + 1], t[:k],
+                     u[:k, None, :], t[k] + 0.1, CFG)
+        if k == 0:
+            continue
+        times, targets = t[k - 1:k], u[k - 1:k, None, :]
+        s0, y0 = speed_yaw_of(v[k - 1:k])
+        q, _, _ = rm.propagate(sl, [autopilot], p[k - 1:k], s0, y0, t[k - 1:k], times,
+                               targets, t[k], CFG)
+        if k >= 20:
+            e, _, _ = propagate(p[k - 1:k], s0, y0, t[k - 1:k], times, targets, t[k], CFG)
+            errs["model"].append(float(np.hypot(*(q - p[k])[0])))
+            errs["eq1"].append(float(np.hypot(*(e - p[k])[0])))
+        rm.observe(sl, [autopilot], p[k - 1:k], v[k - 1:k], t[k - 1:k], v[k:k + 1],
+                   t[k:k + 1], times, targets, 15.0)
     return rm.model(0), errs
 
 
 def test_identifies_the_arducopter_airframe_and_predicts_it_better():
+    """ArduCopter's defaults (2.5 m/s^2, 5 m/s^3, the profile's 0.2 s lag) identified from
+    the raised-limit prior; with the shaping's hidden state kept, the 0.5 s prediction's
+    p99 is a few mm (measured 0.004 m; eq 1: 1.42 m; the lag model without the hidden
+    state: 0.40 m)."""
     model, errs = _identify("arducopter", "ardupilot")
-    assert not model.is_eq1 and model.accel_max <= 4.0
-    assert np.percentile(errs["model"], 99) < 0.5 * np.percentile(errs["eq1"], 99)
+    assert model == Response(0.2, 2.5, 5.0)
+    assert np.percentile(errs["model"], 99) < 0.05
+    assert np.percentile(errs["eq1"], 99) > 1.0
+    # the limits the bridge raises (the prior) and PX4's defaults (3, 4: not on the grid)
+    model, errs = _identify("arducopter", "ardupilot", 5.0, 20.0)
+    assert model == SHAPED_PRIOR and np.percentile(errs["model"], 99) < 0.05
+    model, errs = _identify("arducopter", "ardupilot", 3.0, 4.0)
+    assert model.shaped and np.percentile(errs["model"], 99) < 0.2
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(1, 30), st.integers(0, 4), st.integers(0, 10_000))
+def test_the_compiled_shaped_flight_is_its_numpy_oracle(k, m, seed):
+    rng = np.random.default_rng(seed)
+    p, v = rng.normal(size=(k, 2)) * 10, rng.normal(size=(k, 2)) * 8
+    vd, ad = v + rng.normal(size=(k, 2)), rng.normal(size=(k, 2)) * 3
+    start = rng.uniform(-3.0, 0.5, k)
+    times = np.sort(rng.uniform(-1.0, 0.8, m))
+    targets = rng.normal(size=(m, k, 2)) * 12
+    targets[rng.random((m, k)) < 0.2] = np.nan
+    end = rng.uniform(0.0, 1.0, k)
+    lag, acc, jerk = rng.uniform(0.05, 1.0, k), rng.uniform(1.0, 8.0, k), rng.uniform(1, 40, k)
+    a = propagate_shaped(p, v, vd, ad, start, times, targets, end, lag, acc, jerk, 15.0)
+    b = propagate_shaped_numpy(p, v, vd, ad, start, times, targets, end, lag, acc, jerk, 15.0)
+    for x, y in zip(a, b, strict=True):
+        assert np.isfinite(x).all()
+        np.testing.assert_allclose(x, y, atol=1e-9)
+    # the shaped velocity never faster than v_max once there, its acceleration limited
+    assert (np.hypot(*a[2].T) <= np.maximum(15.0, np.hypot(*vd.T)) + 1e-9).all()
+    assert (np.hypot(*a[3].T) <= np.maximum(acc, np.hypot(*ad.T)) + 1e-9).all()
+
+
+def test_the_hidden_state_is_exact_on_a_vehicle_that_flies_the_model():
+    """Flown from one sample to the next and corrected, the kept state predicts the model's
+    own vehicle exactly: shaped from rest toward (10, 0), sampled every 0.5 s."""
+    rm = ResponseModels()
+    sl, lim = np.array([0]), (np.full(1, 0.2), np.full(1, 5.0), np.full(1, 20.0))
+    p, v, vd, ad = (np.zeros((1, 2)) for _ in range(4))
+    times, targets = np.array([0.0]), np.array([[[10.0, 0.0]]])
+    for k in range(6):
+        t0 = np.full(1, 0.5 * k)
+        s, y = speed_yaw_of(v)
+        q, _, _ = rm.propagate(sl, ["ardupilot"], p, s, y, t0, times, targets, t0 + 0.5, CFG)
+        p, v, vd, ad = propagate_shaped(p, v, vd, ad, t0, times, targets, t0 + 0.5, *lim,
+                                        15.0)
+        np.testing.assert_allclose(q, p, atol=1e-9)
 
 
 def test_the_ideal_airframe_keeps_eq1():
