@@ -138,7 +138,9 @@ def build_parser() -> argparse.ArgumentParser:
     fl.add_argument("--no-overrun", action="store_true",
                     help="fly every plan however late the bridge is (no caution or hold "
                     "levels, docs/reliability.md)")
-    fl.add_argument("--seed", type=int, default=0, help="seed of the planner's generator")
+    fl.add_argument("--seed", type=int, default=0,
+                    help="seed of the planner's generator (and, with --sitl, of a random "
+                    "start such as --scenario train's)")
     fl.add_argument("--wall-clock", action="store_true",
                     help="--sitl --no-lockstep: do not follow the simulator's clock when it "
                     "slips")
@@ -290,6 +292,10 @@ class Sitl:
                "--home=" + ",".join(map(repr, DEFAULT_HOME))]
         if scenario.initial_positions is not None and scenario.n == n:
             cmd += ["--scenario", scenario.source]
+        elif scenario.random_start is not None and scenario.n == n:
+            # a random start (the train scenario's eq 16) drawn from --seed, as
+            # flock-planner run --seed draws it: the same start offline and live
+            cmd += ["--scenario", scenario.source, "--seed", str(args.seed)]
         else:
             cmd += ["--count", str(n)]
         if args.airborne:

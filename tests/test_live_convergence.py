@@ -43,3 +43,27 @@ def test_paper_network_holds_the_flock_above_the_speed_band_live(tmp_path):
     s = _fly(tmp_path, "--model", str(LITERAL_MODEL))
     assert s["ctoha_s"] is None and s["phases"][0]["speed_s"] is None
     assert s["ctoya_s"] is not None
+
+
+def test_a_held_out_random_start_flies_live_from_the_offline_start(tmp_path):
+    """``gcs --sitl 5 --scenario train --seed S`` starts the simulator from the train
+    scenario's random start drawn from S, as ``flock-planner run --seed S`` does (the
+    held-out starts of docs/results.md are seeds 1000-1009), and the flock settles."""
+    import numpy as np
+
+    from planner.scenario import load_scenario
+
+    run_file = tmp_path / "held.npz"
+    res = subprocess.run([sys.executable, "-m", "gcs", "--sitl", "5", "--scenario", "train",
+                          "--seed", "1003", "--speedup", "10", "--airborne", "--no-record",
+                          "--json", "--quiet", "--save-run", str(run_file)],
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    s = json.loads([ln for ln in res.stdout.splitlines() if ln.startswith("{")][-1])
+    assert s["ctoha_s"] is not None and s["ctoha_s"] < 50.0
+    assert s["min_distance_m"] > 2.0 and s["collisions"] == 0
+    start, _ = load_scenario("train").initial_state(np.random.default_rng(1003))
+    flown = np.load(run_file)["positions"]
+    first = next(p for p in flown if np.isfinite(p).all())  # the first tick with samples
+    # the same five UAVs in the same geometry (the flock has moved on by a tick or two)
+    assert np.abs((first - first.mean(0)) - (start - start.mean(0))).max() < 1.5
