@@ -43,6 +43,11 @@ saturates long before), so the forward pass cannot overflow; outputs are clipped
 weight bounds (``MopsoConfig.self_weight`` on the diagonal, ``other_weight`` elsewhere).
 For any finite input the result is finite and within the bounds.
 
+Isolated UAVs (:class:`NNWeights`, ``isolated="auto"``): for the default (ego) network, a
+UAV with no other UAV within D_c gets its self weight from MOPSO's one-dimensional problem
+solved exactly (:mod:`planner.isolated`) instead of from the network, which never saw such
+a UAV in training; the paper's layout keeps the network's answer.
+
 The forward pass is the numpy float64 path :meth:`WeightModel.forward` (no torch in the
 hot path, so no thread settings are touched); :meth:`WeightModel.forward_torch` is its
 test oracle.
@@ -59,6 +64,7 @@ import numpy as np
 
 from .config import FlockConfig, MopsoConfig
 from .ego import ego_encode
+from .isolated import isolated_rows, isolated_self_weights
 from .model_file import load_model
 from .network import WeightModel
 
@@ -320,6 +326,9 @@ class ClipCount:
     """Of those, the ones that had to be clipped."""
     largest: float = 0.0
     """Largest distance of a clipped output from its bound, weight units."""
+    exact: int = 0
+    """Self weights of UAVs with no neighbour within D_c solved exactly instead
+    (:mod:`planner.isolated`); their network output is still counted above."""
 
     def add(self, used: np.ndarray, raw: np.ndarray) -> None:
         """Count ``raw`` outputs against the ``used`` (clipped) ones, same shape."""
@@ -331,7 +340,8 @@ class ClipCount:
 
     def as_dict(self) -> dict:
         """Plain dict (JSON)."""
-        return {"outputs": self.outputs, "clipped": self.clipped, "largest": self.largest}
+        return {"outputs": self.outputs, "clipped": self.clipped, "largest": self.largest,
+                "isolated_exact": self.exact}
 
 
 @dataclass(frozen=True, eq=False)
@@ -346,6 +356,11 @@ class NNWeights:
     name: str = "nn"
     clips: ClipCount = field(default_factory=ClipCount)
     """Outputs used and clipped so far (reported in run metadata and the bridge summary)."""
+    isolated: Literal["auto", "exact", "network"] = "auto"
+    """Self weight of a UAV with no neighbour within D_c: ``"exact"`` solves MOPSO's
+    one-dimensional problem (:mod:`planner.isolated`), ``"network"`` asks the network,
+    ``"auto"`` is exact for the default (ego) network and the network for the paper's
+    layout, which stays as printed."""
 
     @classmethod
     def load(cls, path: str | os.PathLike[str] | None = None, **options: object) -> NNWeights:
@@ -356,6 +371,15 @@ class NNWeights:
     def weights(self, snapshot: Snapshot, cfg: FlockConfig,
                 rng: np.random.Generator) -> np.ndarray:
         """``(N, N)`` weights for ``snapshot``; deterministic, ``rng`` is not used."""
-        return predict_weights(self.model, snapshot.positions, snapshot.velocities,
-                               snapshot.efv, mode=self.mode, translate=self.translate,
-                               flock=cfg, mopso=self.config, clips=self.clips)
+        w = predict_weights(self.model, snapshot.positions, snapshot.velocities,
+                            snapshot.efv, mode=self.mode, translate=self.translate,
+                            flock=cfg, mopso=self.config, clips=self.clips)
+        exact = self.isolated == "exact" or (self.isolated == "auto"
+                                             and self.model.layout == "ego")
+        if exact:
+            rows = isolated_rows(snapshot.positions, cfg)
+            if rows.size:
+                w[rows, rows] = isolated_self_weights(snapshot, rows, cfg,
+                                                      self.config.self_weight)
+                self.clips.exact += int(rows.size)
+        return w
