@@ -38,6 +38,7 @@ from planner.config import FlockConfig
 from planner.dynamics import speed_yaw_of, velocity_of
 from planner.runner import guidance
 from planner.scenario import Scenario
+from planner.sparse import warm_up as warm_sparse
 
 from .clock import Clock
 from .errors import GcsConfigError
@@ -376,6 +377,7 @@ class FlockController:
         if cfg.predict:
             warm_up(self.flock)  # compile the predictor now, not at the first tick
         single_blas_thread()  # the network's products: one thread, not two waiting (issue 17)
+        warm_sparse(self.flock)  # the plan's compiled kernels, before the first tick
         self.tick_vehicles: list[Vehicle] = []
         """The vehicles (rows) the tick being planned plans."""
         self.prediction_s: list[float] = []

@@ -31,7 +31,7 @@ from .runner import Tick, guidance, plan_tick
 from .weights import candidate_objectives
 
 __all__ = ["neighbour_pairs", "nearest_k", "velocity_target_sparse", "objectives_sparse",
-           "plan_tick_sparse"]
+           "plan_tick_sparse", "warm_up"]
 
 
 def neighbour_pairs(positions: np.ndarray, radius: float) -> np.ndarray:
@@ -238,3 +238,15 @@ def plan_tick_sparse(scenario, t: float, positions: np.ndarray, velocities: np.n
     v_target = velocity_target_sparse(positions, velocities, efv, w, cfg, pairs)
     obj1, obj2 = objectives_sparse(snap_, v_target, cfg, pairs=pairs)
     return Tick(v_target, weights, delta, efv, obj1, obj2, dcore, c_delta, obstacle)
+
+
+def warm_up(cfg: FlockConfig | None = None) -> None:
+    """Build (or load from numba's cache) the compiled kernels now: a first tick that
+    compiles them stalls for seconds on a busy machine (the bridge calls this before its
+    flight, as :func:`gcs.predict.warm_up`)."""
+    cfg = cfg or FlockConfig()
+    pos = np.array([[0.0, 0.0], [5.0, 0.0]])
+    vel = np.array([[10.0, 0.0], [10.0, 1.0]])
+    pairs = neighbour_pairs(pos, cfg.d_c)
+    velocity_target_sparse(pos, vel, vel, np.eye(2), cfg, pairs)
+    _obj2_pairs(pos, vel, pos, vel, pairs, cfg.d_c, cfg.d_d)

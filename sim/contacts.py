@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-__all__ = ["contact_pairs"]
+__all__ = ["contact_pairs", "warm_up"]
 
 
 def _pairs_py(pos, alt, airborne, limit2):  # pragma: no cover - compiled below
@@ -76,3 +76,10 @@ def contact_pairs(pos: np.ndarray, alt: np.ndarray, airborne: np.ndarray, radius
     else:
         obst = np.zeros((len(p), 0), dtype=bool)
     return pairs, obst, closest
+
+
+def warm_up() -> None:
+    """Build (or load from numba's cache) the compiled pass now, at the simulator's start,
+    not at the first step with two vehicles airborne (seconds on a busy machine: long
+    enough for the ground station to lose every vehicle)."""
+    contact_pairs(np.zeros((2, 2)), np.ones(2), np.ones(2, dtype=bool), 0.25, np.zeros((0, 3)))

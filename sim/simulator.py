@@ -24,6 +24,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from .airframe import DEFAULT_AIRFRAME, airframe_named
 from .contacts import contact_pairs
+from .contacts import warm_up as warm_contacts
 from .errors import LinkError, SimConfigError
 from .faults import FaultConfig, Faults
 from .geo import FlatEarth
@@ -35,6 +36,7 @@ from .physics import GROUND, AirframeConfig, Fleet
 from .signing import KEY_BYTES, SigningGate, signing_time
 from .telemetry import StreamTable, Telemetry, default_rates
 from .vehicle import Vehicle
+from .wire import parse_datagram
 
 __all__ = ["SimConfig", "Simulator", "parse_udp_address", "grid_positions"]
 
@@ -229,6 +231,7 @@ class Simulator:
         self._revives = sorted(((t, s) for s, t in cfg.faults.revives), reverse=True)
         self._touching: set[tuple[int, int]] = set()
         """Slot pairs (i < j) touching at the last step (:func:`sim.contacts.contact_pairs`)."""
+        warm_contacts()  # compiled (or loaded) now, not at the first airborne step
         self._touching_obst = np.zeros((n, len(self.obstacles)), dtype=bool)
         self.links: list[Any] = []
         self._shared: list[SharedUdpLink] = []
@@ -406,7 +409,8 @@ class Simulator:
                 self.parsers.clear()
             parser = self.parsers[key] = new_parser()
         try:
-            msgs = parser.parse_buffer(data) or ()
+            msgs = parse_datagram(parser, data) if self.signing is None \
+                else parser.parse_buffer(data) or ()
         except Exception:  # robust parsing should not raise; never let a peer crash us
             self.stats["parse_errors"] += 1
             self.parsers.pop(key, None)

@@ -6,6 +6,9 @@ a message is a pymavlink message *class* plus its constructor arguments (in ``fi
 order); :func:`pack_fields` permutes them to wire order, packs with the class's own
 ``struct``, trims trailing zeros (MAVLink 2), adds the header and the CRC (with the class's
 CRC_EXTRA). Messages with array fields fall back to pymavlink. Unsigned frames only.
+
+Receiving, :func:`parse_datagram` decodes the ground station's velocity setpoints itself
+and leaves every other frame to pymavlink's parser, in order.
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-__all__ = ["pack_fields"]
+__all__ = ["pack_fields", "Setpoint", "parse_datagram"]
 
 _HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
@@ -59,3 +62,85 @@ def pack_fields(cls: type, args: tuple, mav: Any) -> bytes:
                           msgid & 0xFFFF, msgid >> 16)
     body = header + payload
     return body + _CRC.pack(_mcrf4xx(body[1:] + extra, 0xFFFF))
+
+
+# ---------------------------------------------------------------- receiving
+_SP = mavlink2.MAVLink_set_position_target_local_ned_message
+_SP_ID = _SP.id
+_SP_EXTRA = bytes((_SP.crc_extra,))
+_SP_LEN = _SP.unpacker.size
+_SP_UNPACK = _SP.unpacker.unpack
+_SP_UNPACK_FROM = _SP.unpacker.unpack_from
+_SP_NAMES = tuple(_SP.ordered_fieldnames)
+_FAST_SP = _mcrf4xx is not None and not any(_SP.array_lengths)
+
+
+class Setpoint:
+    """A SET_POSITION_TARGET_LOCAL_NED decoded by :func:`parse_datagram`: its fields (wire
+    order), ``rx_t`` and the parts of pymavlink's message interface the simulator uses."""
+
+    __slots__ = _SP_NAMES + ("rx_t", "_sys", "_comp", "_seq")
+
+    def __init__(self, fields: tuple, sysid: int, compid: int, seq: int) -> None:
+        for name, x in zip(_SP_NAMES, fields, strict=True):
+            setattr(self, name, x)
+        self._sys, self._comp, self._seq = sysid, compid, seq
+        self.rx_t = None
+
+    def get_msgId(self) -> int:  # noqa: N802 (pymavlink's names)
+        return _SP_ID
+
+    def get_type(self) -> str:
+        return "SET_POSITION_TARGET_LOCAL_NED"
+
+    def get_srcSystem(self) -> int:  # noqa: N802
+        return self._sys
+
+    def get_srcComponent(self) -> int:  # noqa: N802
+        return self._comp
+
+    def get_seq(self) -> int:
+        return self._seq
+
+
+def parse_datagram(parser: Any, data: bytes) -> list:
+    """The messages of one datagram, in order: clean unsigned SET_POSITION_TARGET_LOCAL_NED
+    frames (the ground station's setpoints, most of what the simulator receives: pymavlink
+    spends ~30 us on each) decoded here, with their CRC checked; every other frame, in
+    order, by ``parser`` (a pymavlink ``MAVLink``), and anything that is not a whole
+    MAVLink 2 frame (or bytes the parser still holds) to it from there on. The same
+    messages as ``parser.parse_buffer(data)`` (tests/test_sim_wire.py)."""
+    if not _FAST_SP:  # pragma: no cover
+        return parser.parse_buffer(data) or []
+    out: list = []
+    o, n = 0, len(data)
+    view = memoryview(data)
+    crc16 = _mcrf4xx
+    while o < n:
+        if n - o < 12 or data[o] != 253 or parser.buf_len():
+            break
+        length = data[o + 1]
+        size = 12 + length + (13 if data[o + 2] & 1 else 0)
+        if o + size > n:
+            break
+        if data[o + 7] == _SP_ID and not (data[o + 8] or data[o + 9] or data[o + 2]) \
+                and length <= _SP_LEN:
+            end = o + size
+            if crc16(_SP_EXTRA, crc16(view[o + 1:end - 2], 0xFFFF)) == \
+                    data[end - 2] | data[end - 1] << 8:
+                if length == _SP_LEN:
+                    fields = _SP_UNPACK_FROM(data, o + 10)
+                else:  # MAVLink 2 trims trailing zeros
+                    fields = _SP_UNPACK(bytes(view[o + 10:end - 2]) + bytes(_SP_LEN - length))
+                out.append(Setpoint(fields, data[o + 5], data[o + 6], data[o + 4]))
+                o = end
+                continue
+        msgs = parser.parse_buffer(data[o:o + size])
+        if msgs:
+            out.extend(msgs)
+        o += size
+    if o < n:
+        msgs = parser.parse_buffer(data[o:])
+        if msgs:
+            out.extend(msgs)
+    return out
