@@ -8,6 +8,12 @@ vehicle actually sends (``Vehicle.msg_ids``, counted by :mod:`gcs.fleet`) for a 
 vehicle time, sends MAV_CMD_SET_MESSAGE_INTERVAL -1 for every streamed message it does not
 use, looks again (a slow stream shows up late), and then measures the rate it still
 receives (``Vehicle.quiet_rate``): the check that the autopilot did turn them off.
+
+A message id newer than the bridge's dialect (PX4's EVENT, ArduPilot's
+AVAILABLE_MODES_MONITOR) cannot be decoded, so it carries no sender the bridge could read:
+it is counted on the link (``Link.unknown_ids``), and each vehicle of a link on which a new
+one arrives during the window is asked to turn it off too (a vehicle that does not stream
+it just acknowledges).
 """
 
 from __future__ import annotations
@@ -35,6 +41,11 @@ Command = Callable[..., Awaitable[Any]]
 """``command(vehicle, MAV_CMD, *params)`` -> Outcome (gcs.mission.Bridge._command)."""
 
 
+def _unknown_ids(v: Any) -> dict[int, int]:
+    """Unknown message ids counted so far on ``v``'s link (id -> frames)."""
+    return dict(getattr(getattr(v, "link", None), "unknown_ids", None) or {})
+
+
 def unused_streams(before: dict[int, int], after: dict[int, int],
                    done: set[int] | frozenset[int] = frozenset()) -> list[int]:
     """Message ids (>= 0) that arrived between two counts (id -> messages received) and
@@ -56,9 +67,10 @@ async def silence_unused(v: Any, command: Command, sleep: Callable[[float], Awai
     """
     done: set[int] = set()
     for _ in range(rounds):
-        before = dict(v.msg_ids)
+        before, unknown = dict(v.msg_ids), _unknown_ids(v)
         await sleep(window)
-        new = unused_streams(before, v.msg_ids, done)
+        new = sorted(set(unused_streams(before, v.msg_ids, done))
+                     | set(unused_streams(unknown, _unknown_ids(v), done)))
         if not new:
             break
         for msgid in new:

@@ -26,8 +26,10 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from .geo import FlatEarth
 from .physics import GRAVITY, Fleet
 
-__all__ = ["DEFAULT_RATES", "PX4_RATES", "STREAM_GROUPS", "Snapshot", "StreamTable",
-           "Telemetry", "SENSORS", "EVENT_ID", "default_rates", "statustext_messages"]
+__all__ = ["DEFAULT_RATES", "PX4_RATES", "ARDUPILOT_RATES", "ARDUCOPTER_SR_DEFAULTS",
+           "ARDUCOPTER_PORT_RATES",
+           "STREAM_GROUPS", "Snapshot", "StreamTable", "Telemetry", "SENSORS", "EVENT_ID",
+           "MODES_MONITOR_ID", "default_rates", "statustext_messages"]
 
 M = mavlink2
 MSG = {
@@ -61,7 +63,14 @@ DEFAULT_RATES: dict[int, float] = {
     MSG["EXTENDED_SYS_STATE"]: 1.0,
     MSG["POSITION_TARGET_LOCAL_NED"]: 4.0,
 }
-"""Default stream rates, Hz, by message id (SYSTEM_TIME: on request only): ArduPilot's."""
+"""What the simulator streams of itself (SYSTEM_TIME: on request only): every message a
+ground station can ask for by MAV_CMD_SET_MESSAGE_INTERVAL 0 (the default) on any
+profile, and the rates of the ``--autopilot ardupilot`` profile before issue 14's
+:data:`ARDUPILOT_RATES` (a stream table made without ``defaults``)."""
+
+MODES_MONITOR_ID = 437
+"""AVAILABLE_MODES_MONITOR (common.xml's standard modes; ArduPilot's ap_message
+MSG_AVAILABLE_MODES_MONITOR): newer than pymavlink 2.4.50's ardupilotmega dialect."""
 
 PX4_RATES: dict[int, float] = {
     **DEFAULT_RATES,
@@ -80,7 +89,7 @@ SERVO_OUTPUT_RAW at 50 Hz, EVENTs now and then)."""
 
 def default_rates(autopilot: str) -> dict[int, float]:
     """The default stream rates of ``autopilot`` (``ardupilot`` or ``px4``), Hz by id."""
-    return PX4_RATES if autopilot == "px4" else DEFAULT_RATES
+    return PX4_RATES if autopilot == "px4" else ARDUPILOT_RATES
 
 STREAM_GROUPS: dict[int, tuple[int, ...]] = {
     M.MAV_DATA_STREAM_EXTENDED_STATUS: (MSG["SYS_STATUS"], MSG["GPS_RAW_INT"],
@@ -92,6 +101,39 @@ STREAM_GROUPS: dict[int, tuple[int, ...]] = {
 }
 """REQUEST_DATA_STREAM groups (ArduPilot's SRn_ layout, reduced to what is simulated)."""
 STREAM_GROUPS[M.MAV_DATA_STREAM_ALL] = tuple(m for g in list(STREAM_GROUPS.values()) for m in g)
+
+ARDUCOPTER_SR_DEFAULTS: dict[str, float] = {
+    "RAW_SENS": 0.0, "EXT_STAT": 0.0, "RC_CHAN": 0.0, "RAW_CTRL": 0.0, "POSITION": 0.0,
+    "EXTRA1": 0.0, "EXTRA2": 0.0, "EXTRA3": 0.0, "PARAMS": 0.0, "ADSB": 0.0}
+"""ArduCopter's SRx_ (MAVx_) stream rates, Hz: ArduPilot's GCS_MAVLink_Parameters.cpp
+defaults every AP_MAV_DEFAULT_STREAM_RATE_* to 0 for a Copter build (read from ArduPilot
+master, 4.7-dev, the reference's firmware; Sub, Rover and Plane differ). A Copter port
+streams nothing but its HEARTBEAT until a ground station asks (MAVProxy and Mission
+Planner ask at connect; the bridge asks by SET_MESSAGE_INTERVAL)."""
+
+_SR_GROUPS = {"EXT_STAT": (MSG["SYS_STATUS"], MSG["GPS_RAW_INT"]),
+              "RC_CHAN": (MSG["SERVO_OUTPUT_RAW"],),
+              "POSITION": (MSG["GLOBAL_POSITION_INT"], MSG["LOCAL_POSITION_NED"]),
+              "EXTRA1": (MSG["ATTITUDE"],), "EXTRA2": (MSG["VFR_HUD"],),
+              "EXTRA3": (MSG["SYSTEM_TIME"],)}
+"""The simulated messages of each SRx_ group (ArduPilot's STREAM_*_msgs lists)."""
+
+ARDUCOPTER_PORT_RATES: dict[int, float] = {
+    MSG["HEARTBEAT"]: 1.0,
+    **{m: hz for g, hz in ARDUCOPTER_SR_DEFAULTS.items() if hz > 0 for m in _SR_GROUPS.get(g, ())},
+    MODES_MONITOR_ID: 1.0,
+}
+"""What an ArduCopter port streams by its SRx_ defaults: the HEARTBEAT (1 Hz on every port)
+and nothing of :data:`ARDUCOPTER_SR_DEFAULTS`; with AVAILABLE_MODES_MONITOR once a second
+(the rate is the simulator's, not read from ArduPilot). Not the profile's default: 11 tests
+of the simulator's link, faults and signing expect telemetry unasked (docs/sim.md); a bridge
+flight on it was measured (it asks for what it uses)."""
+
+ARDUPILOT_RATES: dict[int, float] = {**DEFAULT_RATES, MODES_MONITOR_ID: 1.0}
+"""The ArduPilot profile's defaults: :data:`DEFAULT_RATES` (about 43 messages/s, the
+simulator's own set, not ArduCopter's zero SRx_ defaults: see :data:`ARDUCOPTER_PORT_RATES`)
+and AVAILABLE_MODES_MONITOR (id 437) once a second: a message id the bridge's dialect
+lacks, so its unknown-id counting and stream turn-off are exercised on ArduPilot too."""
 
 SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
            | M.MAV_SYS_STATUS_SENSOR_3D_MAG | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
@@ -254,6 +296,7 @@ class Telemetry:
             MSG["ATTITUDE_TARGET"]: self.attitude_target,
             MSG["SERVO_OUTPUT_RAW"]: self.servo_output_raw,
             EVENT_ID: self.event,
+            MODES_MONITOR_ID: self.modes_monitor,
         }
 
     @property
@@ -372,6 +415,9 @@ class Telemetry:
         return _m(EventMessage, 0, 0, 0x10000 + v.sysid, s.time_boot_ms, s.step & 0xFFFF,
                   0x66, bytes(40))
 
+    def modes_monitor(self, v: Any, s: Snapshot) -> Any:
+        return _m(ModesMonitorMessage, 1)  # the set of modes never changes
+
     def vfr_hud(self, v: Any, s: Snapshot) -> Any:
         i = v.index
         throttle = 0 if not v.armed else (15 if not v.flying else 50)
@@ -455,3 +501,23 @@ class EventMessage(M.MAVLink_message):
         return self._pack(mav, self.crc_extra, self.unpacker.pack(
             self.event_id, self.event_time_boot_ms, self.sequence, self.destination_component,
             self.destination_system, self.log_levels, self.arguments), force_mavlink1)
+
+
+class ModesMonitorMessage(M.MAVLink_message):
+    """AVAILABLE_MODES_MONITOR (id 437), which pymavlink 2.4.50's dialect lacks: framed with
+    its CRC_EXTRA (30, computed as mavgen does from its one field ``uint8_t seq``)."""
+
+    id = MODES_MONITOR_ID
+    msgname = "AVAILABLE_MODES_MONITOR"
+    fieldnames = ordered_fieldnames = ["seq"]
+    array_lengths = [0]
+    crc_extra = 30
+    unpacker = struct.Struct("<B")
+
+    def __init__(self, seq: int) -> None:
+        super().__init__(MODES_MONITOR_ID, "AVAILABLE_MODES_MONITOR")
+        self._fieldnames = self.fieldnames
+        self.seq = seq
+
+    def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.seq), force_mavlink1)

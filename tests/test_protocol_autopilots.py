@@ -17,9 +17,20 @@ from test_reliability_fuzz import FakeClock
 from gcs.fleet import Fleet
 from gcs.link import Endpoint, Link
 from gcs.statustext import Reassembler
-from gcs.streams import unused_streams
+from gcs.streams import silence_unused, unused_streams
 from sim.simulator import SimConfig, Simulator
-from sim.telemetry import EVENT_ID, PX4_RATES, EventMessage, statustext_messages
+from sim.telemetry import (
+    ARDUCOPTER_PORT_RATES,
+    ARDUCOPTER_SR_DEFAULTS,
+    ARDUPILOT_RATES,
+    EVENT_ID,
+    MODES_MONITOR_ID,
+    PX4_RATES,
+    EventMessage,
+    ModesMonitorMessage,
+    default_rates,
+    statustext_messages,
+)
 
 LONG = "Arming denied: Resolve system health failures first"  # 51 bytes, PX4's text
 
@@ -170,3 +181,69 @@ def test_bridge_turns_off_px4_streams_and_reassembles_its_refusal():
                for why in out["refused"].values()) and len(out["refused"]) == 2
     [stats] = out["links"].values()
     assert stats["unknown"] > 0 and stats["bad"] == 0
+
+
+# ---------------------------------------------------------------------- ArduPilot
+def test_arducopter_streams_nothing_by_its_sr_defaults():
+    """GCS_MAVLink_Parameters.cpp: every SRx_ default is 0 for a Copter build, so a port
+    streams its HEARTBEAT and nothing else until asked; the profile's default table is the
+    simulator's own set (about 43 messages/s) with AVAILABLE_MODES_MONITOR once a second."""
+    assert set(ARDUCOPTER_SR_DEFAULTS) == {"RAW_SENS", "EXT_STAT", "RC_CHAN", "RAW_CTRL",
+                                           "POSITION", "EXTRA1", "EXTRA2", "EXTRA3",
+                                           "PARAMS", "ADSB"}
+    assert not any(ARDUCOPTER_SR_DEFAULTS.values())
+    assert ARDUCOPTER_PORT_RATES == {M.MAVLINK_MSG_ID_HEARTBEAT: 1.0, MODES_MONITOR_ID: 1.0}
+    assert default_rates("ardupilot") is ARDUPILOT_RATES
+    assert ARDUPILOT_RATES[MODES_MONITOR_ID] == 1.0
+    assert MODES_MONITOR_ID not in M.mavlink_map  # newer than the bridge's dialect
+
+
+def test_modes_monitor_is_an_unknown_id_not_a_corrupt_frame():
+    _, fleet, link = _fleet()
+    link.feed(_frame(ModesMonitorMessage(1), 1, 1) + _frame(ModesMonitorMessage(1), 1, 2),
+              ("h", 1))
+    assert link.unknown == 2 and link.unknown_ids == {MODES_MONITOR_ID: 2} and link.bad == 0
+
+
+def test_silence_unused_turns_off_an_unknown_id_seen_on_the_link():
+    """An id the bridge cannot decode has no sender it can read: every vehicle of the link
+    it arrives on is asked to turn it off (SET_MESSAGE_INTERVAL -1), known streams too."""
+    import asyncio
+    from types import SimpleNamespace
+
+    link = SimpleNamespace(unknown_ids={})
+    v = SimpleNamespace(msg_ids={0: 1, 33: 10}, link=link, has_position=True, rx=0,
+                        quiet_rate=None, silenced=None)
+    sent, clock = [], [0.0]
+
+    async def sleep(dt):
+        clock[0] += dt
+        v.msg_ids[33] += 10
+        v.msg_ids[M.MAVLINK_MSG_ID_ATTITUDE] = v.msg_ids.get(M.MAVLINK_MSG_ID_ATTITUDE, 0) + 10
+        link.unknown_ids[MODES_MONITOR_ID] = link.unknown_ids.get(MODES_MONITOR_ID, 0) + 1
+
+    async def command(vehicle, cmd, *params):
+        sent.append((cmd, params))
+
+    done = asyncio.run(silence_unused(v, command, sleep, lambda: clock[0]))
+    assert done == [M.MAVLINK_MSG_ID_ATTITUDE, MODES_MONITOR_ID] == v.silenced
+    assert sent == [(M.MAV_CMD_SET_MESSAGE_INTERVAL, (m, -1.0)) for m in done]
+
+
+def test_bridge_turns_off_ardupilot_s_unknown_stream():
+    """Five ArduPilot vehicles in lockstep: AVAILABLE_MODES_MONITOR (437) is counted as an
+    unknown id (not corrupt) and turned off."""
+    res = subprocess.run(
+        [sys.executable, "-m", "gcs", "--sitl", "5", "--planner", "fixed", "--speedup", "10",
+         "--duration", "10", "--no-record", "--json", "--quiet"],
+        capture_output=True, text=True, timeout=300)
+    lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
+    assert lines, res.stderr[-2000:]
+    out = json.loads(lines[-1])
+    assert out["flew"] == [1, 2, 3, 4, 5] and out["landed"] == [1, 2, 3, 4, 5]
+    # (the known streams it does not use its stream set-up already sets off by id)
+    assert out["streams_turned_off"] == [MODES_MONITOR_ID]
+    [stats] = out["links"].values()
+    assert stats["unknown"] > 0 and stats["bad"] == 0
+    # once off it stays off: at most two rounds' worth (1 Hz, 1 s windows) per vehicle
+    assert stats["unknown"] <= 5 * 4

@@ -122,7 +122,8 @@ def test_kill_loss_and_gps_noise_over_the_wire(sim_proc):
                  "--loss", "0.3", "--gps-noise", "2.0", "--seed", "5")
     c.wait("HEARTBEAT", 60)  # the simulator's start: seconds on a loaded machine
     msgs = c.collect(0.8)
-    assert {m.get_srcSystem() for m in msgs} == {1, 2}
+    # (not the UNKNOWN_437 frames: AVAILABLE_MODES_MONITOR, not in the dialect)
+    assert {m.get_srcSystem() for m in msgs if m.get_msgId() >= 0} == {1, 2}
     # lossy: sequence numbers of vehicle 1 have gaps
     seqs = [m.get_seq() for m in msgs if m.get_srcSystem() == 1]
     gaps = sum((b - a) % 256 - 1 for a, b in zip(seqs, seqs[1:], strict=False))
@@ -134,7 +135,7 @@ def test_kill_loss_and_gps_noise_over_the_wire(sim_proc):
     c.wait(lambda m: getattr(m, "time_boot_ms", 0) > 5000, 60, sysid=1)
     c.drain()
     later = c.collect(0.8)
-    assert {m.get_srcSystem() for m in later} == {1}
+    assert {m.get_srcSystem() for m in later if m.get_msgId() >= 0} == {1}
 
 
 def test_latency_delays_both_ways(sim_proc):
