@@ -29,22 +29,32 @@ from .objectives import Snapshot, predict
 
 __all__ = ["GRID", "isolated_rows", "isolated_self_weights"]
 
+SMALL = 96
+"""Up to this many UAVs :func:`isolated_rows` compares all pairs; above, a k-d tree."""
+
 GRID = 201
 """Self weights tried between the bounds (a step of 0.0005 for the paper's [1, 1.1])."""
 
 
 def isolated_rows(positions: np.ndarray, cfg: FlockConfig) -> np.ndarray:
     """``(M,)`` int: the UAVs with no other UAV within ``cfg.d_c`` (the law's neighbour
-    rule, ``d_ij <= D_c``). A k-d tree query, linear in N."""
+    rule, ``d_ij <= D_c``): all pairs up to ``SMALL`` UAVs, a k-d tree above."""
     p = np.asarray(positions, dtype=np.float64)
     n = p.shape[0]
     finite = np.isfinite(p).all(axis=1)
     if n < 2:
         return np.flatnonzero(finite)
     q = np.where(finite[:, None], p, 0.0)
+    if n <= SMALL:  # all pairs: cheaper than building a tree
+        dx = q[:, 0, None] - q[None, :, 0]
+        dy = q[:, 1, None] - q[None, :, 1]
+        near = dx * dx + dy * dy <= cfg.d_c * cfg.d_c
+        np.fill_diagonal(near, False)
+        return np.flatnonzero(finite & ~near.any(axis=1))
     # the nearest other UAV (k = 2: the first hit is the UAV itself); inf when it is
     # farther than D_c (nextafter: the bound is strict, the law's rule is d_ij <= D_c)
-    dist, _ = cKDTree(q).query(q, k=2, distance_upper_bound=np.nextafter(cfg.d_c, np.inf))
+    bound = float(np.nextafter(cfg.d_c, np.inf))
+    dist, _ = cKDTree(q).query(q, k=2, distance_upper_bound=bound)
     return np.flatnonzero(finite & np.isinf(dist[:, 1]))
 
 

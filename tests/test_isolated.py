@@ -101,3 +101,12 @@ def test_the_default_network_solves_an_isolated_uav_and_counts_it():
     paper = NNWeights(load_model(LITERAL_MODEL))
     assert np.array_equal(paper.weights(s, CFG, None), predict_weights(paper.model, p, v, v))
     assert paper.clips.exact == 0
+
+
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(90, 140), seed=st.integers(0, 10_000), spread=st.floats(50.0, 600.0))
+def test_isolated_rows_all_pairs_and_tree_agree_across_the_switch(n, seed, spread):
+    p = np.random.default_rng(seed).uniform(-spread, spread, (n, 2))
+    d = np.hypot(*(p[:, None, :] - p[None, :, :]).transpose(2, 0, 1))
+    np.fill_diagonal(d, np.inf)
+    assert isolated_rows(p, CFG).tolist() == np.flatnonzero(~(d <= CFG.d_c).any(1)).tolist()
