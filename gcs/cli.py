@@ -478,6 +478,9 @@ def _print_summary(s: dict) -> None:
         lines.append(f"  simulator            achieved speedup {s['sim']['achieved_speedup']}, "
                      f"{s['sim']['collisions']} collisions, "
                      f"{s['sim']['setpoints_nonfinite']} non-finite setpoints")
+    if s.get("capacity"):
+        from .capacity import verdict_line
+        lines.append(verdict_line(s["capacity"], len(s["flew"])))
     if s.get("recording"):
         lines.append(f"  recording            {s['recording']}")
     print("\n".join(lines), flush=True)
@@ -697,6 +700,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                                             "min_distance_m", "min_distance_at_s")}
         s["sim"].update({k: v for k, v in sim.items() if k.startswith(("signing_",
                                                                          "lockstep_"))})
+    from .capacity import verdict  # issue 17: did this machine hold the flight
+    s["capacity"] = verdict(s)
     if args.json:
         print(json.dumps(_plain(s)))
     else:

@@ -256,6 +256,8 @@ class FlightLog:
     not flown)."""
     overrun: dict = field(default_factory=dict)
     """The degradations counted (:class:`gcs.guard.OverrunStats`)."""
+    link_bytes: tuple[int, int] = (0, 0)
+    """(received, sent) bytes on the participants' links during the flock phase."""
     setpoints_sent: int = 0
     guarded: int = 0
     """Setpoints the guard had to replace or scale."""
@@ -397,6 +399,7 @@ class FlockController:
         self._stream_vehicles: list[Vehicle] = []
         self._stream_slots: set[int] = set()
         self._recent: deque[float] = deque(maxlen=20)
+        self._slip_reported = 0.0
 
     # ------------------------------------------------------------------ sending
     def _send(self, v: Vehicle, sp: np.ndarray, now: float | None = None) -> None:
@@ -620,6 +623,20 @@ class FlockController:
         return out
 
     # ------------------------------------------------------------------ overruns
+    def _watch_slip(self, t_k: float, n: int) -> None:
+        """Report, while flying, a simulator that cannot keep its speedup (issue 17: an N
+        the machine cannot hold is never silently slowed): the bridge's clock follows the
+        simulator's (:class:`gcs.clock.Clock` ``follow``), so the mission slows with it;
+        one warning each time the slip has grown by another 0.5 vehicle s."""
+        slip = float(getattr(self.clock, "slip", 0.0) or 0.0)
+        if slip < self._slip_reported + 0.5:
+            return
+        self._slip_reported = slip
+        self.fleet.event("slip", 0, f"simulator slipping at t = {t_k:.1f} s: its clock is "
+                         f"{slip:.1f} s behind (it cannot keep speedup "
+                         f"{self.clock.speedup:g} with {n} vehicles on this machine; the "
+                         "mission slows with it)", "warning")
+
     def _hold_all(self, k: int, t_k: float, late: float) -> None:
         """A tick missed (more than ts late): the setpoints in force were planned from
         states two ticks old, so every vehicle being streamed is sent zero velocity (it
@@ -699,6 +716,9 @@ class FlockController:
         obstacle = -1
         wall0 = time.perf_counter()
         cpu0 = time.process_time()
+        links = list({id(v.link): v.link for v in participants
+                      if isinstance(getattr(v, "link", None), Link)}.values())
+        bytes0 = (sum(lk.rx_bytes for lk in links), sum(lk.tx_bytes for lk in links))
         self.start_stream(participants)
         last = -1
         reported: set[int] = set()
@@ -839,6 +859,7 @@ class FlockController:
                     residual = self._residual(fl)
                     log.residual[k, cols] = residual
                     data.update(residual=residual)
+                self._watch_slip(t_k, len(fresh))
                 if self.cfg.lead:  # the median of the last 20: one slow tick moves nothing
                     self._recent.append(latency * self.clock.speedup)
                     self.lead = min(self.cfg.max_lead, float(np.median(self._recent)))
@@ -865,6 +886,8 @@ class FlockController:
                            if done.size else None}
             log.wall_time = time.perf_counter() - wall0
             log.cpu_time = time.process_time() - cpu0
+            log.link_bytes = (sum(lk.rx_bytes for lk in links) - bytes0[0],
+                              sum(lk.tx_bytes for lk in links) - bytes0[1])
             if last < steps:
                 log = log.truncated(max(last, 0))
                 self.log = log

@@ -145,6 +145,10 @@ class Link:
         """Messages received."""
         self.tx = 0
         """Messages sent."""
+        self.rx_bytes = 0
+        """Bytes received (datagrams or stream chunks, lockstep's included)."""
+        self.tx_bytes = 0
+        """Bytes sent (to each address)."""
         self.bad = 0
         """BAD_DATA frames received (corrupt: bad CRC, truncated, garbage)."""
         self.unknown = 0
@@ -267,6 +271,7 @@ class Link:
     # ------------------------------------------------------------------ I/O
     def feed(self, data: bytes, addr: Any) -> None:
         """Parse bytes received from ``addr`` and hand each message to ``on_message``."""
+        self.rx_bytes += len(data)
         if self.on_raw is not None and self.on_raw(self, data, addr):
             return
         parser = self.parsers.get(addr)
@@ -342,11 +347,14 @@ class Link:
                     return
                 for a in ([addr] if addr is not None else self.remotes):
                     self.transport.sendto(buf, a)
+                    self.tx_bytes += len(buf)
             elif kind == "tcp":
                 if self.transport is not None and not self.transport.is_closing():
                     self.transport.write(buf)
+                    self.tx_bytes += len(buf)
             elif self.fd is not None:
                 os.write(self.fd, buf)
+                self.tx_bytes += len(buf)
         except OSError:
             self.errors += 1
             return
