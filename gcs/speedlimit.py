@@ -116,7 +116,9 @@ class SpeedLimits:
                     if want is None or math.isclose(value, want, rel_tol=1e-6):
                         return value
                     break  # answered with another value: refused (or a stale echo)
-                await self.sleep(0.01)
+                # 0.05 s, not 0.01: 250 exchanges polling at 100 Hz were a third of the
+                # bridge's CPU in the first seconds of an airborne flight (issue 17)
+                await self.sleep(0.05)
         return value
 
     async def raise_one(self, v: Any, v_max: float) -> LimitChange | None:
