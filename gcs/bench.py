@@ -1,4 +1,5 @@
-"""``gcs bench``: the bridge's latency and CPU at 49 vehicles, and whether a speedup holds.
+"""``gcs bench``: the bridge's latency and CPU at N vehicles, whether a speedup holds, and
+``--sweep`` over N (issue 17, docs/scaling.md).
 
 For each speedup the bridge flies ``--count`` simulated vehicles (``gcs --sitl N
 --airborne``, the scenario's initial state; the flock phase only, so the figures are
@@ -51,6 +52,10 @@ def bench_one(count: int, speedup: float, duration: float, planner: str,
     plan = result.log.plan_latency if result.log is not None else None
     plan = plan[np.isfinite(plan)] * 1e3 if plan is not None else np.zeros(0)
     achieved = sim.get("achieved_speedup")
+    cpu = result.log.tick_cpu if result.log is not None else None
+    cpu = cpu[np.isfinite(cpu)] * 1e3 if cpu is not None else np.zeros(0)
+    wall = result.log.wall_time if result.log is not None else 0.0
+    rx, tx = result.log.link_bytes if result.log is not None else (0, 0)
     out = {
         "count": count, "speedup": speedup, "duration_s": duration, "planner": planner,
         "lockstep": lockstep,
@@ -60,6 +65,10 @@ def bench_one(count: int, speedup: float, duration: float, planner: str,
         "latency_ms_max": round(float(lat.max()), 3) if lat.size else None,
         "plan_ms_median": round(float(np.median(plan)), 3) if plan.size else None,
         "plan_ms_p99": round(float(np.percentile(plan, 99)), 3) if plan.size else None,
+        "tick_cpu_ms_median": round(float(np.median(cpu)), 3) if cpu.size else None,
+        "tick_cpu_ms_p99": round(float(np.percentile(cpu, 99)), 3) if cpu.size else None,
+        "link_rx_bytes_per_s": round(rx / wall) if wall else None,
+        "link_tx_bytes_per_s": round(tx / wall) if wall else None,
         "bridge_cpu_percent": round(s["bridge_cpu_percent"], 1)
         if s.get("bridge_cpu_percent") is not None else None,
         "setpoints_sent": s.get("setpoints_sent"),
@@ -69,6 +78,102 @@ def bench_one(count: int, speedup: float, duration: float, planner: str,
     out["holds"] = bool(achieved is not None and achieved >= 0.95 * speedup
                         and not sim.get("lag_events") and not s.get("missed_ticks"))
     return out
+
+
+SITL_CORE_PER_COPTER = 0.04
+"""Share of one core an ArduPilot SITL copter costs here (issue 17's comparison point)."""
+
+def _goal_p99(n: int) -> float:
+    return 10.0 if n <= 49 else 20.0
+
+
+def sweep_rows(counts: list[int], duration: float, planner: str, extra: list[str],
+               lockstep: bool = False) -> list[dict]:
+    """One real-time flight per N (each in a fresh process), its figures (None: failed)."""
+    rows = []
+    for n in counts:
+        cmd = [sys.executable, "-m", "gcs.bench", "--one", "--count", str(n), "--speedup",
+               "1", "--duration", repr(duration), "--planner", planner] \
+            + (["--lockstep"] if lockstep else []) + [f"--gcs-arg={a}" for a in extra]
+        res = subprocess.run(cmd, capture_output=True, text=True)
+        lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
+        if res.returncode != 0 or not lines:
+            print(f"gcs bench: the flight of {n} failed: "
+                  f"{(res.stderr.strip().splitlines() or ['?'])[-1]}", file=sys.stderr)
+            rows.append({"count": n, "failed": True})
+            continue
+        row = json.loads(lines[-1])
+        row["load_average"] = _load()
+        rows.append(row)
+        print(json.dumps(row), file=sys.stderr, flush=True)
+    return rows
+
+
+def _load() -> float | None:
+    try:
+        import os
+        return round(os.getloadavg()[0], 2)
+    except OSError:
+        return None
+
+
+def sweep_table(rows: list[dict]) -> str:
+    """The sweep as a markdown table, each figure beside its goal."""
+    def f(x, spec=".1f"):
+        return "-" if x is None else format(x, spec)
+    head = ("| N | tick median ms | tick p99 ms (goal) | tick CPU median / p99 ms | bridge CPU % "
+            "(goal < 50) | sim CPU % (goal < 50) | link rx / tx kB/s | missed | holds | "
+            "load | SITL cores for N |")
+    out = [head, "|" + "---|" * 11]
+    for r in rows:
+        n = r["count"]
+        sitl = f"{n * SITL_CORE_PER_COPTER:.1f}"
+        if r.get("failed"):
+            out.append(f"| {n} | failed | | | | | | | | | {sitl} |")
+            continue
+        rx, tx = r.get("link_rx_bytes_per_s"), r.get("link_tx_bytes_per_s")
+        out.append(
+            f"| {n} | {f(r['latency_ms_median'])} | {f(r['latency_ms_p99'])} "
+            f"(< {_goal_p99(n):g}) | {f(r.get('tick_cpu_ms_median'))} / "
+            f"{f(r.get('tick_cpu_ms_p99'))} | {f(r['bridge_cpu_percent'])} | "
+            f"{f(r['sim_cpu_percent'])} | {f(rx and rx / 1e3)} / {f(tx and tx / 1e3)} | "
+            f"{r['missed_ticks']} | {'yes' if r['holds'] else 'no'} | "
+            f"{f(r.get('load_average'), '.2f')} | {sitl} |")
+    return "\n".join(out)
+
+
+def sweep_plot(rows: list[dict], path: str) -> None:
+    """Tick latency, CPU and link bytes against N (matplotlib, no display)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    ok = [r for r in rows if not r.get("failed")]
+    n = [r["count"] for r in ok]
+    fig, ax = plt.subplots(1, 3, figsize=(13, 4))
+    ax[0].plot(n, [r["latency_ms_median"] for r in ok], "o-", label="tick latency median")
+    ax[0].plot(n, [r["latency_ms_p99"] for r in ok], "s-", label="tick latency p99")
+    ax[0].plot(n, [r.get("tick_cpu_ms_median") for r in ok], "^--", label="tick CPU median")
+    ax[0].axhline(20.0, color="r", ls=":", label="goal p99 at 250 (20 ms)")
+    ax[0].axhline(10.0, color="m", ls=":", label="goal p99 at 49 (10 ms)")
+    ax[0].set(xlabel="vehicles N", ylabel="ms", title="tick (wall, real time)")
+    ax[1].plot(n, [r["bridge_cpu_percent"] for r in ok], "o-", label="bridge")
+    ax[1].plot(n, [r["sim_cpu_percent"] for r in ok], "s-", label="flock-sim")
+    ax[1].plot(n, [100 * x * SITL_CORE_PER_COPTER for x in n], "k--",
+               label="ArduPilot SITL (4 %/copter)")
+    ax[1].axhline(50.0, color="r", ls=":", label="goal < 50 %")
+    ax[1].set(xlabel="vehicles N", ylabel="% of one core", title="CPU",
+              ylim=(0, max(110, max((r["bridge_cpu_percent"] or 0) for r in ok) * 1.2)))
+    ax[2].plot(n, [(r.get("link_rx_bytes_per_s") or 0) / 1e3 for r in ok], "o-",
+               label="received (telemetry)")
+    ax[2].plot(n, [(r.get("link_tx_bytes_per_s") or 0) / 1e3 for r in ok], "s-",
+               label="sent (setpoints)")
+    ax[2].set(xlabel="vehicles N", ylabel="kB/s", title="the bridge's link")
+    for a in ax:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -83,8 +188,28 @@ def main(argv: list[str] | None = None) -> int:
                    help="extra gcs flag (repeatable, e.g. --gcs-arg=--no-predict)")
     p.add_argument("--lockstep", action="store_true",
                    help="fly in lockstep (default: the wall clock, as real vehicles)")
+    p.add_argument("--sweep", type=int, nargs="+", metavar="N",
+                   help="issue 17: one real-time flight per N (e.g. 5 49 100 250); prints "
+                   "a table of the figures beside their goals")
+    p.add_argument("--plot", metavar="PNG", help="with --sweep: the plot")
+    p.add_argument("--out", metavar="JSON", help="with --sweep: the rows")
     p.add_argument("--one", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.sweep:
+        bad = [n for n in args.sweep if not 1 <= n <= 250]
+        if bad:
+            print(f"gcs bench: --sweep {bad[0]}: 1 to 250 vehicles (one link carries at most "
+                  "250 MAVLink system ids)", file=sys.stderr)
+            return 2
+        rows = sweep_rows(args.sweep, args.duration, args.planner, args.gcs_arg,
+                          args.lockstep)
+        print(sweep_table(rows), flush=True)
+        if args.out:
+            with open(args.out, "w") as fh:
+                json.dump(rows, fh, indent=1)
+        if args.plot:
+            sweep_plot(rows, args.plot)
+        return 0 if all(not r.get("failed") for r in rows) else 1
     if args.one:  # one flight in this process (each flight gets a fresh process)
         row = bench_one(args.count, args.speedup[0], args.duration, args.planner,
                         args.scenario, args.gcs_arg, args.lockstep)
