@@ -183,8 +183,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 # ---------------------------------------------------------------------- set-up
 def _load(args: argparse.Namespace, n: int | None) -> tuple[Any, Any]:
-    from planner.cli import make_planner
     from planner.errors import PlannerError
+    from planner.planners import make_planner
     from planner.scenario import load_scenario
     name = args.scenario or _default_scenario(n)
     try:
@@ -193,7 +193,7 @@ def _load(args: argparse.Namespace, n: int | None) -> tuple[Any, Any]:
         raise PlannerLoadError("scenario", str(exc)) from None
     local = args.fallback_planner if args.planner == "remote" else args.planner
     try:
-        planner = make_planner(local, args)
+        planner = make_planner(local, model=args.model)
     except PlannerError as exc:
         raise PlannerLoadError(f"planner {args.planner}", str(exc)) from None
     except Exception as exc:  # a model file torch cannot read, etc.

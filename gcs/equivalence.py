@@ -50,8 +50,8 @@ def offline(scenario: str, planner: str, seed: int = 0, snapping: bool = True,
     """``flock-planner run`` of ``scenario`` (optionally without eq 2's snapping)."""
     from dataclasses import replace
 
-    from planner.cli import make_planner
     from planner.config import FlockConfig
+    from planner.planners import make_planner
     from planner.runner import run
     from planner.scenario import load_scenario
     sc = load_scenario(scenario)

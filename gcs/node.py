@@ -138,15 +138,14 @@ class PlannerNode:
     """Plans the node's UAVs from each ticked fleet snapshot (see the module docstring)."""
 
     def __init__(self, cfg: NodeConfig, bus: BusConfig) -> None:
-        from planner.cli import make_planner
+        from planner.planners import make_planner
 
         self.cfg = cfg
         self.bus_cfg = bus
         self.keys = bus.keys
         self.scenario = load_scenario(cfg.scenario)
         self.flock = FlockConfig(ts=self.scenario.ts)
-        args = argparse.Namespace(model=cfg.model)
-        self.planner = make_planner(cfg.planner, args)
+        self.planner = make_planner(cfg.planner, model=cfg.model)
         self.rng = np.random.default_rng(cfg.seed)
         self.mine = set(cfg.uavs)
         self.obstacle = -1

@@ -12,9 +12,10 @@ from .config import FlockConfig, MopsoConfig
 from .dynamics import speed_yaw_of
 from .heading import desired_velocity, desired_yaw
 from .kernels import HAVE_NUMBA, integrate_candidates
-from .metrics import summarise
+from .metrics import PAPER, summarise
 from .mopso import optimise_flock
 from .objectives import Snapshot, tracking_flags
+from .planners import make_planner
 from .runner import run
 from .scenario import load_scenario
 
@@ -61,7 +62,6 @@ def bench(args: argparse.Namespace) -> int:
     """Print our TST (wall clock) and CPU time beside the paper's for each scenario and
     planner; the run is single-threaded, so CPU time is what a quiet machine's wall clock
     would show when other jobs share this one."""
-    from .cli import PAPER, make_planner
 
     cfg = FlockConfig()
     print(f"numba kernel: {'yes' if HAVE_NUMBA else 'no (numpy fallback)'}; "
@@ -72,7 +72,7 @@ def bench(args: argparse.Namespace) -> int:
     for name in args.scenario:
         scen = load_scenario(name)
         for pname in args.planner:
-            planner = make_planner(pname, args)
+            planner = make_planner(pname, model=args.model)
             cpu = time.process_time()
             result = run(scen, planner, cfg.replace(ts=scen.ts),
                          np.random.default_rng(args.seed))

@@ -7,84 +7,25 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from collections.abc import Sequence
 
 import numpy as np
 
-from .config import FlockConfig, MopsoConfig
+from .config import FlockConfig
 from .errors import PlannerError
-from .metrics import PART_NAMES, Metrics, phase_settling, save_run, settling_text, summarise
+from .metrics import PAPER, PART_NAMES, Metrics, phase_settling, save_run, settling_text, summarise
+from .options import out_file, positive_float, positive_int, progress, weight
+from .planners import PLANNERS, make_planner
 from .runner import run
 from .scenario import PAPER_N_MAX, PAPER_N_MIN, Scenario, load_scenario, scenario_names
-from .weights import FixedWeights, MopsoWeights, WeightPlanner
 
-__all__ = ["main", "make_planner", "PAPER"]
-
-PAPER = {  # the paper's Tables 2-3: (CTOHA s, CTOYA s, TST s)
-    ("paper-5", "mopso"): (86.0, 66.0, 785.4),
-    ("paper-5", "nn"): (69.5, 7.0, 3.8),
-    ("paper-49", "mopso"): (162.5, 161.0, 25847.2),
-    ("paper-49", "nn"): (147.5, 161.0, 317.99),
-}
-
+__all__ = ["main", "build_parser"]
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line, exit 2
         sys.stderr.write(f"{self.prog}: error: {message}\n")
         sys.exit(2)
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
-    return value
-
-
-def _whole_at_least(low: int):
-    """An argparse type: a whole number >= ``low``."""
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-        if value < low:
-            raise argparse.ArgumentTypeError(f"expected a whole number >= {low}, got {text!r}")
-        return value
-
-    return parse
-
-
-_positive_int = _whole_at_least(1)
-_non_negative_int = _whole_at_least(0)
-
-
-def _out_file(text: str) -> str:
-    """An output file path: not a directory, in a directory that exists."""
-    from pathlib import Path
-
-    path = Path(text)
-    if path.is_dir():
-        raise argparse.ArgumentTypeError(f"expected a file to write, {text!r} is a directory")
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise argparse.ArgumentTypeError(f"expected a file in an existing directory, got "
-                                         f"{text!r}")
-    return text
-
-
-def _out_report(text: str) -> str:
-    """A report path: not a directory (missing parent directories are created)."""
-    from pathlib import Path
-
-    if Path(text).is_dir():
-        raise argparse.ArgumentTypeError(f"expected a file to write, {text!r} is a directory")
-    return text
 
 
 def _check_model(args: argparse.Namespace) -> None:
@@ -94,30 +35,6 @@ def _check_model(args: argparse.Namespace) -> None:
         from .model_file import load_model
 
         load_model(args.model)
-
-
-def _weight(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(value) and 0 <= value <= 10):
-        raise argparse.ArgumentTypeError(f"expected a number in [0, 10], got {text!r}")
-    return value
-
-
-def make_planner(name: str, args: argparse.Namespace | None = None) -> WeightPlanner:
-    """The weight planner called ``name`` ("fixed", "mopso" or "nn")."""
-    if name == "fixed":
-        return FixedWeights(getattr(args, "self_weight", 1.0), getattr(args, "other_weight", 1.0))
-    if name == "mopso":
-        return MopsoWeights(MopsoConfig(particles=getattr(args, "particles", 20),
-                                        generations=getattr(args, "generations", 58)))
-    if name == "nn":
-        from .pipeline_cli import load_weights_planner
-
-        return load_weights_planner(getattr(args, "model", None))
-    raise PlannerError(f"unknown planner {name!r}: expected fixed, mopso or nn")
 
 
 def _scenario(args: argparse.Namespace) -> Scenario:
@@ -132,22 +49,6 @@ def _scenario(args: argparse.Namespace) -> Scenario:
 
         scen = replace(scen, **changes)
     return scen
-
-
-def _progress(label: str, quiet: bool):
-    """A rich progress bar as a (done, total) callback, or None when quiet."""
-    if quiet:
-        return None, None
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
-
-    bar = Progress(TextColumn(label), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-                   TimeRemainingColumn(), transient=True)
-    task = bar.add_task(label, total=None)
-
-    def update(done: int, total: int) -> None:
-        bar.update(task, completed=done, total=total)
-
-    return bar, update
 
 
 def _metrics_lines(scen: str, planner: str, m: Metrics) -> list[str]:
@@ -176,9 +77,11 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     _check_model(args)
     scen = _scenario(args)
-    planner = make_planner(args.planner, args)
+    planner = make_planner(args.planner, model=args.model, self_weight=args.self_weight,
+                           other_weight=args.other_weight, particles=args.particles,
+                           generations=args.generations)
     cfg = FlockConfig(ts=scen.ts, **({"c_s": 0.0} if args.no_separation else {}))
-    bar, update = _progress(f"{scen.name} {planner.name}", args.quiet)
+    bar, update = progress(f"{scen.name} {planner.name}", args.quiet)
     if bar is not None:
         with bar:
             result = run(scen, planner, cfg, np.random.default_rng(args.seed), progress=update)
@@ -238,15 +141,15 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--scenario", default="paper-5",
                    help="packaged name, paper-N (the paper-49 mission for N = 2..1000) "
                    "or TOML path")
-    r.add_argument("--planner", default="mopso", choices=("fixed", "mopso", "nn"))
+    r.add_argument("--planner", default="mopso", choices=PLANNERS)
     r.add_argument("--seed", type=int, default=0, help="seed of numpy's default_rng")
-    r.add_argument("--out", type=_out_file, help="write the time series to this .npz")
-    r.add_argument("--duration", type=_positive_float, help="override T_max, s")
-    r.add_argument("--ts", type=_positive_float, help="override the sampling time, s")
-    r.add_argument("--particles", type=_positive_int, default=20, help="MOPSO N_P")
-    r.add_argument("--generations", type=_positive_int, default=58, help="MOPSO M_G")
-    r.add_argument("--self-weight", type=_weight, default=1.0, help="fixed planner W_ii")
-    r.add_argument("--other-weight", type=_weight, default=1.0, help="fixed planner W_ij")
+    r.add_argument("--out", type=out_file, help="write the time series to this .npz")
+    r.add_argument("--duration", type=positive_float, help="override T_max, s")
+    r.add_argument("--ts", type=positive_float, help="override the sampling time, s")
+    r.add_argument("--particles", type=positive_int, default=20, help="MOPSO N_P")
+    r.add_argument("--generations", type=positive_int, default=58, help="MOPSO M_G")
+    r.add_argument("--self-weight", type=weight, default=1.0, help="fixed planner W_ii")
+    r.add_argument("--other-weight", type=weight, default=1.0, help="fixed planner W_ij")
     r.add_argument("--model", help="network file for --planner nn (default: shipped)")
     r.add_argument("--no-separation", action="store_true",
                    help="MODEL.md's literal control law: no separation term (docs/model.md)")
@@ -259,7 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="time MOPSO (and the network) against the paper")
     b.add_argument("--scenario", nargs="+", default=["paper-5", "paper-49"])
-    b.add_argument("--planner", nargs="+", default=["mopso"], choices=("fixed", "mopso", "nn"))
+    b.add_argument("--planner", nargs="+", default=["mopso"], choices=PLANNERS)
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--scaling", action="store_true",
                    help="also time one tick against N and against the particle count")

@@ -18,10 +18,18 @@ from .config import FlockConfig
 from .dynamics import wrap_angle
 from .errors import PlannerError
 
-__all__ = ["Metrics", "PhaseSettling", "PART_NAMES", "convergence_time", "ctoha", "ctoya",
+__all__ = ["PAPER", "Metrics", "PhaseSettling", "PART_NAMES", "convergence_time", "ctoha", "ctoya",
            "phase_settling", "settling_text", "min_pair_distance",
            "min_obstacle_clearance", "pair_distance_series", "summarise", "save_run",
            "load_run"]
+
+PAPER = {  # the paper's Tables 2-3: (CTOHA s, CTOYA s, TST s)
+    ("paper-5", "mopso"): (86.0, 66.0, 785.4),
+    ("paper-5", "nn"): (69.5, 7.0, 3.8),
+    ("paper-49", "mopso"): (162.5, 161.0, 25847.2),
+    ("paper-49", "nn"): (147.5, 161.0, 317.99),
+}
+"""The paper's published figures per (scenario, planner): CTOHA s, CTOYA s, TST s."""
 
 
 def convergence_time(t: np.ndarray, ok: np.ndarray) -> float:

@@ -125,7 +125,7 @@ def optimise_flock(snapshot: Snapshot, flock: FlockConfig, cfg: MopsoConfig,
 
     n, npart = snapshot.n, cfg.particles
     if not sk.HAVE_NUMBA:  # pragma: no cover
-        from .weights import candidate_objectives
+        from .objectives import candidate_objectives
 
         return optimise(n, candidate_objectives(snapshot, flock, cfg.snap_prediction), cfg, rng)
     f = flock

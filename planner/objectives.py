@@ -17,10 +17,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config import FlockConfig
+from .control import interaction_terms, repulsion_term, velocity_target_candidates
 from .dynamics import snap, velocity_of
 from .kernels import integrate_candidates, objectives_fast
 
-__all__ = ["Snapshot", "predict", "objectives", "objectives_numpy", "tracking_flags"]
+__all__ = ["Snapshot", "predict", "objectives", "objectives_numpy", "tracking_flags",
+           "candidate_objectives"]
 
 
 @dataclass(frozen=True)
@@ -94,3 +96,18 @@ def objectives_numpy(snap_: Snapshot, v_target: np.ndarray, cfg: FlockConfig,
     vel_gap = np.abs(v_next[:, :, None, :] - snap_.velocities[None, None, :, :]).sum(-1)
     obj2 = np.where(near, np.abs(cfg.d_d - dist) + vel_gap, 0.0).sum(-1)
     return obj1, obj2
+
+
+def candidate_objectives(snapshot: Snapshot, cfg: FlockConfig, snapping: bool = True):
+    """A function scoring candidate weights (N, C, N) -> objectives (N, C, 2) on ``snapshot``
+    (the pairwise terms are computed once here, not per candidate; ``snapping`` as in
+    :func:`planner.objectives.objectives`)."""
+    inter = interaction_terms(snapshot.positions, snapshot.velocities, cfg)
+    coll = repulsion_term(snapshot.positions, cfg)
+
+    def evaluate(candidates: np.ndarray) -> np.ndarray:
+        vt = velocity_target_candidates(inter, coll, snapshot.efv, candidates, cfg)
+        o1, o2 = objectives(snapshot, vt, cfg, snapping)
+        return np.stack([o1, o2], axis=-1)
+
+    return evaluate

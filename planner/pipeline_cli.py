@@ -5,40 +5,25 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
 from .errors import PlannerError
+from .options import non_negative_int, out_file, out_report, positive_int
+from .options import progress as progress_bar
+from .planners import LITERAL_MODEL
 
-__all__ = ["add_commands", "default_model_path", "DEFAULT_MODEL", "LABEL_REPEATS"]
+__all__ = ["add_commands", "LABEL_REPEATS"]
 
 LABEL_REPEATS = {"paper": 1, "unsnapped": 4}
 """MOPSO runs per state of each label rule of ``flock-planner datagen --labels``."""
-
-DEFAULT_MODEL = "flock-k5.pt"
-"""The shipped default network (k = 5), in ``planner/models`` (docs/network.md)."""
-LITERAL_MODEL = "paper-k5.pt"
-"""The network of the paper's pipeline as printed, in ``planner/models``."""
-
-
-def default_model_path(name: str = DEFAULT_MODEL) -> Path:
-    """Path of a network shipped in the package."""
-    return Path(str(resources.files("planner") / "models" / name))
-
-
-def _progress_bar(label: str, quiet: bool):
-    from .cli import _progress
-
-    return _progress(label, quiet)
-
 
 def cmd_datagen(args: argparse.Namespace) -> int:
     from .config import MopsoConfig
     from .datagen import generate
 
-    bar, update = _progress_bar("datagen runs", args.quiet)
+    bar, update = progress_bar("datagen runs", args.quiet)
     mopso = MopsoConfig(particles=args.particles, generations=args.generations,
                         snap_prediction=args.labels == "paper")
     repeats = args.repeats if args.repeats is not None else LABEL_REPEATS[args.labels]
@@ -57,7 +42,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     x, y, prov = _load_datasets(args.data)
     if args.augment_permutations:
         prov = dict(prov, augmented_permutations=args.augment_permutations)
-    bar, update = _progress_bar(f"train {args.optimizer}", args.quiet)
+    bar, update = progress_bar(f"train {args.optimizer}", args.quiet)
 
     def progress(stats) -> None:
         if update is not None:
@@ -159,23 +144,21 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 def add_commands(sub, parser_class) -> None:
     """Register datagen, train and reproduce on ``sub`` (argparse subparsers)."""
-    from .cli import _non_negative_int, _out_file, _out_report, _positive_int
-
     d = sub.add_parser("datagen", help="MOPSO training data (eq 16) over all cores")
-    d.add_argument("--runs", type=_positive_int, default=100)
+    d.add_argument("--runs", type=positive_int, default=100)
     d.add_argument("--scenario", default="train", type=_packaged_scenario,
                    help="scenario flown (default train, eq 16; train-dense: compact starts)")
     d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--out", required=True, type=_out_file, help="data set to write (.npz)")
+    d.add_argument("--out", required=True, type=out_file, help="data set to write (.npz)")
     d.add_argument("--resume", action="store_true", help="continue an interrupted run")
-    d.add_argument("--workers", type=_positive_int, help="processes (default: cores)")
-    d.add_argument("--particles", type=_positive_int, default=20)
-    d.add_argument("--generations", type=_positive_int, default=58)
+    d.add_argument("--workers", type=positive_int, help="processes (default: cores)")
+    d.add_argument("--particles", type=positive_int, default=20)
+    d.add_argument("--generations", type=positive_int, default=58)
     d.add_argument("--labels", choices=sorted(LABEL_REPEATS), default="unsnapped",
                    help="unsnapped (default): objectives scored on the unsnapped predicted "
                         "state, mean of --repeats MOPSO runs per state; paper: MODEL.md's "
                         "reading (snapped, one run)")
-    d.add_argument("--repeats", type=_positive_int, default=None,
+    d.add_argument("--repeats", type=positive_int, default=None,
                    help="MOPSO runs per state, answers averaged (default: "
                         + ", ".join(f"{k} {v}" for k, v in sorted(LABEL_REPEATS.items()))
                         + ")")
@@ -184,11 +167,11 @@ def add_commands(sub, parser_class) -> None:
 
     t = sub.add_parser("train", help="train the weight network (SCG, or Adam)")
     t.add_argument("data", nargs="+", help="data set(s) from datagen (.npz), joined in order")
-    t.add_argument("--out", required=True, type=_out_file, help="model file to write (.pt)")
+    t.add_argument("--out", required=True, type=out_file, help="model file to write (.pt)")
     t.add_argument("--optimizer", choices=("scg", "adam"), default="scg")
-    t.add_argument("--max-epochs", type=_positive_int, default=1000)
+    t.add_argument("--max-epochs", type=positive_int, default=1000)
     t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--augment-permutations", type=_non_negative_int, default=0,
+    t.add_argument("--augment-permutations", type=non_negative_int, default=0,
                    metavar="COPIES",
                    help="add COPIES reordered copies of each training sample "
                         "(order-invariance for --layout flock)")
@@ -216,21 +199,9 @@ def add_commands(sub, parser_class) -> None:
     r.add_argument("--paper-model", help="the paper-literal network (default: the shipped "
                    f"{LITERAL_MODEL})")
     r.add_argument("--perm-model", help="permutation-augmented network to compare")
-    r.add_argument("--out", default="docs/results.md", type=_out_report,
+    r.add_argument("--out", default="docs/results.md", type=out_report,
                    help="report to write")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--scenario", nargs="+", default=["paper-5", "paper-49"])
     r.add_argument("--quiet", action="store_true")
     r.set_defaults(func=cmd_reproduce)
-
-
-def load_weights_planner(model: str | None):
-    """The NN planner from ``model`` (a path) or the shipped network."""
-    from .model_file import load_model
-    from .nn import NNWeights
-
-    path = Path(model) if model else default_model_path()
-    if not model and not path.exists():
-        raise PlannerError(f"{path}: the shipped network is missing; train one with "
-                           "flock-planner datagen + train, or pass --model")
-    return NNWeights(load_model(path))

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import FlockConfig
-from .metrics import Metrics, pair_distance_series, phase_settling, summarise
+from .metrics import PAPER, Metrics, pair_distance_series, phase_settling, summarise
 from .nn import NNWeights, encode_inputs
 from .runner import RunResult, run
 from .scenario import load_scenario
@@ -94,9 +94,6 @@ def order_sensitivity(planner: NNWeights, result: RunResult, rng: np.random.Gene
     return float(np.mean(diffs))
 
 
-PAPER = {("paper-5", "mopso"): (86.0, 66.0, 785.4), ("paper-5", "nn"): (69.5, 7.0, 3.8),
-         ("paper-49", "mopso"): (162.5, 161.0, 25847.2),
-         ("paper-49", "nn"): (147.5, 161.0, 317.99)}
 
 
 def _fmt(x: float) -> str:
@@ -153,7 +150,7 @@ def _merge(out: Path, heading: str, body: str) -> str:
 
 def reproduce(args: argparse.Namespace) -> int:
     """Run the reproduction and write the report; returns the exit status."""
-    from .pipeline_cli import LITERAL_MODEL, default_model_path, load_weights_planner
+    from .planners import LITERAL_MODEL, default_model_path, load_weights_planner
 
     cfg = FlockConfig()
     out = Path(args.out)

@@ -20,9 +20,9 @@ from .control import velocity_target
 from .dynamics import snap, speed_yaw_of, velocity_of
 from .heading import avoidance_heading, desired_velocity, desired_yaw
 from .kernels import integrate_fast
-from .objectives import Snapshot, tracking_flags
+from .objectives import Snapshot, candidate_objectives, tracking_flags
 from .scenario import Scenario
-from .weights import WeightPlanner, candidate_objectives
+from .weights import WeightPlanner
 
 __all__ = ["Tick", "plan_tick", "RunResult", "run"]
 

@@ -26,9 +26,8 @@ from .control import _EPS, velocity_target
 from .dynamics import speed_yaw_of
 from .heading import desired_velocity, desired_yaw
 from .kernels import HAVE_NUMBA
-from .objectives import Snapshot, predict, tracking_flags
+from .objectives import Snapshot, candidate_objectives, predict, tracking_flags
 from .runner import Tick, guidance, plan_tick
-from .weights import candidate_objectives
 
 __all__ = ["neighbour_pairs", "nearest_k", "velocity_target_sparse", "objectives_sparse",
            "plan_tick_sparse", "warm_up"]

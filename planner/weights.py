@@ -15,12 +15,11 @@ from typing import Protocol
 import numpy as np
 
 from .config import FlockConfig, MopsoConfig
-from .control import interaction_terms, repulsion_term, velocity_target_candidates
 from .errors import ConfigError
 from .mopso import optimise_flock
-from .objectives import Snapshot, objectives
+from .objectives import Snapshot
 
-__all__ = ["WeightPlanner", "FixedWeights", "MopsoWeights", "candidate_objectives"]
+__all__ = ["WeightPlanner", "FixedWeights", "MopsoWeights"]
 
 
 class WeightPlanner(Protocol):
@@ -30,21 +29,6 @@ class WeightPlanner(Protocol):
 
     def weights(self, snapshot: Snapshot, cfg: FlockConfig,
                 rng: np.random.Generator) -> np.ndarray: ...
-
-
-def candidate_objectives(snapshot: Snapshot, cfg: FlockConfig, snapping: bool = True):
-    """A function scoring candidate weights (N, C, N) -> objectives (N, C, 2) on ``snapshot``
-    (the pairwise terms are computed once here, not per candidate; ``snapping`` as in
-    :func:`planner.objectives.objectives`)."""
-    inter = interaction_terms(snapshot.positions, snapshot.velocities, cfg)
-    coll = repulsion_term(snapshot.positions, cfg)
-
-    def evaluate(candidates: np.ndarray) -> np.ndarray:
-        vt = velocity_target_candidates(inter, coll, snapshot.efv, candidates, cfg)
-        o1, o2 = objectives(snapshot, vt, cfg, snapping)
-        return np.stack([o1, o2], axis=-1)
-
-    return evaluate
 
 
 @dataclass(frozen=True)

@@ -13,13 +13,12 @@ m/s^3) as the parameters would; the speed limit is V_max (what the bridge raises
 from __future__ import annotations
 
 import argparse
-import types
 from collections.abc import Sequence
 
 import numpy as np
 
-from planner.cli import make_planner
 from planner.config import FlockConfig
+from planner.planners import make_planner
 from planner.runner import plan_tick
 from planner.scenario import load_scenario
 
@@ -53,7 +52,7 @@ def fly(airframe: str, scenario: str = "paper-49", planner: str = "nn",
         f.acc_lim[:] = accel
     if jerk is not None:
         f.jerk_lim[:] = jerk
-    weights = make_planner(planner, types.SimpleNamespace(model=model))
+    weights = make_planner(planner, model=model)
     rng = np.random.default_rng(seed)
     obs = np.asarray(sc.obstacles, dtype=float).reshape(-1, 3)
     per = round(sc.ts / f.airframe.dt)

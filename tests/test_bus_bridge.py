@@ -20,8 +20,8 @@ from gcs.bus import BusConfig, FleetBus, attach_bus
 from gcs.bus_bench import free_port
 from gcs.control import ControlConfig, guard_setpoints
 from gcs.mission import Bridge, MissionConfig
-from planner.cli import make_planner
 from planner.config import FlockConfig
+from planner.planners import make_planner
 from planner.runner import run
 from planner.scenario import load_scenario
 

@@ -27,9 +27,9 @@ from gcs import schema
 from gcs.bus import BusConfig, FleetBus, check_command
 from gcs.bus_bench import free_port
 from gcs.node import apply_guidance
-from planner.cli import make_planner
 from planner.config import FlockConfig
 from planner.dynamics import speed_yaw_of
+from planner.planners import make_planner
 from planner.runner import plan_tick, run
 from planner.scenario import load_scenario
 

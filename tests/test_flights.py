@@ -62,7 +62,7 @@ def test_run_record_shapes_and_round_trip(tmp_path):
 def test_network_flights_are_safe(scenario, model):
     """Issue 3's promise: with the shipped networks every pair stays farther than D_II and no
     obstacle is entered, in both scenarios (the separation term on, docs/model.md)."""
-    from planner.pipeline_cli import default_model_path, load_weights_planner
+    from planner.planners import default_model_path, load_weights_planner
 
     sc = load_scenario(scenario)
     net = load_weights_planner(str(default_model_path(model)))
@@ -76,7 +76,7 @@ def test_literal_law_collides_on_paper49():
     """Why the separation term exists: MODEL.md's law as printed (c_s = 0) brings pairs of
     the paper's network's paper-49 flight closer than D_II in the eq-23 crossing."""
     from planner.nn import LITERAL_MODEL
-    from planner.pipeline_cli import load_weights_planner
+    from planner.planners import load_weights_planner
 
     sc = load_scenario("paper-49")
     r = run(sc, load_weights_planner(str(LITERAL_MODEL)), CFG.replace(ts=sc.ts, c_s=0.0),

@@ -30,7 +30,7 @@ from gcs.equivalence import fly, max_deviation, offline
 
 
 def test_equivalence_speedup_4(tmp_path: Path) -> None:
-    from planner.pipeline_cli import default_model_path
+    from planner.planners import default_model_path
     if not Path(default_model_path()).exists():
         pytest.skip("the shipped network is missing")
     out = tmp_path / "bridge.npz"

@@ -77,7 +77,7 @@ def test_discovery_and_stream_setup() -> None:
 
     from gcs.control import ControlConfig
     from gcs.mission import STREAMS, Bridge, MissionConfig
-    from planner.cli import make_planner
+    from planner.planners import make_planner
     from planner.scenario import load_scenario
 
     async def main() -> dict:

@@ -8,10 +8,10 @@ from planner.config import FlockConfig, MopsoConfig
 from planner.dynamics import speed_yaw_of
 from planner.heading import desired_velocity, desired_yaw
 from planner.mopso import optimise, weight_bounds
-from planner.objectives import Snapshot, tracking_flags
+from planner.objectives import Snapshot, candidate_objectives, tracking_flags
 from planner.pareto import dominates
 from planner.reference import optimise_reference
-from planner.weights import MopsoWeights, candidate_objectives
+from planner.weights import MopsoWeights
 
 CFG = FlockConfig()
 

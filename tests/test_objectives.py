@@ -9,9 +9,8 @@ from hypothesis.extra.numpy import arrays
 
 from planner.config import FlockConfig
 from planner.dynamics import speed_yaw_of
-from planner.objectives import Snapshot, objectives, tracking_flags
+from planner.objectives import Snapshot, candidate_objectives, objectives, tracking_flags
 from planner.reference import objectives_one
-from planner.weights import candidate_objectives
 
 CFG = FlockConfig()
 

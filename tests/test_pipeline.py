@@ -10,7 +10,7 @@ from planner.config import FlockConfig, MopsoConfig
 from planner.datagen import generate, generate_run, parts_dir
 from planner.errors import PlannerError
 from planner.metrics import summarise
-from planner.pipeline_cli import default_model_path, load_weights_planner
+from planner.planners import default_model_path, load_weights_planner
 from planner.runner import run
 from planner.scenario import load_scenario
 from planner.training import augment_permutations

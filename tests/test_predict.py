@@ -175,7 +175,7 @@ def _delayed_flight(uplink: float, downlink: float, predict: bool) -> float:
     """paper-49 with the shipped network, the airframe of eq 1 (no snapping, as the
     simulator), a sample ``uplink`` s old at each tick and setpoints acting ``downlink``
     s after it; returns the minimum pair distance over a 0.05 s grid, m."""
-    from planner.pipeline_cli import load_weights_planner
+    from planner.planners import load_weights_planner
 
     sc = load_scenario("paper-49")
     cfg = CFG.replace(ts=sc.ts)

@@ -94,7 +94,7 @@ def test_a_silent_vehicle_is_dropped_within_3_s_and_taken_back_when_it_returns(t
 
 
 async def _fly_paper5_kill(kill: str) -> tuple:
-    from planner.cli import make_planner
+    from planner.planners import make_planner
     sc = load_scenario("paper-5")
     planner = make_planner("nn")
     from dataclasses import replace
