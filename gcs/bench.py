@@ -176,6 +176,77 @@ def sweep_plot(rows: list[dict], path: str) -> None:
     plt.close(fig)
 
 
+def kernel_costs(counts: list[int], reps: int = 5) -> list[dict]:
+    """Per-tick CPU ms of the bridge's kernels at each N, in this process (no flight, no
+    simulator: what N > 250 would cost, where one link cannot carry the fleet): the plan
+    (:func:`planner.sparse.plan_tick_sparse`, and the dense :func:`planner.runner.plan_tick`
+    up to 1000), a tick's and a second's setpoint frames (:func:`gcs.wire.velocity_frame`,
+    14 a vehicle second) and a second's positions parsed (:func:`gcs.wire.parse_datagram`,
+    10 a vehicle second)."""
+    import time
+
+    import numpy as np
+    from pymavlink.dialects.v20 import ardupilotmega as m
+
+    from planner.cli import make_planner
+    from planner.config import FlockConfig
+    from planner.runner import plan_tick
+    from planner.scenario import load_scenario
+    from planner.sparse import plan_tick_sparse
+    from planner.sparse import warm_up as warm_sparse
+
+    from .link import new_parser
+    from .threads import single_blas_thread
+    from .wire import parse_datagram, velocity_frame
+
+    single_blas_thread()
+    warm_sparse()
+    planner = make_planner("nn")
+    out = []
+
+    def cpu(f, k):
+        f()
+        t = time.thread_time()
+        for _ in range(k):
+            f()
+        return (time.thread_time() - t) / k * 1e3
+
+    def one(n: int) -> dict:
+        sc = load_scenario(f"paper-{n}")
+        fl = FlockConfig().replace(ts=sc.ts)
+        rng = np.random.default_rng(0)
+        pos, vel = sc.initial_state(rng)
+        pos = pos + rng.normal(0, 2.0, pos.shape)
+        vel = vel + np.array([10.0, 0.0]) + rng.normal(0, 1.0, vel.shape)
+        row = {"count": n,
+               "plan_sparse_ms": cpu(lambda: plan_tick_sparse(sc, 30.0, pos, vel, -1, planner,
+                                                              fl, rng), reps)}
+        row["plan_dense_ms"] = cpu(lambda: plan_tick(sc, 30.0, pos, vel, -1, planner, fl, rng),
+                                   max(1, reps // 3)) if n <= 1000 else None
+        mav = m.MAVLink(None, 255, 190)
+
+        def frames():
+            for i in range(n):
+                velocity_frame(mav, i % 250 + 1, 1, 3.0, 4.0, 1000)
+        row["setpoints_ms_per_tick"] = cpu(frames, reps)
+        sim = m.MAVLink(None, 1, 1)
+        gpi = m.MAVLink_global_position_int_message(1, 2, 3, 4, 5, 6, 7, 8, 9).pack(sim)
+        data = gpi * 20
+        parser = new_parser()
+        row["positions_ms_per_s"] = cpu(lambda: parse_datagram(parser, data), reps) \
+            * (10 * n / 20)
+        row["setpoints_ms_per_s"] = row["setpoints_ms_per_tick"] * 14.0 / 1.0
+        row["load_average"] = _load()
+        return row
+
+    for n in counts:
+        row = one(n)
+        out.append(row)
+        print(json.dumps({k: round(v, 3) if isinstance(v, float) else v
+                          for k, v in row.items()}), file=sys.stderr, flush=True)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="gcs bench", description=__doc__.splitlines()[0])
     p.add_argument("--count", type=int, default=49)
@@ -193,8 +264,27 @@ def main(argv: list[str] | None = None) -> int:
                    "a table of the figures beside their goals")
     p.add_argument("--plot", metavar="PNG", help="with --sweep: the plot")
     p.add_argument("--out", metavar="JSON", help="with --sweep: the rows")
+    p.add_argument("--kernels", type=int, nargs="+", metavar="N",
+                   help="issue 17: the tick's kernels' CPU at each N in this process (no "
+                   "flight; any N up to 4000)")
     p.add_argument("--one", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.kernels:
+        if any(not 2 <= n <= 4000 for n in args.kernels):
+            print("gcs bench: --kernels: 2 to 4000 vehicles", file=sys.stderr)
+            return 2
+        rows = kernel_costs(args.kernels)
+        print("| N | plan ms/tick (neighbour pairs) | plan ms/tick (dense) | setpoint frames "
+              "ms/s | positions parsed ms/s | load |\n|---|---|---|---|---|---|")
+        for r in rows:
+            dense = "-" if r["plan_dense_ms"] is None else f"{r['plan_dense_ms']:.1f}"
+            print(f"| {r['count']} | {r['plan_sparse_ms']:.1f} | {dense} | "
+                  f"{r['setpoints_ms_per_s']:.1f} | {r['positions_ms_per_s']:.1f} | "
+                  f"{r['load_average']} |")
+        if args.out:
+            with open(args.out, "w") as fh:
+                json.dump(rows, fh, indent=1)
+        return 0
     if args.sweep:
         bad = [n for n in args.sweep if not 1 <= n <= 250]
         if bad:
