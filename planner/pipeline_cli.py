@@ -56,8 +56,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         model, report = train(x, y, seed=args.seed, optimizer=args.optimizer,
                               max_epochs=args.max_epochs, head=args.head,
                               layout=args.layout, augment=args.augment_permutations,
-                              provenance=prov,
-                              progress=hook)
+                              provenance=prov, precision=args.precision,
+                              threads=args.threads or "auto", progress=hook)
     names = [Path(d).name for d in args.data]  # file names only: no paths of this machine
     model = model.with_metadata(made_by={
         "data": names, "data_provenance": prov,
@@ -66,6 +66,8 @@ def cmd_train(args: argparse.Namespace) -> int:
              args.head, "--layout", args.layout,
              "--augment-permutations", str(args.augment_permutations),
              "--optimizer", args.optimizer, "--max-epochs", str(args.max_epochs),
+             "--precision", args.precision,
+             *(["--threads", str(args.threads)] if args.threads else []),
              "--seed", str(args.seed)]),
         "epochs": report.epochs, "best_epoch": report.best_epoch})
     save_model(args.out, model)
@@ -181,6 +183,12 @@ def add_commands(sub, parser_class) -> None:
     t.add_argument("--layout", choices=("ego", "flock"), default="ego",
                    help="ego (default): one UAV's neighbourhood in, its own row out, "
                         "positions relative to it; flock: the paper's eq 17-18")
+    t.add_argument("--precision", choices=("float64", "float32"), default="float64",
+                   help="arithmetic of the training passes (float32 about halves their "
+                        "cost; the model and its figures stay float64)")
+    t.add_argument("--threads", type=positive_int, default=None,
+                   help="torch threads while training (default: 2 for a large set, else 1; "
+                        "the count changes the sums' rounding, so the model)")
     t.add_argument("--log-epochs", action="store_true",
                    help="print one line per epoch on stdout (for logs, where no bar shows)")
     t.add_argument("--quiet", action="store_true")

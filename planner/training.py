@@ -113,6 +113,8 @@ class TrainReport:
     """``"flock"`` (the paper's) or ``"ego"`` (:mod:`planner.ego`)."""
     augment: int = 0
     """Reordered copies added per training sample."""
+    precision: str = "float64"
+    """Arithmetic of the training passes (``"float64"`` or ``"float32"``)."""
     kinds: list[dict[str, Any]] = field(default_factory=list)
     """Per weight kind on the test set (:func:`planner.evaluation.kind_scores`): kind,
     count, mse, mse_mean, r2."""
@@ -290,6 +292,7 @@ def train(
     adam_lr: float = 1e-3,
     adam_batch: int = 256,
     threads: int | Literal["auto"] | None = "auto",
+    precision: Literal["float64", "float32"] = "float64",
     head: Literal["linear", "tanh"] = "linear",
     layout: Literal["flock", "ego"] = "flock",
     augment: int = 0,
@@ -301,12 +304,14 @@ def train(
     ``seed`` fixes the division and the initial weights (and Adam's batches);
     ``optimizer="scg"`` is full-batch :class:`planner.scg.SCG` (one epoch = one SCG
     iteration), ``"adam"`` mini-batch Adam (``adam_lr``, ``adam_batch``; one epoch = one
-    pass) for comparison, with the same stopping rules. ``threads``: torch intra-op
-    threads during training (restored afterwards). ``"auto"``: up to 2 (this machine's
-    cores) when the training set has >= 2,000 samples, else 1 (a tiny batch gains
-    nothing from a second thread and suffers badly when the other core is busy);
-    ``None`` leaves the setting alone. ``head="tanh"`` ends the network with a tanh and maps
-    the targets by the weight bounds (:func:`weight_bounds_targets`) instead of their data
+    pass) for comparison, with the same stopping rules. ``threads``: torch intra-op threads
+    during training (restored afterwards). ``"auto"``: up to 2 (this machine's cores) when
+    the training set has >= 2,000 samples, else 1 (a tiny batch gains nothing from a second
+    thread and suffers badly when the other core is busy); ``None`` leaves the setting
+    alone. ``precision``: the arithmetic of the training passes (``"float32"`` about halves
+    their cost; the weights kept, the model file and every figure reported are float64,
+    computed after training). ``head="tanh"`` ends the network with a tanh and maps the
+    targets by the weight bounds (:func:`weight_bounds_targets`) instead of their data
     range, so no output leaves the bounds. ``augment`` adds that many reordered copies
     (:func:`augment_permutations`) of every *training* sample after the division (the
     validation and test sets stay unpermuted originals, so no copy of a test state is
@@ -330,6 +335,8 @@ def train(
         raise ValueError(f"max_fail must be an integer >= 1, got {max_fail!r}")
     if head not in ("linear", "tanh"):
         raise ValueError(f"head must be 'linear' or 'tanh', got {head!r}")
+    if precision not in ("float64", "float32"):
+        raise ValueError(f"precision must be 'float64' or 'float32', got {precision!r}")
     if not isinstance(augment, int) or augment < 0:
         raise ValueError(f"augment must be an integer >= 0, got {augment!r}")
     if layout not in ("flock", "ego") or (layout == "ego" and augment):
@@ -349,7 +356,8 @@ def train(
     x_norm = MinMax.fit(x)
     y_norm = (weight_bounds_targets(k, layout=layout) if head == "tanh" else MinMax.fit(y))
     init = WeightModel.initialise(x_norm, y_norm, rng, head=head, layout=layout)
-    module = init.to_module()
+    dtype = torch.float32 if precision == "float32" else torch.float64
+    module = init.to_module().to(dtype)
     params = list(module.parameters())
 
     xn = torch.as_tensor(x_norm.apply(x))
@@ -358,14 +366,16 @@ def train(
     scale = torch.ones(y_norm.size, dtype=torch.float64)
     if loss_space == "weight":
         scale = torch.as_tensor(1.0 / y_norm.gain) ** 2
-    parts = {name: (xn[idx], yn[idx]) for name, idx in
-             (("train", torch.as_tensor(i_tr)), ("val", torch.as_tensor(i_va)),
-              ("test", torch.as_tensor(i_te)))}
+    scale = scale.to(dtype)
+    index = (("train", torch.as_tensor(i_tr)), ("val", torch.as_tensor(i_va)),
+             ("test", torch.as_tensor(i_te)))
+    exact = {name: (xn[idx], yn[idx]) for name, idx in index}  # float64: the report
+    parts = {name: (xs.to(dtype), ys.to(dtype)) for name, (xs, ys) in exact.items()}
 
     def mse(name: str) -> torch.Tensor:
         xs, ys = parts[name]
         if xs.shape[0] == 0:
-            return torch.tensor(float("nan"), dtype=torch.float64)
+            return torch.tensor(float("nan"), dtype=dtype)
         return torch.mean(((module(xs) - ys) ** 2) * scale)
 
     old_threads = torch.get_num_threads()
@@ -449,11 +459,12 @@ def train(
         with torch.no_grad():
             for p, b in zip(params, best_state, strict=True):
                 p.copy_(b)
+            module = module.to(torch.float64)
             # Normalised-unit MSE regardless of loss_space, and weight-unit MSE.
             final: dict[str, float] = {}
             unit: dict[str, float] = {}
-            for name in parts:
-                xs, ys = parts[name]
+            for name in exact:
+                xs, ys = exact[name]
                 if xs.shape[0] == 0:
                     final[name], unit[name] = float("nan"), float("nan")
                     continue
@@ -474,7 +485,7 @@ def train(
         test_mse=final["test"], train_mse_weight=unit["train"], val_mse_weight=unit["val"],
         test_mse_weight=unit["test"], wall_time_s=wall, loss_space=loss_space, head=head,
         layout=layout,
-        augment=augment,
+        augment=augment, precision=precision,
         threads=used_threads, n_params=sum(p.numel() for p in params), history=history,
         scg=scg_info,
     )
