@@ -746,7 +746,7 @@ def attach_bus(bridge, bus: FleetBus, rate: float = 10.0, *, remote: bool = Fals
     (:meth:`gcs.control.FlockController.hold`: zero velocity to every vehicle, the mission
     clock stopped) and ``resume`` continues it; ``set_velocity`` changes the controller's
     V^e and makes every "track" phase fly the commanded heading from the next tick
-    (:func:`gcs.node.apply_guidance`). Every command is acked and recorded as a fleet event.
+    (:func:`planner.scenario.apply_guidance`). Every command is acked and recorded as a fleet event.
     Returns the task (cancel it when done).
 
     ``remote``: plan on the bus: the controller's planner is wrapped in
@@ -789,7 +789,7 @@ def attach_bus(bridge, bus: FleetBus, rate: float = 10.0, *, remote: bool = Fals
     def apply_pending() -> None:
         """An operator's set_velocity takes effect between two ticks (or in a hold)."""
         if pending:
-            from .node import apply_guidance
+            from planner.scenario import apply_guidance
 
             heading, speed = pending.pop()
             pending.clear()

@@ -15,7 +15,7 @@ skips older ones (counted).
 The yaw given to the planner is the course where the speed exceeds 0.5 m/s, else the
 published heading, as in :class:`gcs.control.FlockController`. An operator's guidance
 override carried in the snapshot (``guidance``: heading, speed) is applied with
-:func:`apply_guidance`, which the bridge uses in-process too.
+:func:`planner.scenario.apply_guidance`, which the bridge uses in-process too.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -37,7 +37,7 @@ from planner.config import FlockConfig
 from planner.dynamics import speed_yaw_of
 from planner.errors import PlannerError
 from planner.runner import plan_tick
-from planner.scenario import Scenario, load_scenario
+from planner.scenario import apply_guidance, load_scenario
 
 from . import schema
 from .bus import (
@@ -51,7 +51,7 @@ from .bus import (
 from .errors import GcsError
 from .schema import SchemaError
 
-__all__ = ["NodeConfig", "PlannerNode", "parse_uavs", "apply_guidance", "snapshot_arrays",
+__all__ = ["NodeConfig", "PlannerNode", "parse_uavs", "snapshot_arrays",
            "main"]
 
 log = logging.getLogger("gcs.node")
@@ -73,20 +73,6 @@ def parse_uavs(text: str) -> tuple[int, ...]:
             raise BusError(f"--uavs {text!r}: {part!r} must be within 1..255, low to high")
         out.update(range(lo, hi + 1))
     return tuple(sorted(out))
-
-
-def apply_guidance(scenario: Scenario, cfg: FlockConfig, heading: float, speed: float
-                   ) -> tuple[Scenario, FlockConfig]:
-    """The scenario and config flown under an operator's ``set_velocity``: V^e :=
-    ``speed`` (m/s) * (cos, sin) ``heading`` (rad); every "track" phase flies the constant
-    dcore = ``heading`` (keeping its C_delta); "avoid" phases still avoid obstacles, around
-    the new V^e (eq 10 measures ahead and across along V^e). Raises the planner's
-    ConfigError when ``speed`` is outside [V_min, V_max]."""
-    cfg = cfg.replace(v_e=(speed * math.cos(heading), speed * math.sin(heading)))
-    phases = tuple(p if p.mode == "avoid" else
-                   replace(p, dcore_kind="constant", dcore_deg=math.degrees(heading))
-                   for p in scenario.phases)
-    return replace(scenario, phases=phases), cfg
 
 
 def snapshot_arrays(msg: dict) -> tuple[list[int], np.ndarray, np.ndarray, np.ndarray,

@@ -22,16 +22,17 @@ from __future__ import annotations
 import math
 import re
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
+from .config import FlockConfig
 from .errors import ScenarioError
 
-__all__ = ["PAPER_N_MAX", "PAPER_N_MIN", "Phase", "RandomStart", "Scenario", "load_scenario",
-           "paper_scenario", "scenario_names"]
+__all__ = ["PAPER_N_MAX", "PAPER_N_MIN", "Phase", "RandomStart", "Scenario", "apply_guidance",
+           "load_scenario", "paper_scenario", "scenario_names"]
 
 PAPER_N_MIN, PAPER_N_MAX = 2, 1000
 """The N that ``paper-N`` accepts."""
@@ -417,3 +418,17 @@ def _parse(data: dict, source: str) -> Scenario:
     return Scenario(name=name, source=source, description=str(data.get("description", "")),
                     t_max=t_max, ts=ts, initial_positions=positions, initial_velocities=velocity,
                     obstacles=obstacles, phases=tuple(phases), random_start=random_start)
+
+
+def apply_guidance(scenario: Scenario, cfg: FlockConfig, heading: float, speed: float
+                   ) -> tuple[Scenario, FlockConfig]:
+    """The scenario and config flown under an operator's ``set_velocity``: V^e :=
+    ``speed`` (m/s) * (cos, sin) ``heading`` (rad); every "track" phase flies the constant
+    dcore = ``heading`` (keeping its C_delta); "avoid" phases still avoid obstacles, around
+    the new V^e (eq 10 measures ahead and across along V^e). Raises the planner's
+    ConfigError when ``speed`` is outside [V_min, V_max]."""
+    cfg = cfg.replace(v_e=(speed * math.cos(heading), speed * math.sin(heading)))
+    phases = tuple(p if p.mode == "avoid" else
+                   replace(p, dcore_kind="constant", dcore_deg=math.degrees(heading))
+                   for p in scenario.phases)
+    return replace(scenario, phases=phases), cfg

@@ -12,8 +12,9 @@ import pytest
 
 from gcs import schema
 from gcs.bus import BusConfig, BusError, _ranges, parse_endpoint
-from gcs.node import apply_guidance, parse_uavs, snapshot_arrays
+from gcs.node import parse_uavs, snapshot_arrays
 from gcs.schema import SchemaError
+from planner.scenario import apply_guidance
 
 
 def fleet_state(n: int = 3, **over) -> dict:
