@@ -161,8 +161,7 @@ def sweep_plot(rows: list[dict], path: str) -> None:
     ax[1].plot(n, [100 * x * SITL_CORE_PER_COPTER for x in n], "k--",
                label="ArduPilot SITL (4 %/copter)")
     ax[1].axhline(50.0, color="r", ls=":", label="goal < 50 %")
-    ax[1].set(xlabel="vehicles N", ylabel="% of one core", title="CPU",
-              ylim=(0, max(110, max((r["bridge_cpu_percent"] or 0) for r in ok) * 1.2)))
+    ax[1].set(xlabel="vehicles N", ylabel="% of one core (log)", title="CPU", yscale="log")
     ax[2].plot(n, [(r.get("link_rx_bytes_per_s") or 0) / 1e3 for r in ok], "o-",
                label="received (telemetry)")
     ax[2].plot(n, [(r.get("link_tx_bytes_per_s") or 0) / 1e3 for r in ok], "s-",
@@ -266,12 +265,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", metavar="JSON", help="with --sweep: the rows")
     p.add_argument("--kernels", type=int, nargs="+", metavar="N",
                    help="issue 17: the tick's kernels' CPU at each N in this process (no "
-                   "flight; any N up to 4000)")
+                   "flight; any N up to 1000)")
     p.add_argument("--one", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.kernels:
-        if any(not 2 <= n <= 4000 for n in args.kernels):
-            print("gcs bench: --kernels: 2 to 4000 vehicles", file=sys.stderr)
+        if any(not 2 <= n <= 1000 for n in args.kernels):
+            print("gcs bench: --kernels: 2 to 1000 vehicles (the paper-N scenarios)",
+                  file=sys.stderr)
             return 2
         rows = kernel_costs(args.kernels)
         print("| N | plan ms/tick (neighbour pairs) | plan ms/tick (dense) | setpoint frames "

@@ -45,8 +45,10 @@ def verdict(s: dict[str, Any]) -> dict[str, Any] | None:
     sim = s.get("sim") or {}
     want = s.get("speedup")
     got = sim.get("achieved_speedup")
-    if not lockstep and want and got is not None and got < 0.95 * want:
-        why.append(f"simulator at {got:.2f}x of {want:g}x")
+    if want and got is not None and got < 0.95 * want:
+        why.append(f"lockstep ran at {got:.2f}x of {want:g}x (the machine could not keep "
+                   "up; the flight slowed, its outcome did not change)" if lockstep
+                   else f"simulator at {got:.2f}x of {want:g}x")
     if not lockstep and sim.get("lag_events"):
         why.append(f"simulator slipped {sim['lag_events']} times")
     slip = s.get("clock_slip_s") or 0.0

@@ -400,6 +400,9 @@ class FlockController:
         self._stream_slots: set[int] = set()
         self._recent: deque[float] = deque(maxlen=20)
         self._slip_reported = 0.0
+        self._pace: tuple[float, float] | None = None
+        """(wall s, clock s) at the first tick watched in lockstep (:meth:`_watch_slip`)."""
+        self._pace_reported = 1.0
 
     # ------------------------------------------------------------------ sending
     def _send(self, v: Vehicle, sp: np.ndarray, now: float | None = None) -> None:
@@ -623,11 +626,31 @@ class FlockController:
         return out
 
     # ------------------------------------------------------------------ overruns
-    def _watch_slip(self, t_k: float, n: int) -> None:
+    def _watch_slip(self, t_k: float, n: int, wall: float | None = None) -> None:
         """Report, while flying, a simulator that cannot keep its speedup (issue 17: an N
-        the machine cannot hold is never silently slowed): the bridge's clock follows the
-        simulator's (:class:`gcs.clock.Clock` ``follow``), so the mission slows with it;
-        one warning each time the slip has grown by another 0.5 vehicle s."""
+        the machine cannot hold is never silently slowed). On the wall clock the bridge's
+        clock follows the simulator's (:class:`gcs.clock.Clock` ``follow``), so the
+        mission slows with it: one warning each time the slip has grown by another 0.5
+        vehicle s. In lockstep a slow machine slows the whole flight: one warning each
+        time the pace since the first tick (mission s per wall s, over at least 10 wall
+        s) has fallen another 10 % below the speedup."""
+        if getattr(self.clock, "lockstep", False):
+            wall = time.monotonic() if wall is None else wall
+            now = self.clock.now()
+            if self._pace is None:
+                self._pace = (wall, now)
+                return
+            w0, c0 = self._pace
+            if wall - w0 < 10.0:
+                return
+            pace = (now - c0) / (wall - w0) / self.clock.speedup
+            if pace < 0.95 and pace < self._pace_reported - 0.1:
+                self._pace_reported = pace
+                self.fleet.event("slip", 0, f"lockstep at t = {t_k:.1f} s: the flight runs at "
+                                 f"{pace * self.clock.speedup:.2f}x of {self.clock.speedup:g}x "
+                                 f"(this machine cannot keep up with {n} vehicles; the "
+                                 "flight slows, its outcome does not change)", "warning")
+            return
         slip = float(getattr(self.clock, "slip", 0.0) or 0.0)
         if slip < self._slip_reported + 0.5:
             return
