@@ -125,7 +125,7 @@ ARDUCOPTER_PORT_RATES: dict[int, float] = {
 }
 """What an ArduCopter port streams by its SRx_ defaults: the HEARTBEAT (1 Hz on every port)
 and nothing of :data:`ARDUCOPTER_SR_DEFAULTS`; with AVAILABLE_MODES_MONITOR once a second
-(the rate is the simulator's, not read from ArduPilot). Not the profile's default: 11 tests
+(the rate is the simulator's, not read from ArduPilot). Not the profile's default: 10 tests
 of the simulator's link, faults and signing expect telemetry unasked (docs/sim.md); a bridge
 flight on it was measured (it asks for what it uses)."""
 
