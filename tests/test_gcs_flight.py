@@ -130,7 +130,9 @@ def test_discovery_and_stream_setup() -> None:
     for sysid in (1, 2, 3):
         outs = r["outcomes"][sysid]
         intervals = [res for cmd, res in outs if cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL]
-        assert intervals == [M.MAV_RESULT_ACCEPTED] * len(STREAMS)
+        # the stream set-up, then (once seen) AVAILABLE_MODES_MONITOR 437 turned off
+        assert intervals[:len(STREAMS)] == [M.MAV_RESULT_ACCEPTED] * len(STREAMS)
+        assert set(intervals) == {M.MAV_RESULT_ACCEPTED} and len(intervals) <= len(STREAMS) + 1
         rate = (r["counts"].get((sysid, "GLOBAL_POSITION_INT"), 0) - 1) / \
             r["span"].get(sysid, math.inf)
         assert 7.0 < rate < 13.0, rate
