@@ -770,6 +770,7 @@ class FlockController:
                 if self.paused and not self.stop:  # an operator's hold: time stands still
                     t0 += await self._hold(participants, t_k)
                     at, self.t0 = t0 + t_k, t0
+                    self._pace = None  # the held time is no slow machine (_watch_slip)
                     sc, fl = self.scenario, self.flock  # changed while held, maybe
                     if self.on_retime is not None:
                         self.on_retime(t0)
