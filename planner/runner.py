@@ -24,7 +24,7 @@ from .objectives import Snapshot, candidate_objectives, tracking_flags
 from .scenario import Scenario
 from .weights import WeightPlanner
 
-__all__ = ["Tick", "plan_tick", "RunResult", "run"]
+__all__ = ["Tick", "plan_tick", "tick_snapshot", "RunResult", "run"]
 
 
 @dataclass(frozen=True)
@@ -62,6 +62,22 @@ def plan_tick(scenario: Scenario, t: float, positions: np.ndarray, velocities: n
 
     ``speed``/``yaw`` (N,) may be given to avoid a round trip through ``velocities``.
     """
+    snap_, dcore, c_delta, obstacle = tick_snapshot(scenario, t, positions, velocities,
+                                                    obstacle, cfg, speed, yaw)
+    weights = planner.weights(snap_, cfg, rng)
+    v_target = velocity_target(snap_.positions, snap_.velocities, snap_.efv, weights, cfg)
+    objs = candidate_objectives(snap_, cfg)(weights[:, None, :])[:, 0, :]
+    return Tick(v_target, weights, snap_.delta, snap_.efv, objs[:, 0], objs[:, 1], dcore,
+                c_delta, obstacle)
+
+
+def tick_snapshot(scenario: Scenario, t: float, positions: np.ndarray,
+                  velocities: np.ndarray, obstacle: int, cfg: FlockConfig,
+                  speed: np.ndarray | None = None, yaw: np.ndarray | None = None
+                  ) -> tuple[Snapshot, float, float, int]:
+    """What a tick plans from: the :class:`Snapshot` at mission time ``t`` (guidance, eq 8's
+    desired yaw, eq 7's efv, obj1's tracking flags), dcore rad, C_delta m and the current
+    obstacle index (-1: none)."""
     positions = np.asarray(positions, dtype=float)
     velocities = np.asarray(velocities, dtype=float)
     if speed is None or yaw is None:
@@ -71,10 +87,7 @@ def plan_tick(scenario: Scenario, t: float, positions: np.ndarray, velocities: n
     efv = desired_velocity(delta, cfg)
     snap_ = Snapshot(positions, velocities, speed, yaw, delta, efv,
                      tracking_flags(efv, obstacle >= 0, cfg))
-    weights = planner.weights(snap_, cfg, rng)
-    v_target = velocity_target(positions, velocities, efv, weights, cfg)
-    objs = candidate_objectives(snap_, cfg)(weights[:, None, :])[:, 0, :]
-    return Tick(v_target, weights, delta, efv, objs[:, 0], objs[:, 1], dcore, c_delta, obstacle)
+    return snap_, dcore, c_delta, obstacle
 
 
 @dataclass(frozen=True)

@@ -23,11 +23,9 @@ import numpy as np
 
 from .config import FlockConfig
 from .control import _EPS, velocity_target
-from .dynamics import speed_yaw_of
-from .heading import desired_velocity, desired_yaw
 from .kernels import HAVE_NUMBA
-from .objectives import Snapshot, candidate_objectives, predict, tracking_flags
-from .runner import Tick, guidance, plan_tick
+from .objectives import Snapshot, candidate_objectives, predict
+from .runner import Tick, plan_tick, tick_snapshot
 
 __all__ = ["neighbour_pairs", "nearest_k", "velocity_target_sparse", "objectives_sparse",
            "plan_tick_sparse", "warm_up"]
@@ -217,13 +215,9 @@ def plan_tick_sparse(scenario, t: float, positions: np.ndarray, velocities: np.n
     if not HAVE_NUMBA or not _finite(positions, velocities) or len(positions) < 2:
         return plan_tick(scenario, t, positions, velocities, obstacle, planner, cfg, rng,
                          speed, yaw)
-    if speed is None or yaw is None:
-        speed, yaw = speed_yaw_of(velocities)
-    dcore, c_delta, obstacle = guidance(scenario, t, positions, obstacle, cfg)
-    delta = desired_yaw(positions, dcore, c_delta)
-    efv = desired_velocity(delta, cfg)
-    snap_ = Snapshot(positions, velocities, speed, yaw, delta, efv,
-                     tracking_flags(efv, obstacle >= 0, cfg))
+    snap_, dcore, c_delta, obstacle = tick_snapshot(scenario, t, positions, velocities,
+                                                    obstacle, cfg, speed, yaw)
+    delta, efv = snap_.delta, snap_.efv
     weights = planner.weights(snap_, cfg, rng)
     w = np.asarray(weights, dtype=float)
     if w.shape != (len(positions),) * 2 or not np.isfinite(w).all():
