@@ -399,6 +399,14 @@ class ResponseModels:
                 self._autopilot[s] = ap
                 self._choice[s] = CANDIDATES.index(prior)
 
+    def forget_state(self) -> None:
+        """Drop every vehicle's kept hidden state (an operator's hold: the vehicles fly their
+        hold mode, not the setpoints the state would be flown through); the next sample
+        starts each afresh from its velocity. The identified models and scores stay."""
+        self._ht[:] = np.nan
+        self._flown[:] = np.nan
+        self._ct[:] = np.nan
+
     def shaped(self, slots) -> np.ndarray:
         """(K,) bool: True where vehicle ``slots[k]`` is predicted with a lag or shaped
         model (an autopilot's limited response), False where with eq 1."""

@@ -194,6 +194,24 @@ def test_the_hidden_state_is_exact_on_a_vehicle_that_flies_the_model():
         np.testing.assert_allclose(q, p, atol=1e-9)
 
 
+def test_a_hold_forgets_the_hidden_state_and_keeps_the_model():
+    """After :meth:`ResponseModels.forget_state` (an operator's hold) a sample starts afresh:
+    its shaping's desired velocity is its own velocity and the desired acceleration 0."""
+    rm = ResponseModels()
+    sl = np.array([0])
+    p, v = np.zeros((1, 2)), np.array([[3.0, 0.0]])
+    times, targets = np.array([0.0]), np.array([[[10.0, 0.0]]])
+    s, y = speed_yaw_of(v)
+    rm.propagate(sl, ["ardupilot"], p, s, y, np.zeros(1), times, targets, np.full(1, 0.5), CFG)
+    model = rm.model(0)
+    vd, ad = rm.hidden(sl, p + 1.0, v + 1.0, np.full(1, 0.5), times, targets, 15.0)
+    assert not np.allclose(ad, 0.0)  # flown from the kept state toward the setpoint
+    rm.forget_state()
+    vd, ad = rm.hidden(sl, p + 2.0, v, np.full(1, 1.0), times, targets, 15.0)
+    assert np.array_equal(vd, v) and np.array_equal(ad, np.zeros((1, 2)))
+    assert rm.model(0) == model
+
+
 def test_the_ideal_airframe_keeps_eq1():
     """A vehicle flying eq 1 is predicted with eq 1 itself, whatever its autopilot's
     prior: the ideal airframe's predictor is unchanged."""
