@@ -157,8 +157,13 @@ def test_bridge_killed_mid_flight_vehicles_hold_and_a_new_bridge_resumes(tmp_pat
     assert s["min_distance_m"] > 2.0 and s["collisions"] == 0
     assert stats["collisions"] == 0
     if signed:
-        assert stats["signing_accepted"] > 1000 and stats["signing_replayed"] == 0
-        assert s["signing"]["accepted"] > 1000
+        # every frame either way was signed and accepted: the simulator took every tick's
+        # setpoints (5 vehicles, several copies each), the new bridge at least one position
+        # per vehicle per tick (how many more depends on the streams and the machine)
+        assert stats["signing_accepted"] > 5 * s["ticks"] and stats["signing_replayed"] == 0
+        g = s["signing"]
+        assert g["accepted"] >= 5 * s["ticks"] > 0, g
+        assert g["unsigned"] == g["bad_signature"] == g["replayed"] == 0, g
         for name in ("first.rrd", "second.rrd"):  # the key is in no recording
             data = (tmp_path / name).read_bytes()
             assert bytes(range(32)) not in data and bytes(range(32)).hex().encode() not in data
