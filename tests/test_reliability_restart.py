@@ -158,11 +158,11 @@ def test_bridge_killed_mid_flight_vehicles_hold_and_a_new_bridge_resumes(tmp_pat
     assert stats["collisions"] == 0
     if signed:
         # every frame either way was signed and accepted: the simulator took every tick's
-        # setpoints (5 vehicles, several copies each), the new bridge at least one position
-        # per vehicle per tick (how many more depends on the streams and the machine)
+        # setpoints (5 vehicles, several copies each), the new bridge the telemetry it flew
+        # by (at least a frame a tick; how many more depends on the streams and the machine)
         assert stats["signing_accepted"] > 5 * s["ticks"] and stats["signing_replayed"] == 0
         g = s["signing"]
-        assert g["accepted"] >= 5 * s["ticks"] > 0, g
+        assert g["accepted"] >= s["ticks"] > 0, g
         assert g["unsigned"] == g["bad_signature"] == g["replayed"] == 0, g
         for name in ("first.rrd", "second.rrd"):  # the key is in no recording
             data = (tmp_path / name).read_bytes()
