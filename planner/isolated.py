@@ -25,7 +25,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .config import FlockConfig
-from .objectives import Snapshot, predict
+from .objectives import Snapshot, predict, score_next
+from .pareto import nondominated
 
 __all__ = ["GRID", "isolated_rows", "isolated_self_weights"]
 
@@ -73,25 +74,14 @@ def isolated_self_weights(snapshot: Snapshot, rows: np.ndarray, cfg: FlockConfig
                    snapshot.tracking[rows])
     v_target = cfg.c_vf * w[None, :, None] * sub.efv[:, None, :]  # (M, C, 2)
     p_next, v_next = predict(sub, v_target, cfg, snapping)
-    efv = sub.efv[:, None, :]
-    track = -(v_next * efv).sum(-1) / (2.0 * np.linalg.norm(sub.efv, axis=-1)[:, None])
-    hold = np.abs(efv - v_next).sum(-1)
-    obj1 = np.where(sub.tracking[:, None], track, hold)  # (M, C)
-    others = snapshot.positions + cfg.ts * snapshot.velocities  # (N, 2)
-    diff = p_next[:, :, None, :] - others[None, None, :, :]  # (M, C, N, 2)
-    dist = np.hypot(diff[..., 0], diff[..., 1])
-    near = dist <= cfg.d_c
-    near[np.arange(rows.size), :, rows] = False  # not itself
-    gap = np.abs(v_next[:, :, None, :] - snapshot.velocities[None, None, :, :]).sum(-1)
-    obj2 = np.where(near, np.abs(cfg.d_d - dist) + gap, 0.0).sum(-1)  # (M, C)
-    return w[[_mopso_choice(o1, o2) for o1, o2 in zip(obj1, obj2, strict=True)]]
+    obj1, obj2 = score_next(snapshot, rows, p_next, v_next, cfg)  # (M, C) each
+    return w[_mopso_choice(obj1, obj2)]
 
 
-def _mopso_choice(obj1: np.ndarray, obj2: np.ndarray) -> int:
-    """Index of the non-dominated candidate with the smallest obj2 (then obj1, then the
-    first); (C,) each."""
-    better = (obj1[None, :] <= obj1[:, None]) & (obj2[None, :] <= obj2[:, None])
-    strictly = (obj1[None, :] < obj1[:, None]) | (obj2[None, :] < obj2[:, None])
-    front = ~np.any(better & strictly, axis=1)  # row c: is c dominated by anyone?
-    idx = np.flatnonzero(front)
-    return int(idx[np.lexsort((idx, obj1[idx], obj2[idx]))[0]])
+def _mopso_choice(obj1: np.ndarray, obj2: np.ndarray) -> np.ndarray:
+    """(M,) per row of ``obj1``, ``obj2`` (M, C): the index of the non-dominated candidate
+    with the smallest obj2 (then obj1, then the first)."""
+    front = nondominated(np.stack([obj1, obj2], axis=-1), np.ones(obj1.shape, dtype=bool))
+    o1, o2 = np.where(front, obj1, np.inf), np.where(front, obj2, np.inf)
+    index = np.broadcast_to(np.arange(obj1.shape[1]), obj1.shape)
+    return np.lexsort((index, o1, o2), axis=-1)[:, 0]

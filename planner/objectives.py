@@ -22,7 +22,7 @@ from .dynamics import snap, velocity_of
 from .kernels import integrate_candidates, objectives_fast
 
 __all__ = ["Snapshot", "predict", "objectives", "objectives_numpy", "tracking_flags",
-           "candidate_objectives"]
+           "candidate_objectives", "score_next"]
 
 
 @dataclass(frozen=True)
@@ -80,19 +80,26 @@ def objectives(snap_: Snapshot, v_target: np.ndarray, cfg: FlockConfig, snapping
 def objectives_numpy(snap_: Snapshot, v_target: np.ndarray, cfg: FlockConfig,
                      snapping: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """:func:`objectives` in plain numpy broadcasting (the compiled kernel's oracle)."""
-    n = snap_.n
     p_next, v_next = predict(snap_, v_target, cfg, snapping)
-    efv = snap_.efv[:, None, :]
-    efv_norm = np.linalg.norm(snap_.efv, axis=-1)[:, None]
+    return score_next(snap_, np.arange(snap_.n), p_next, v_next, cfg)
+
+
+def score_next(snap_: Snapshot, rows: np.ndarray, p_next: np.ndarray, v_next: np.ndarray,
+               cfg: FlockConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(obj1, obj2), each (M, C), of UAVs ``rows`` (M,) of ``snap_`` at their predicted next
+    states P' ``p_next`` and V' ``v_next`` (M, C, 2), every other UAV of ``snap_`` predicted
+    at constant velocity."""
+    efv = snap_.efv[rows][:, None, :]
+    efv_norm = np.linalg.norm(snap_.efv[rows], axis=-1)[:, None]
     track = -(v_next * efv).sum(-1) / (2.0 * efv_norm)
     hold = np.abs(efv - v_next).sum(-1)
-    obj1 = np.where(snap_.tracking[:, None], track, hold)
+    obj1 = np.where(snap_.tracking[rows][:, None], track, hold)
 
     others_p = snap_.positions + cfg.ts * snap_.velocities  # (N, 2), constant velocity
-    diff = p_next[:, :, None, :] - others_p[None, None, :, :]  # (N, C, N, 2)
+    diff = p_next[:, :, None, :] - others_p[None, None, :, :]  # (M, C, N, 2)
     dist = np.hypot(diff[..., 0], diff[..., 1])
     near = dist <= cfg.d_c
-    near[np.arange(n), :, np.arange(n)] = False
+    near[np.arange(len(rows)), :, rows] = False  # not itself
     vel_gap = np.abs(v_next[:, :, None, :] - snap_.velocities[None, None, :, :]).sum(-1)
     obj2 = np.where(near, np.abs(cfg.d_d - dist) + vel_gap, 0.0).sum(-1)
     return obj1, obj2

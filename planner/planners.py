@@ -8,7 +8,6 @@ parses arguments or exits.
 
 from __future__ import annotations
 
-from importlib import resources
 from pathlib import Path
 
 from .config import MopsoConfig
@@ -31,7 +30,7 @@ PLANNERS = ("fixed", "mopso", "nn")
 
 def default_model_path(name: str = DEFAULT_MODEL) -> Path:
     """Path of a network shipped in the package (``planner/models/NAME``)."""
-    return Path(str(resources.files("planner") / "models" / name))
+    return _DEFAULT_PATH.parent / name
 
 
 def load_weights_planner(model: str | Path | None = None):
