@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import math
 import time
 from collections import deque
@@ -749,8 +750,14 @@ class FlockController:
         # not with mission t = 0's phase; the ticks before it were flown by the first bridge
         first = min(steps, max(0, int((self.clock.now() - t0) / ts))) if self.clock.now() \
             > t0 + ts else 0
+        # the cyclic GC is held off from a tick's snapshot to its last setpoint (no await
+        # in between): a collection there took 1-9 ms (gen 1) and 50-190 ms (gen 2) at
+        # 49 vehicles, and runs after the sends instead
+        collect = gc.isenabled()
         try:
             for k in range(first, steps + 1):
+                if collect:  # a tick left by a `continue` before its sends
+                    gc.enable()
                 sc, fl = self.scenario, self.flock  # an operator may change them (gcs.bus)
                 t_k = k * ts
                 at = t0 + t_k
@@ -781,6 +788,8 @@ class FlockController:
                     if degrade:  # the setpoints in force were planned 2 ts ago
                         self._hold_all(k, t_k, self.clock.now() - at)
                     continue
+                if collect:
+                    gc.disable()
                 started = time.perf_counter()
                 started_cpu = time.thread_time()
                 last = k
@@ -872,6 +881,8 @@ class FlockController:
                         self._send(v, sp, now)
                 latency = time.perf_counter() - started
                 log.tick_cpu[k] = time.thread_time() - started_cpu
+                if collect:
+                    gc.enable()
                 self._start_burst(fresh)
                 log.latency[k] = latency
                 now = self._nowcast(at, fl) if self.cfg.predict else None
@@ -901,6 +912,8 @@ class FlockController:
                 if self.stop:
                     break
         finally:
+            if collect:
+                gc.enable()
             self.running = self.paused = False
             log.setpoints_sent = self.sent
             done = log.late[np.isfinite(log.late)]

@@ -61,6 +61,8 @@ class TimeSync:
     rtts: deque = field(default_factory=deque)
     _phi: float | None = field(default=None, repr=False)
     """The estimate, computed once per reply (read per vehicle on every tick)."""
+    _rtt: tuple[float, float] | None = field(default=None, repr=False)
+    """(smallest, largest) recent round trip, s, computed once per reply."""
 
     def add(self, tc1_ns: int, ts1_ns: int, now: float) -> bool:
         """Record a reply (tc1, ts1 in ns, ``now`` the bridge clock s on arrival). Returns
@@ -82,6 +84,7 @@ class TimeSync:
         if len(x) >= 3:
             x = x[1:-1]
         self._phi = sum(x) / len(x)
+        self._rtt = (min(self.rtts), max(self.rtts))
         return True
 
     @property
@@ -93,12 +96,12 @@ class TimeSync:
     @property
     def rtt(self) -> float | None:
         """The smallest recent round trip, s, or None."""
-        return min(self.rtts) if self.rtts else None
+        return None if self._rtt is None else self._rtt[0]
 
     @property
     def rtt_max(self) -> float | None:
         """The largest recent round trip, s, or None."""
-        return max(self.rtts) if self.rtts else None
+        return None if self._rtt is None else self._rtt[1]
 
 
 def median_rtt(vehicles) -> float | None:

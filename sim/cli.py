@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import gc
 import ipaddress
 import json
 import signal
@@ -223,6 +224,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
         sim = Simulator(config_from_args(args))
+        # what the start built lives for the whole flight: out of the cyclic GC's full
+        # collections (a long one stalls the physics clock), as the bridge does
+        gc.collect()
+        gc.freeze()
         asyncio.run(_serve(sim))
     except _UsageError as exc:
         print(f"flock-sim: error: {exc}", file=sys.stderr)
