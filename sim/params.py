@@ -4,6 +4,9 @@ Each :class:`ParamDef` has a name (at most 16 characters, as PARAM_VALUE allows)
 default, bounds, an integer flag and a *meaning* with a scale to SI units, so the
 autopilot logic reads ``store.si("setpoint_timeout")`` whatever the autopilot calls it
 (ArduPilot's WPNAV_SPEED is in cm/s, PX4's MPC_XY_CRUISE in m/s).
+
+:class:`ParamProtocol` answers the PARAM_* messages of the MAVLink parameter protocol
+from a vehicle's store (a mixin of :class:`sim.vehicle.Vehicle`).
 """
 
 from __future__ import annotations
@@ -11,10 +14,12 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass
+from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-__all__ = ["ParamDef", "ParamStore", "PARAMS", "encode_value", "decode_value"]
+__all__ = ["ParamDef", "ParamStore", "PARAMS", "encode_value", "decode_value", "ParamProtocol",
+           "param_name", "profile_sysid"]
 
 
 @dataclass(frozen=True)
@@ -137,3 +142,54 @@ class ParamStore:
             return f"out of range [{d.lo:g}, {d.hi:g}]"
         self.values[name] = float(value)
         return None
+
+
+def profile_sysid(profile: str) -> str:
+    """Name of the sysid parameter of the autopilot ``profile`` ("ardupilot" or "px4")."""
+    return "SYSID_THISMAV" if profile == "ardupilot" else "MAV_SYS_ID"
+
+
+def param_name(raw: Any) -> str:
+    """A PARAM_* message's ``param_id`` (bytes or str, null-padded) as a name."""
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return str(raw).split("\x00", 1)[0].strip()
+
+
+class ParamProtocol:
+    """PARAM_REQUEST_LIST, PARAM_REQUEST_READ and PARAM_SET of :class:`sim.vehicle.Vehicle`
+    (a mixin over its ``params``, a :class:`ParamStore`): answered by PARAM_VALUE on the
+    asking channel, a change announced on every channel (``emit``)."""
+
+    def _param_value(self, index: int) -> Any:
+        d = self.params.defs[index]
+        value, ptype = encode_value(self.params.values[d.name], d.integer, self.profile.name)
+        return mavlink2.MAVLink_param_value_message(d.name.encode(), value, ptype,
+                                                    len(self.params), index)
+
+    def _on_param_request_list(self, msg: Any, channel: Any) -> None:
+        for index in range(len(self.params)):
+            channel.send(self._param_value(index))
+
+    def _on_param_request_read(self, msg: Any, channel: Any) -> None:
+        if msg.param_index >= 0:
+            index = msg.param_index if msg.param_index < len(self.params) else None
+        else:
+            index = self.params.index(param_name(msg.param_id))
+        if index is not None:
+            channel.send(self._param_value(index))
+
+    def _on_param_set(self, msg: Any, channel: Any) -> None:
+        name = param_name(msg.param_id)
+        d = self.params.definition(name)
+        if d is None:
+            self.statustext(f"Param {name} unknown"[:50], mavlink2.MAV_SEVERITY_WARNING)
+            return
+        value = decode_value(msg.param_value, msg.param_type, d.integer, self.profile.name)
+        why = self.params.set(name, value)
+        if why is not None:
+            self.statustext(f"Param {name}: {why}"[:50], mavlink2.MAV_SEVERITY_WARNING)
+        self._set_speeds()
+        index = self.params.index(name)
+        assert index is not None
+        self.emit(self._param_value(index))

@@ -401,7 +401,7 @@ class Simulator:
     def _parse(self, link: Any, addr: Any, data: bytes, channels: dict[int, Channel],
                rx_t: float | None = None) -> None:
         """Parse ``data`` and dispatch its messages; ``rx_t``: the simulated time it was
-        received, s (each message's ``rx_t``, what TIMESYNC answers; None: now)."""
+        received, s (what TIMESYNC answers; None: now)."""
         key = (id(link), addr)
         parser = self.parsers.get(key)
         if parser is None:
@@ -422,11 +422,12 @@ class Simulator:
             if self.signing is not None and not self.signing.check(msg):
                 continue
             self.stats["received"] += 1
-            msg.rx_t = rx_t
-            self.dispatch(msg, channels)
+            self.dispatch(msg, channels, rx_t)
 
-    def dispatch(self, msg: Any, channels: dict[int, Channel]) -> None:
-        """Deliver ``msg`` to the vehicle(s) it targets among ``channels`` (by sysid)."""
+    def dispatch(self, msg: Any, channels: dict[int, Channel], rx_t: float | None = None
+                 ) -> None:
+        """Deliver ``msg``, received at the simulated time ``rx_t`` s (None: now), to the
+        vehicle(s) it targets among ``channels`` (by sysid)."""
         target = getattr(msg, "target_system", 0)
         comp = getattr(msg, "target_component", 0)
         if comp not in (0, 1):
@@ -440,7 +441,7 @@ class Simulator:
             chans = [ch]
         for ch in chans:
             try:
-                ch.vehicle.handle(msg, ch)
+                ch.vehicle.handle(msg, ch, rx_t)
             except Exception as exc:  # a bug must not take the fleet down; report it
                 self.stats["parse_errors"] += 1
                 ch.vehicle.statustext(f"Internal error: {type(exc).__name__}"[:50],

@@ -77,15 +77,14 @@ _FAST_SP = _mcrf4xx is not None and not any(_SP.array_lengths)
 
 class Setpoint:
     """A SET_POSITION_TARGET_LOCAL_NED decoded by :func:`parse_datagram`: its fields (wire
-    order), ``rx_t`` and the parts of pymavlink's message interface the simulator uses."""
+    order) and the parts of pymavlink's message interface the simulator uses."""
 
-    __slots__ = _SP_NAMES + ("rx_t", "_sys", "_comp", "_seq")
+    __slots__ = _SP_NAMES + ("_sys", "_comp", "_seq")
 
     def __init__(self, fields: tuple, sysid: int, compid: int, seq: int) -> None:
         for name, x in zip(_SP_NAMES, fields, strict=True):
             setattr(self, name, x)
         self._sys, self._comp, self._seq = sysid, compid, seq
-        self.rx_t = None
 
     def get_msgId(self) -> int:  # noqa: N802 (pymavlink's names)
         return _SP_ID
