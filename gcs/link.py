@@ -394,6 +394,9 @@ class LinkManager:
     def __init__(self, urls: list[str], sysid: int, on_message: OnMessage) -> None:
         self.endpoints = [parse_url(u) for u in urls]
         self.links = [Link(ep, sysid, on_message) for ep in self.endpoints]
+        self.signature_check: Any = None
+        """The incoming frames' signature check (:func:`gcs.signing.enable_signing`), or
+        None when the links do not verify signatures."""
 
     async def open(self) -> None:
         """Open every link (closing the opened ones if one fails)."""

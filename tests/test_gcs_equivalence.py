@@ -16,7 +16,7 @@ Bounds (docs/gcs.md, "Equivalence"):
 The test flies at 4x, not 10x: a wall-clock stall of the bridge or the simulator (a busy
 machine) is multiplied by the speedup in simulated time, and at 10x one CI run on a loaded
 machine measured 5.2 m; at 4x the same stall costs 2.5 times less. The 1x and 10x figures
-are measured by ``python -m gcs.equivalence --speedup 1 10`` (docs/gcs.md).
+are measured by ``python -m gcs.measure.equivalence --speedup 1 10`` (docs/gcs.md).
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs.equivalence import fly, max_deviation, offline
+from gcs.measure.equivalence import fly, max_deviation, offline
 
 
 def test_equivalence_speedup_4(tmp_path: Path) -> None:

@@ -22,7 +22,6 @@ instead, where the achieved speedup is what lockstep costs (issue 15).
 from __future__ import annotations
 
 import argparse
-import asyncio
 import json
 import subprocess
 import sys
@@ -34,7 +33,8 @@ def bench_one(count: int, speedup: float, duration: float, planner: str,
               scenario: str | None, extra: list[str] | None = None,
               lockstep: bool = False) -> dict:
     """One flight (``extra``: more gcs flags); returns its figures."""
-    from .cli import _fly, build_parser, summary
+    from ..flight import fly
+    from ..options import build_parser, options_from_args
     record = any(a.startswith("--record") for a in extra or ())  # --gcs-arg=--record=F
     argv = ["--sitl", str(count), "--airborne", "--speedup", repr(speedup), "--duration",
             repr(duration), "--planner", planner, "--quiet",
@@ -42,10 +42,8 @@ def bench_one(count: int, speedup: float, duration: float, planner: str,
             *([] if record else ["--no-record"]), *(extra or ())]
     if scenario:
         argv += ["--scenario", scenario]
-    args = build_parser().parse_args(argv)
-    result, bridge, _ = asyncio.run(_fly(args))
-    s = summary(result, bridge)
-    sim = getattr(bridge, "sim_stats", None) or {}
+    report = fly(options_from_args(build_parser().parse_args(argv)))
+    result, s, sim = report.result, report.summary, report.sim_stats or {}
     lat = result.log.latency if result.log is not None else None
     import numpy as np
     lat = lat[np.isfinite(lat)] * 1e3 if lat is not None else np.zeros(0)
@@ -92,7 +90,7 @@ def sweep_rows(counts: list[int], duration: float, planner: str, extra: list[str
     """One real-time flight per N (each in a fresh process), its figures (None: failed)."""
     rows = []
     for n in counts:
-        cmd = [sys.executable, "-m", "gcs.bench", "--one", "--count", str(n), "--speedup",
+        cmd = [sys.executable, "-m", "gcs.measure.bench", "--one", "--count", str(n), "--speedup",
                "1", "--duration", repr(duration), "--planner", planner] \
             + (["--lockstep"] if lockstep else []) + [f"--gcs-arg={a}" for a in extra]
         res = subprocess.run(cmd, capture_output=True, text=True)
@@ -187,16 +185,16 @@ def kernel_costs(counts: list[int], reps: int = 5) -> list[dict]:
     import numpy as np
     from pymavlink.dialects.v20 import ardupilotmega as m
 
-    from planner.cli import make_planner
     from planner.config import FlockConfig
+    from planner.planners import make_planner
     from planner.runner import plan_tick
     from planner.scenario import load_scenario
     from planner.sparse import plan_tick_sparse
     from planner.sparse import warm_up as warm_sparse
 
-    from .link import new_parser
-    from .threads import single_blas_thread
-    from .wire import parse_datagram, velocity_frame
+    from ..link import new_parser
+    from ..threads import single_blas_thread
+    from ..wire import parse_datagram, velocity_frame
 
     single_blas_thread()
     warm_sparse()
@@ -306,7 +304,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(row), flush=True)
         return 0
     for k in args.speedup:
-        cmd = [sys.executable, "-m", "gcs.bench", "--one", "--count", str(args.count),
+        cmd = [sys.executable, "-m", "gcs.measure.bench", "--one", "--count", str(args.count),
                "--speedup", repr(k), "--duration", repr(args.duration), "--planner",
                args.planner] + (["--scenario", args.scenario] if args.scenario else []) \
             + (["--lockstep"] if args.lockstep else []) \

@@ -1,6 +1,6 @@
 """Equivalence of a bridge flight with the offline closed loop (issue 5, item 8).
 
-``python -m gcs.equivalence --speedup 10`` flies ``gcs --sitl 5 --scenario paper-5
+``python -m gcs.measure.equivalence --speedup 10`` flies ``gcs --sitl 5 --scenario paper-5
 --airborne`` (the simulator's ideal airframe, started at the scenario's initial state,
 mission t = 0 at its boot), runs ``flock-planner run`` of the same scenario and planner
 offline (:func:`planner.runner.run`), and prints the largest position deviation of any
@@ -82,7 +82,7 @@ def fly(scenario: str, planner: str, speedup: float, out: Path, duration: float 
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m gcs.equivalence", description=__doc__)
+    p = argparse.ArgumentParser(prog="python -m gcs.measure.equivalence", description=__doc__)
     p.add_argument("--scenario", default="paper-5")
     p.add_argument("--planner", default="nn", choices=("nn", "mopso", "fixed"))
     p.add_argument("--speedup", type=float, nargs="+", default=[1.0, 10.0])

@@ -1,4 +1,4 @@
-"""``python -m gcs.reliability``: fly scenarios over degraded links, print the table.
+"""``python -m gcs.measure.reliability``: fly scenarios over degraded links, print the table.
 
 Each level is one ``gcs --sitl N`` flight (the simulator as a subprocess on 127.0.0.1)
 with the simulator's fault hooks (``--loss P``: each packet dropped with probability P,
@@ -14,10 +14,10 @@ CTOYA and the distances are over the vehicles present at every tick (the bridge'
 summary): "-" when no vehicle was (each was left out of some tick).
 
 ```
-python -m gcs.reliability                                   # paper-5, the default levels
-python -m gcs.reliability --scenario paper-49 --count 49    # speedup 4, the default
-python -m gcs.reliability --scenario paper-49 --count 49 --speedup 10   # a stress test
-python -m gcs.reliability --level 0.3:200 --markdown        # LOSS:LATENCY_MS
+python -m gcs.measure.reliability                                   # paper-5, the default levels
+python -m gcs.measure.reliability --scenario paper-49 --count 49    # speedup 4, the default
+python -m gcs.measure.reliability --scenario paper-49 --count 49 --speedup 10   # a stress test
+python -m gcs.measure.reliability --level 0.3:200 --markdown        # LOSS:LATENCY_MS
 ```
 
 Only :func:`main` exits; a bad flag prints one line and exits with status 2.
@@ -35,7 +35,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from .errors import GcsConfigError
+from ..errors import GcsConfigError
 
 __all__ = ["Level", "LEVELS", "fly_level", "table", "main"]
 
@@ -150,12 +150,12 @@ def _level(text: str) -> Level:
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:
-        print(f"gcs.reliability: error: {message}", file=sys.stderr)
+        print(f"gcs.measure.reliability: error: {message}", file=sys.stderr)
         sys.exit(2)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = _Parser(prog="python -m gcs.reliability", description=__doc__.splitlines()[0])
+    p = _Parser(prog="python -m gcs.measure.reliability", description=__doc__.splitlines()[0])
     p.add_argument("--scenario", default="paper-5")
     p.add_argument("--count", type=int, default=5, help="vehicles (the scenario's count)")
     p.add_argument("--speedup", type=float, default=4.0,
