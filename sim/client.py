@@ -18,11 +18,11 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from .typemask import VELOCITY_MASK, X_IGNORE, Y_IGNORE, Z_IGNORE
+
 __all__ = ["MavClient", "VELOCITY_MASK"]
 
 M = mavlink2
-VELOCITY_MASK = 3527
-"""type_mask of a velocity-only SET_POSITION_TARGET_LOCAL_NED (ArduPilot's, the bridge's)."""
 
 
 class MavClient:
@@ -191,6 +191,6 @@ class MavClient:
         """SET_POSITION_TARGET_LOCAL_NED velocity setpoint (LOCAL_NED, m/s)."""
         nan = math.nan
         self.send(M.MAVLink_set_position_target_local_ned_message(
-            0, target, 1, M.MAV_FRAME_LOCAL_NED, mask, nan if mask & 1 else 0.0,
-            nan if mask & 2 else 0.0, nan if mask & 4 else 0.0, vn, ve, vd,
+            0, target, 1, M.MAV_FRAME_LOCAL_NED, mask, nan if mask & X_IGNORE else 0.0,
+            nan if mask & Y_IGNORE else 0.0, nan if mask & Z_IGNORE else 0.0, vn, ve, vd,
             0.0, 0.0, 0.0, 0.0, 0.0))

@@ -19,7 +19,8 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from .physics import POS
-from .setpoints import ABSURD_POSITION, POSITION_MASK
+from .setpoints import ABSURD_POSITION
+from .typemask import POSITION_MASK
 
 __all__ = ["Commands", "COMMANDS", "FORCE_MAGIC"]
 

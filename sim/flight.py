@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from .airframe import limits_si
 from .modes import Mode
 from .physics import GROUND, HOLD, LAND, POS, TAKEOFF
-from .setpoints import IGNORE_POS, IGNORE_VEL, POSITION_MASK
+from .typemask import IGNORE_POS, IGNORE_VEL, POSITION_MASK
 
 __all__ = ["FlightLogic"]
 

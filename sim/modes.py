@@ -10,7 +10,8 @@ Each autopilot profile maps mode names to the HEARTBEAT ``custom_mode`` number a
 * ``land``, ``rtl`` - descend and disarm / return home, then land;
 * ``auto``    - mission modes; the simulator has no missions, so they are refused.
 
-PX4 packs its mode as ``main << 16 | sub << 24`` (px4_custom_mode.h).
+ArduPilot's numbers are pymavlink's COPTER_MODE_*; PX4 packs its mode as
+``main << 16 | sub << 24`` (px4_custom_mode.h, which pymavlink has no enum of).
 """
 
 from __future__ import annotations
@@ -83,20 +84,20 @@ ARDUPILOT = AutopilotProfile(
     name="ardupilot",
     mav_autopilot=_A.MAV_AUTOPILOT_ARDUPILOTMEGA,
     modes=(
-        Mode("STABILIZE", 0, "manual", True),
-        Mode("ACRO", 1, "manual", True),
-        Mode("ALT_HOLD", 2, "manual", True),
-        Mode("AUTO", 3, "auto", False),
-        Mode("GUIDED", 4, "guided", True),
-        Mode("LOITER", 5, "hold", True),
-        Mode("RTL", 6, "rtl", False),
-        Mode("CIRCLE", 7, "auto", False),
-        Mode("LAND", 9, "land", False),
-        Mode("DRIFT", 11, "manual", True),
-        Mode("SPORT", 13, "manual", True),
-        Mode("POSHOLD", 16, "hold", True),
-        Mode("BRAKE", 17, "hold", False),
-        Mode("SMART_RTL", 21, "rtl", False),
+        Mode("STABILIZE", _A.COPTER_MODE_STABILIZE, "manual", True),
+        Mode("ACRO", _A.COPTER_MODE_ACRO, "manual", True),
+        Mode("ALT_HOLD", _A.COPTER_MODE_ALT_HOLD, "manual", True),
+        Mode("AUTO", _A.COPTER_MODE_AUTO, "auto", False),
+        Mode("GUIDED", _A.COPTER_MODE_GUIDED, "guided", True),
+        Mode("LOITER", _A.COPTER_MODE_LOITER, "hold", True),
+        Mode("RTL", _A.COPTER_MODE_RTL, "rtl", False),
+        Mode("CIRCLE", _A.COPTER_MODE_CIRCLE, "auto", False),
+        Mode("LAND", _A.COPTER_MODE_LAND, "land", False),
+        Mode("DRIFT", _A.COPTER_MODE_DRIFT, "manual", True),
+        Mode("SPORT", _A.COPTER_MODE_SPORT, "manual", True),
+        Mode("POSHOLD", _A.COPTER_MODE_POSHOLD, "hold", True),
+        Mode("BRAKE", _A.COPTER_MODE_BRAKE, "hold", False),
+        Mode("SMART_RTL", _A.COPTER_MODE_SMART_RTL, "rtl", False),
     ),
     boot_mode="STABILIZE",
     guided_mode="GUIDED",

@@ -4,7 +4,7 @@
 into (x, y, z, vx, vy, vz) in the vehicle's local NED frame (m, m/s) and a normalised
 type_mask, or refuses it (:class:`SetpointRejected`); :meth:`Setpoints._setpoint` applies
 the autopilot's rules (mode, armed, on the ground) and writes the vehicle's row of the
-:class:`sim.physics.Fleet`. The type_mask bits are pymavlink's POSITION_TARGET_TYPEMASK_*.
+:class:`sim.physics.Fleet`. The type_mask bits are :mod:`sim.typemask`'s.
 
 A mixin of :class:`sim.vehicle.Vehicle`: it uses the vehicle's ``fleet``, ``index``,
 ``params``, ``profile``, ``mode``, ``geo``, ``home_amsl``, ``target``, ``target_mask``,
@@ -20,29 +20,22 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from .physics import HOLD, POS, VEL
+from .typemask import (
+    IGNORE_ACC,
+    IGNORE_POS,
+    IGNORE_VEL,
+    IGNORE_YAW,
+    VX_IGNORE,
+    VY_IGNORE,
+    VZ_IGNORE,
+    X_IGNORE,
+    Y_IGNORE,
+    Z_IGNORE,
+)
 
-__all__ = ["SetpointRejected", "Setpoints", "IGNORE_POS", "IGNORE_VEL", "IGNORE_ACC",
-           "IGNORE_YAW", "IGNORE_ALL", "POSITION_MASK", "VELOCITY_MASK", "ABSURD_POSITION"]
+__all__ = ["SetpointRejected", "Setpoints", "ABSURD_POSITION"]
 
 M = mavlink2
-X_IGNORE = M.POSITION_TARGET_TYPEMASK_X_IGNORE
-Y_IGNORE = M.POSITION_TARGET_TYPEMASK_Y_IGNORE
-Z_IGNORE = M.POSITION_TARGET_TYPEMASK_Z_IGNORE
-VX_IGNORE = M.POSITION_TARGET_TYPEMASK_VX_IGNORE
-VY_IGNORE = M.POSITION_TARGET_TYPEMASK_VY_IGNORE
-VZ_IGNORE = M.POSITION_TARGET_TYPEMASK_VZ_IGNORE
-IGNORE_POS = X_IGNORE | Y_IGNORE | Z_IGNORE
-IGNORE_VEL = VX_IGNORE | VY_IGNORE | VZ_IGNORE
-IGNORE_ACC = (M.POSITION_TARGET_TYPEMASK_AX_IGNORE | M.POSITION_TARGET_TYPEMASK_AY_IGNORE
-              | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
-IGNORE_YAW = M.POSITION_TARGET_TYPEMASK_YAW_IGNORE | M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
-IGNORE_ALL = IGNORE_POS | IGNORE_VEL | IGNORE_ACC | M.POSITION_TARGET_TYPEMASK_FORCE_SET \
-    | IGNORE_YAW
-"""0xFFF: every field ignored (the target before any setpoint)."""
-POSITION_MASK = IGNORE_VEL | IGNORE_ACC | IGNORE_YAW
-"""0b110111111000 (3576): position only."""
-VELOCITY_MASK = IGNORE_POS | IGNORE_ACC | IGNORE_YAW
-"""3527: velocity only (ArduPilot's, the bridge's)."""
 _LOCAL_FRAMES = {M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_OFFSET_NED, M.MAV_FRAME_BODY_NED,
                  M.MAV_FRAME_BODY_OFFSET_NED}
 _GLOBAL_FRAMES = {

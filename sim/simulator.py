@@ -35,6 +35,7 @@ from .params import ParamStore
 from .physics import GROUND, AirframeConfig, Fleet
 from .signing import KEY_BYTES, SigningGate, signing_time
 from .telemetry import StreamTable, Telemetry, default_rates
+from .typemask import VELOCITY_ALTITUDE_MASK
 from .vehicle import Vehicle
 from .wire import parse_datagram
 
@@ -42,7 +43,7 @@ __all__ = ["SimConfig", "Simulator", "parse_udp_address", "grid_positions"]
 
 M = mavlink2
 _GOLDEN = 0.6180339887498949
-AIRBORNE_MASK = 3555
+AIRBORNE_MASK = VELOCITY_ALTITUDE_MASK
 """type_mask of an airborne start's setpoint: velocity North/East and altitude used."""
 
 

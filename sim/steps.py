@@ -19,6 +19,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from .simulator import SimConfig, Simulator
+from .typemask import VELOCITY_MASK
 
 __all__ = ["REFERENCE", "Reference", "load_reference", "replay", "step_figures", "main"]
 
@@ -80,7 +81,7 @@ def replay(airframe: str, ref: Reference | None = None, autopilot: str | None = 
         if k % every == 0:
             vn, ve = _command_at(ref, k * dt)
             msg = M.MAVLink_set_position_target_local_ned_message(
-                0, vehicle.sysid, 1, M.MAV_FRAME_LOCAL_NED, 3527, 0, 0, 0,
+                0, vehicle.sysid, 1, M.MAV_FRAME_LOCAL_NED, VELOCITY_MASK, 0, 0, 0,
                 float(vn), float(ve), 0, 0, 0, 0, 0, 0)
             msg.pack(mav)
             vehicle.handle(msg, None)

@@ -146,6 +146,12 @@ SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
 position estimate is ready)."""
 
 
+_BODY_RATES_IGNORED = (M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+                       | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+                       | M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
+"""ATTITUDE_TARGET type_mask: the attitude only (0b111)."""
+
+
 class StreamTable:
     """Message intervals of one vehicle on one channel, and when each is next due.
 
@@ -403,8 +409,8 @@ class Telemetry:
         cy, sy = math.cos(s.yaw[i] / 2), math.sin(s.yaw[i] / 2)
         q = [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
              cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
-        return _m(M.MAVLink_attitude_target_message, s.time_boot_ms, 0b111, q, 0.0, 0.0,
-                  s.yaw_rate[i], 0.5 if v.flying else 0.0)
+        return _m(M.MAVLink_attitude_target_message, s.time_boot_ms, _BODY_RATES_IGNORED, q,
+                  0.0, 0.0, s.yaw_rate[i], 0.5 if v.flying else 0.0)
 
     def servo_output_raw(self, v: Any, s: Snapshot) -> Any:
         pwm = 1500 if v.flying else (1100 if v.armed else 900)

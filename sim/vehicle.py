@@ -31,8 +31,9 @@ from .geo import FlatEarth
 from .modes import AutopilotProfile, Mode
 from .params import ParamProtocol, ParamStore, profile_sysid
 from .physics import LAND, TAKEOFF, Fleet
-from .setpoints import IGNORE_ALL, SetpointRejected, Setpoints
+from .setpoints import SetpointRejected, Setpoints
 from .telemetry import statustext_messages
+from .typemask import IGNORE_ALL
 
 __all__ = ["Vehicle", "FORCE_MAGIC", "SetpointRejected"]
 

@@ -22,6 +22,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 __all__ = ["pack_fields", "Setpoint", "parse_datagram"]
 
 _HEADER = struct.Struct("<BBBBBBBHB")
+_STX = mavlink2.PROTOCOL_MARKER_V2
+_SIGNED = mavlink2.MAVLINK_IFLAG_SIGNED
+_SIGNATURE_LEN = mavlink2.MAVLINK_SIGNATURE_BLOCK_LEN
 _CRC = struct.Struct("<H")
 _mcrf4xx = getattr(mavlink2, "mcrf4xx", None)
 _SPECS: dict[type, tuple[Any, ...] | None] = {}
@@ -58,7 +61,7 @@ def pack_fields(cls: type, args: tuple, mav: Any) -> bytes:
     except (struct.error, TypeError):
         return cls(*args).pack(mav)
     payload = payload.rstrip(b"\0") or payload[:1]  # MAVLink 2 trims trailing zeros
-    header = _HEADER.pack(253, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
+    header = _HEADER.pack(_STX, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
                           msgid & 0xFFFF, msgid >> 16)
     body = header + payload
     return body + _CRC.pack(_mcrf4xx(body[1:] + extra, 0xFFFF))
@@ -116,10 +119,10 @@ def parse_datagram(parser: Any, data: bytes) -> list:
     view = memoryview(data)
     crc16 = _mcrf4xx
     while o < n:
-        if n - o < 12 or data[o] != 253 or parser.buf_len():
+        if n - o < 12 or data[o] != _STX or parser.buf_len():
             break
         length = data[o + 1]
-        size = 12 + length + (13 if data[o + 2] & 1 else 0)
+        size = 12 + length + (_SIGNATURE_LEN if data[o + 2] & _SIGNED else 0)
         if o + size > n:
             break
         if data[o + 7] == _SP_ID and not (data[o + 8] or data[o + 9] or data[o + 2]) \
