@@ -1,5 +1,5 @@
 """``flock-planner`` console entry: ``flock-planner node ...`` runs a bus planner node
-(:mod:`gcs.node`); every other subcommand goes to :func:`planner.cli.main`.
+(:mod:`gcs.bus.node`); every other subcommand goes to :func:`planner.cli.main`.
 
 It lives in ``gcs`` because ``planner`` never imports ``gcs`` (the planner is pure and
 has no I/O); point the console script here: ``flock-planner = "gcs.planner_entry:main"``.
@@ -17,7 +17,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     """Dispatch ``argv`` (default ``sys.argv[1:]``)."""
     args = list(sys.argv[1:] if argv is None else argv)
     if args and args[0] == "node":
-        from .node import main as node_main
+        from .bus.node import main as node_main
 
         node_main(args[1:])
         return

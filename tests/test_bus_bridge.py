@@ -17,8 +17,8 @@ import pytest
 from flight_files import HOME, short_scenario
 
 from gcs.bus import BusConfig, FleetBus, attach_bus
-from gcs.bus_bench import free_port
 from gcs.control import ControlConfig, guard_setpoints
+from gcs.measure.bus_bench import free_port
 from gcs.mission import Bridge, MissionConfig
 from planner.config import FlockConfig
 from planner.planners import make_planner
@@ -71,7 +71,7 @@ async def _fly(path: str, tmp: Path, autopilot: str = "ardupilot") -> dict:
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         served = attach_bus(bridge, bus)
         flight = asyncio.ensure_future(bridge.fly())
-        base = [PY, "-m", "gcs.monitor", "--fleet", fleet, "--zenoh-connect", ep]
+        base = [PY, "-m", "gcs.bus.monitor", "--fleet", fleet, "--zenoh-connect", ep]
         while (bridge.controller.log is None or bridge.controller.log.included.sum() < 5 * 20
                ) and not flight.done():
             await asyncio.sleep(0.05)

@@ -23,15 +23,13 @@ import numpy as np
 import pytest
 from flight_files import wait_until
 
-from gcs import schema
-from gcs.bus import BusConfig, FleetBus, check_command
-from gcs.bus_bench import free_port
-from gcs.node import apply_guidance
+from gcs.bus import BusConfig, FleetBus, check_command, schema
+from gcs.measure.bus_bench import free_port
 from planner.config import FlockConfig
 from planner.dynamics import speed_yaw_of
 from planner.planners import make_planner
 from planner.runner import plan_tick, run
-from planner.scenario import load_scenario
+from planner.scenario import apply_guidance, load_scenario
 
 IDS = list(range(1, 50))
 PY = sys.executable
@@ -122,7 +120,7 @@ def run_py(code: str, timeout: float = 120) -> subprocess.CompletedProcess:
 
 
 def monitor(cluster, *args: str, timeout: float = 30) -> subprocess.CompletedProcess:
-    return subprocess.run([PY, "-m", "gcs.monitor", "--fleet", cluster["fleet"],
+    return subprocess.run([PY, "-m", "gcs.bus.monitor", "--fleet", cluster["fleet"],
                            "--zenoh-connect", cluster["ep"], *args], capture_output=True,
                           text=True, timeout=timeout)
 
@@ -167,8 +165,7 @@ def test_state_arrives_and_late_monitor_gets_snapshot(cluster):
     out = run_py(f"""
         import json, zenoh
         from flight_files import wait_until
-        from gcs.bus import BusConfig, open_session
-        from gcs import schema
+        from gcs.bus import BusConfig, open_session, schema
         cfg = BusConfig(fleet="{cluster['fleet']}", connect=("{cluster['ep']}",))
         s = open_session(cfg)
         n = {{"fleet": 0, "uav": 0, "rows": 0}}
@@ -404,10 +401,10 @@ def test_through_a_router_with_clients():
         try:
             assert wait_until(lambda: not bus.remote_setpoints(max_age=0.5)[1], 60)
             base = ["--fleet", fleet, "--zenoh-mode", "client", "--zenoh-connect", rep]
-            mon = subprocess.run([PY, "-m", "gcs.monitor", *base, "--once"],
+            mon = subprocess.run([PY, "-m", "gcs.bus.monitor", *base, "--once"],
                                  capture_output=True, text=True, timeout=30)
             assert mon.returncode == 0 and "49 vehicles" in mon.stdout, mon.stderr
-            r = subprocess.run([PY, "-m", "gcs.monitor", *base, "--send", "hold"],
+            r = subprocess.run([PY, "-m", "gcs.bus.monitor", *base, "--send", "hold"],
                                capture_output=True, text=True, timeout=30)
             assert r.returncode == 0 and "accepted" in r.stdout
         finally:
@@ -427,7 +424,7 @@ def test_zenoh_config_file(cluster, tmp_path):
     conf = tmp_path / "zenoh.json5"
     conf.write_text('{ mode: "peer", connect: { endpoints: ["' + cluster["ep"] + '"] },\n'
                     '  scouting: { multicast: { enabled: false } } }\n')
-    mon = subprocess.run([PY, "-m", "gcs.monitor", "--fleet", cluster["fleet"],
+    mon = subprocess.run([PY, "-m", "gcs.bus.monitor", "--fleet", cluster["fleet"],
                           "--zenoh-config", str(conf), "--once"], capture_output=True,
                          text=True, timeout=30)
     assert mon.returncode == 0 and "49 vehicles" in mon.stdout, mon.stderr
@@ -435,7 +432,7 @@ def test_zenoh_config_file(cluster, tmp_path):
 
 def test_client_without_router_fails_at_once():
     t0 = time.monotonic()
-    r = subprocess.run([PY, "-m", "gcs.monitor", "--zenoh-mode", "client", "--zenoh-connect",
+    r = subprocess.run([PY, "-m", "gcs.bus.monitor", "--zenoh-mode", "client", "--zenoh-connect",
                         f"tcp/127.0.0.1:{free_port()}", "--once"], capture_output=True,
                        text=True, timeout=30)
     assert r.returncode == 2 and "cannot open a client session" in r.stderr, r.stderr

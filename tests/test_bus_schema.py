@@ -10,10 +10,10 @@ import sys
 import numpy as np
 import pytest
 
-from gcs import schema
-from gcs.bus import BusConfig, BusError, _ranges, parse_endpoint
-from gcs.node import parse_uavs, snapshot_arrays
-from gcs.schema import SchemaError
+from gcs.bus import BusConfig, BusError, parse_endpoint, schema
+from gcs.bus.fleetbus import _ranges
+from gcs.bus.node import parse_uavs, snapshot_arrays
+from gcs.bus.schema import SchemaError
 from planner.scenario import apply_guidance
 
 
@@ -157,7 +157,7 @@ def test_apply_guidance():
     (["gcs.planner_entry", "node", "--uavs", "9-3"], "--uavs '9-3'"),
     (["gcs.planner_entry", "node", "--uavs", "1-5", "--zenoh-connect", "127.0.0.1"],
      "endpoint"),
-    (["gcs.monitor", "--zenoh-listen", "tcp/127.0.0.1:99999"], "port 1..65535"),
+    (["gcs.bus.monitor", "--zenoh-listen", "tcp/127.0.0.1:99999"], "port 1..65535"),
 ])
 def test_cli_bad_input_one_line_exit_2(argv, words):
     r = subprocess.run([sys.executable, "-m", *argv], capture_output=True, text=True,
@@ -234,8 +234,9 @@ def test_plan_weight_rows_validated():
 def test_wait_remote_skips_dead_nodes():
     import asyncio
 
-    from gcs.bus import FleetBus, _Remote
-    from gcs.bus_bench import free_port
+    from gcs.bus import FleetBus
+    from gcs.bus.fleetbus import _Remote
+    from gcs.measure.bus_bench import free_port
 
     now = [100.0]
     with FleetBus(BusConfig(fleet="w", listen=(f"tcp/127.0.0.1:{free_port()}",)),

@@ -30,17 +30,11 @@ from rich.console import Console, Group
 from rich.table import Table
 from rich.text import Text
 
-from . import schema
-from .bus import (
-    DEFAULT_ENDPOINT,
-    BusConfig,
-    add_bus_arguments,
-    bus_config_from_args,
-    open_session,
-    send_command,
-)
-from .errors import GcsError
-from .schema import SchemaError
+from ..errors import GcsError
+from .keys import DEFAULT_ENDPOINT, BusConfig, open_session
+from .options import add_bus_arguments, bus_config_from_args
+from .schema import COMMAND_NAMES, RTL, Hold, LandAll, Resume, SchemaError, SetVelocity, decode
+from .send import send_command
 
 __all__ = ["FleetMonitor", "render", "main"]
 
@@ -76,7 +70,7 @@ class FleetMonitor:
 
     def _decode(self, sample: zenoh.Sample, kind: str) -> dict | None:
         try:
-            return schema.decode(sample.payload.to_bytes(), kind)
+            return decode(sample.payload.to_bytes(), kind)
         except SchemaError as exc:
             reason = exc.reason
         except Exception as exc:  # never let a payload kill zenoh's thread
@@ -121,7 +115,7 @@ class FleetMonitor:
             if reply.ok is None:
                 continue
             try:
-                msg = schema.decode(reply.ok.payload.to_bytes(), "status")
+                msg = decode(reply.ok.payload.to_bytes(), "status")
             except SchemaError as exc:
                 with self._lock:
                     self.refused += 1
@@ -228,7 +222,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, help="stop after this many wall s")
     p.add_argument("--timeout", type=float, default=3.0,
                    help="wall s to wait for the status answer or an ack")
-    p.add_argument("--send", choices=schema.COMMAND_NAMES,
+    p.add_argument("--send", choices=COMMAND_NAMES,
                    help="send this operator command, wait for its ack, exit")
     p.add_argument("--heading", type=float, help="set_velocity: dcore, deg from North to East")
     p.add_argument("--speed", type=float, help="set_velocity: V^e_xy, m/s")
@@ -242,10 +236,10 @@ def _send(args: argparse.Namespace, cfg: BusConfig) -> int:
             sys.stderr.write("gcs monitor: error: --send set_velocity needs --heading and "
                              "--speed\n")
             return 2
-        cmd = schema.SetVelocity(cid, math.radians(args.heading), args.speed)
+        cmd = SetVelocity(cid, math.radians(args.heading), args.speed)
     else:
-        cmd = {"hold": schema.Hold, "resume": schema.Resume, "land_all": schema.LandAll,
-               "rtl": schema.RTL}[args.send](cid)
+        cmd = {"hold": Hold, "resume": Resume, "land_all": LandAll,
+               "rtl": RTL}[args.send](cid)
     session = open_session(cfg)
     try:
         ack = send_command(session, cfg.keys, cmd, args.timeout)

@@ -39,17 +39,10 @@ from planner.errors import PlannerError
 from planner.runner import plan_tick
 from planner.scenario import apply_guidance, load_scenario
 
-from . import schema
-from .bus import (
-    DEFAULT_ENDPOINT,
-    BusConfig,
-    BusError,
-    add_bus_arguments,
-    bus_config_from_args,
-    open_session,
-)
-from .errors import GcsError
-from .schema import SchemaError
+from ..errors import GcsError
+from .keys import DEFAULT_ENDPOINT, BusConfig, BusError, open_session
+from .options import add_bus_arguments, bus_config_from_args
+from .schema import SCHEMA_VERSION, SchemaError, decode, encode
 
 __all__ = ["NodeConfig", "PlannerNode", "parse_uavs", "snapshot_arrays",
            "main"]
@@ -160,7 +153,7 @@ class PlannerNode:
 
     def _on_state(self, sample) -> None:
         try:
-            msg = schema.decode(sample.payload.to_bytes(), "fleet_state")
+            msg = decode(sample.payload.to_bytes(), "fleet_state")
         except SchemaError as exc:
             self.refused += 1
             log.warning("refused a payload on %s: %s", sample.key_expr, exc.reason)
@@ -193,7 +186,7 @@ class PlannerNode:
                          self.rng, speed, yaw)
         self.obstacle = tick.obstacle
         v = tick.v_target[rows]
-        out = {"v": schema.SCHEMA_VERSION, "kind": "plan", "t": msg["t"], "tick": msg["tick"],
+        out = {"v": SCHEMA_VERSION, "kind": "plan", "t": msg["t"], "tick": msg["tick"],
                 "seq": msg["seq"], "sent": msg["sent"], "node": self.cfg.name,
                 "planner": self.planner.name, "sysid": [ids[i] for i in rows],
                 "v_target": [[float(a), float(b)] for a, b in v.tolist()],
@@ -233,7 +226,7 @@ class PlannerNode:
                 log.warning("tick %s not planned: %s", msg["tick"], exc)
                 continue
             if out is not None:
-                self._pub.put(schema.encode(out))
+                self._pub.put(encode(out))
                 self.planned += 1
 
     def close(self) -> None:

@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import GcsError
+from ..errors import GcsError
 
 __all__ = ["SCHEMA_VERSION", "SchemaError", "COMMAND_NAMES", "SetVelocity", "Hold", "Resume",
            "LandAll", "RTL", "Command", "encode", "decode", "command_payload",

@@ -1,4 +1,4 @@
-"""Benchmark of the bus: ``python -m gcs.bus_bench``.
+"""Benchmark of the bus: ``python -m gcs.measure.bus_bench``.
 
 This process stands in for the bridge: it listens on a free 127.0.0.1 port, starts
 ``--nodes`` planner node processes (``flock-planner node``, the UAVs split evenly) that
@@ -31,7 +31,7 @@ import numpy as np
 
 from planner.scenario import load_scenario
 
-from .bus import BusConfig, FleetBus
+from ..bus import BusConfig, FleetBus
 
 __all__ = ["free_port", "bench", "main"]
 
@@ -48,100 +48,148 @@ def _split(n: int, parts: int) -> list[str]:
     return [f"{a + 1}-{b}" for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
 
 
+class _Samples:
+    """Send and full-answer times (perf_counter s) of the state samples, by ``seq``;
+    written on the caller's thread and on zenoh's (:meth:`on_plan`), read under ``lock``."""
+
+    def __init__(self, uavs: int) -> None:
+        self.uavs = uavs
+        self.sent: dict[int, float] = {}
+        self.got: dict[int, set] = {}
+        self.done: dict[int, float] = {}
+        self.seq = 0
+        """Samples published so far (the next one's seq)."""
+        self.lock = threading.Lock()
+
+    def on_plan(self, msg: dict) -> None:
+        now = time.perf_counter()
+        with self.lock:
+            s = self.got.setdefault(msg["seq"], set())
+            s.update(msg["sysid"])
+            if len(s) == self.uavs and msg["seq"] not in self.done:
+                self.done[msg["seq"]] = now
+
+
+class _Fleet:
+    """The published fleet: the scenario's start flown straight at its velocities."""
+
+    def __init__(self, bus: FleetBus, samples: _Samples, scenario: str, uavs: int,
+                 weights: bool) -> None:
+        sc = load_scenario(scenario)
+        pos0, vel0 = sc.initial_state(np.random.default_rng(0))
+        if len(pos0) < uavs:
+            raise SystemExit(f"scenario {scenario} has {len(pos0)} UAVs < {uavs}")
+        self.pos0, self.vel0 = pos0[:uavs], vel0[:uavs]
+        self.yaw = np.arctan2(self.vel0[:, 1], self.vel0[:, 0])
+        self.ids = list(range(1, uavs + 1))
+        self.mode, self.armed, self.age = ["GUIDED"] * uavs, [True] * uavs, np.zeros(uavs)
+        self.scenario = sc.name
+        self.bus, self.samples, self.weights = bus, samples, weights
+
+    def publish(self, k: int, t: float) -> None:
+        """Put sample ``seq`` as tick ``k`` at mission ``t`` s, its send time noted."""
+        s = self.samples
+        with s.lock:
+            s.sent[s.seq] = time.perf_counter()
+        self.bus.publish_state(t, self.ids, self.pos0 + self.vel0 * t, self.vel0, self.yaw,
+                               self.mode, self.armed, self.age, tick=k,
+                               scenario=self.scenario, want_weights=self.weights)
+        s.seq += 1
+
+
+def _start_nodes(fleet: str, ep: str, uavs: int, nodes: int, planner: str,
+                 scenario: str) -> list[subprocess.Popen]:
+    """``nodes`` planner node processes connecting to ``ep``, the UAVs split evenly."""
+    return [subprocess.Popen(
+        [sys.executable, "-m", "gcs.planner_entry", "node", "--fleet", fleet, "--uavs", r,
+         "--planner", planner, "--scenario", scenario, "--zenoh-connect", ep, "--quiet",
+         "--name", f"n{j}"], stdout=subprocess.DEVNULL)
+        for j, r in enumerate(_split(uavs, nodes))]
+
+
+def _stop_nodes(procs: list[subprocess.Popen]) -> None:
+    for p in procs:
+        p.terminate()
+    for p in procs:
+        try:
+            p.wait(10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+
+
+def _warm_up(fleet: _Fleet, rate: float) -> int:
+    """Publish ticks until every node answers a whole one (imports, compilation); returns
+    the next tick."""
+    deadline = time.monotonic() + 90.0
+    k = 0
+    while time.monotonic() < deadline:
+        fleet.publish(k, k / rate)
+        k += 1
+        time.sleep(1.0 / rate)
+        with fleet.samples.lock:
+            if fleet.samples.done:
+                return k
+    raise SystemExit("the planner nodes did not answer within 90 s")
+
+
+def _idle_cpu(idle: float) -> float:
+    """CPU of this process (all threads) over ``idle`` wall s, as a fraction of one core."""
+    c0, w0 = time.process_time(), time.perf_counter()
+    time.sleep(idle)
+    return (time.process_time() - c0) / (time.perf_counter() - w0)
+
+
+def _measure(fleet: _Fleet, k: int, rate: float, duration: float
+             ) -> tuple[np.ndarray, int, float, list[float]]:
+    """Publish from tick ``k`` at ``rate`` Hz for ``duration`` wall s: (round trips s of
+    the samples answered in full, samples sent, CPU fraction of one core, s inside the
+    publishing calls per sample)."""
+    s = fleet.samples
+    with s.lock:
+        first = s.seq
+    period = 1.0 / rate
+    in_calls = []
+    c0, w0 = time.process_time(), time.perf_counter()
+    nxt = w0
+    while time.perf_counter() - w0 < duration:
+        nxt += period
+        a = time.perf_counter()
+        with s.lock:
+            answered = (s.seq - 1) in s.done
+        fleet.publish(k, k * period)
+        k += 1
+        if answered:  # the previous sample's setpoints "as sent", as the bridge would
+            fleet.bus.publish_setpoints(k * period, fleet.ids, fleet.vel0, "remote")
+        in_calls.append(time.perf_counter() - a)
+        time.sleep(max(0.0, nxt - time.perf_counter()))
+    time.sleep(0.3)
+    wall = time.perf_counter() - w0
+    busy_cpu = (time.process_time() - c0) / wall
+    with s.lock:
+        lat = np.array([s.done[q] - s.sent[q] for q in range(first, s.seq) if q in s.done])
+        n_sent = s.seq - first
+    return lat, n_sent, busy_cpu, in_calls
+
+
 def bench(uavs: int = 49, rate: float = 10.0, duration: float = 20.0, nodes: int = 2,
           planner: str = "nn", scenario: str = "paper-49", idle: float = 3.0,
           per_uav: bool = True, weights: bool = False) -> dict:
     """Run the benchmark (see the module docstring); returns the figures (ms, %)."""
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
-    fleet = f"bench{os.getpid()}"
-    cfg = BusConfig(fleet=fleet, listen=(ep,), per_uav_state=per_uav)
-    sent: dict[int, float] = {}
-    got: dict[int, set] = {}
-    done: dict[int, float] = {}
-    lock = threading.Lock()
-    ids = list(range(1, uavs + 1))
-
-    def on_plan(msg: dict) -> None:
-        now = time.perf_counter()
-        with lock:
-            s = got.setdefault(msg["seq"], set())
-            s.update(msg["sysid"])
-            if len(s) == uavs and msg["seq"] not in done:
-                done[msg["seq"]] = now
-
-    bus = FleetBus(cfg, on_plan=on_plan)
-    procs = [subprocess.Popen(
-        [sys.executable, "-m", "gcs.planner_entry", "node", "--fleet", fleet, "--uavs", r,
-         "--planner", planner, "--scenario", scenario, "--zenoh-connect", ep, "--quiet",
-         "--name", f"n{j}"], stdout=subprocess.DEVNULL)
-        for j, r in enumerate(_split(uavs, nodes))]
+    name = f"bench{os.getpid()}"
+    samples = _Samples(uavs)
+    bus = FleetBus(BusConfig(fleet=name, listen=(ep,), per_uav_state=per_uav),
+                   on_plan=samples.on_plan)
+    procs = _start_nodes(name, ep, uavs, nodes, planner, scenario)
     try:
-        sc = load_scenario(scenario)
-        pos0, vel0 = sc.initial_state(np.random.default_rng(0))
-        if len(pos0) < uavs:
-            raise SystemExit(f"scenario {scenario} has {len(pos0)} UAVs < {uavs}")
-        pos0, vel0 = pos0[:uavs], vel0[:uavs]
-        yaw = np.arctan2(vel0[:, 1], vel0[:, 0])
-        mode, armed, age = ["GUIDED"] * uavs, [True] * uavs, np.zeros(uavs)
-        seq = 0
-
-        def publish(k: int, t: float) -> None:
-            nonlocal seq
-            with lock:
-                sent[seq] = time.perf_counter()
-            bus.publish_state(t, ids, pos0 + vel0 * t, vel0, yaw, mode, armed, age, tick=k,
-                              scenario=sc.name, want_weights=weights)
-            seq += 1
-
-        # warm up: until every node answers a whole tick (imports, compilation)
-        deadline = time.monotonic() + 90.0
-        k = 0
-        while time.monotonic() < deadline:
-            publish(k, k / rate)
-            k += 1
-            time.sleep(1.0 / rate)
-            with lock:
-                if done:
-                    break
-        else:
-            raise SystemExit("the planner nodes did not answer within 90 s")
+        fleet = _Fleet(bus, samples, scenario, uavs, weights)
+        k = _warm_up(fleet, rate)
         time.sleep(0.5)
-        # idle CPU of the same process (session open, nodes connected)
-        c0, w0 = time.process_time(), time.perf_counter()
-        time.sleep(idle)
-        idle_cpu = (time.process_time() - c0) / (time.perf_counter() - w0)
-        with lock:
-            first = seq
-        period = 1.0 / rate
-        in_calls = []
-        c0, w0 = time.process_time(), time.perf_counter()
-        nxt = w0
-        while time.perf_counter() - w0 < duration:
-            nxt += period
-            a = time.perf_counter()
-            with lock:
-                answered = (seq - 1) in done
-            publish(k, k * period)
-            k += 1
-            if answered:  # the previous sample's setpoints "as sent", as the bridge would
-                bus.publish_setpoints(k * period, ids, vel0, "remote")
-            in_calls.append(time.perf_counter() - a)
-            time.sleep(max(0.0, nxt - time.perf_counter()))
-        time.sleep(0.3)
-        wall = time.perf_counter() - w0
-        busy_cpu = (time.process_time() - c0) / wall
-        with lock:
-            lat = np.array([done[s] - sent[s] for s in range(first, seq) if s in done])
-            n_sent = seq - first
+        idle_cpu = _idle_cpu(idle)  # the same process: session open, nodes connected
+        lat, n_sent, busy_cpu, in_calls = _measure(fleet, k, rate, duration)
     finally:
-        for p in procs:
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        _stop_nodes(procs)
         bus.close()
     return {"uavs": uavs, "rate_hz": rate, "nodes": len(procs), "planner": planner,
             "samples": int(n_sent), "completed": int(len(lat)),
@@ -155,8 +203,8 @@ def bench(uavs: int = 49, rate: float = 10.0, duration: float = 20.0, nodes: int
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    """``python -m gcs.bus_bench [--uavs 49] [--rate 10] [--duration 20] [--nodes 2]``."""
-    p = argparse.ArgumentParser(prog="python -m gcs.bus_bench", description=__doc__.split(
+    """``python -m gcs.measure.bus_bench [--uavs 49] [--rate 10] [--duration 20] [--nodes 2]``."""
+    p = argparse.ArgumentParser(prog="python -m gcs.measure.bus_bench", description=__doc__.split(
         "\n")[0])
     p.add_argument("--uavs", type=int, default=49)
     p.add_argument("--rate", type=float, default=10.0, help="state samples per s")
