@@ -9,7 +9,7 @@ Each tick k (mission time t_k = k ts, on the vehicles' clock, :mod:`gcs.clock`):
    stale ones are left out of the plan, get no setpoints, and are reported;
 2. :func:`planner.runner.plan_tick` gives v* (the scenario supplies obstacles and the
    dcore schedule by mission time);
-3. :func:`guard_setpoints` makes every v* finite and no faster than v_max;
+3. :func:`gcs.guard.guard_setpoints` makes every v* finite and no faster than v_max;
 4. each vehicle gets SET_POSITION_TARGET_LOCAL_NED, MAV_FRAME_LOCAL_NED, velocity only
    (type_mask 3527: vx, vy, vz used, vz = 0), resent at ``setpoint_rate`` Hz between
    ticks (ArduPilot's GUIDED stops after GUID_TIMEOUT = 3 s, PX4's OFFBOARD after
@@ -30,7 +30,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Awaitable, Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -44,6 +44,7 @@ from planner.sparse import warm_up as warm_sparse
 from .clock import Clock
 from .errors import GcsConfigError
 from .fleet import Fleet, Vehicle
+from .flightlog import FlightLog
 from .guard import (
     CAUTION,
     HOLD,
@@ -52,6 +53,7 @@ from .guard import (
     OverrunStats,
     degrade_setpoints,
     flock_stalled,
+    guard_setpoints,
     held_vehicles,
     keep_clear,
     overrun_level,
@@ -65,14 +67,9 @@ from .link import Link
 from .predict import MAX_WINDOW, Commanded, median_rtt, warm_up
 from .response import ResponseModels
 from .threads import single_blas_thread
-from .wire import VELOCITY_MASK, velocity_message
+from .wire import velocity_message
 
-__all__ = ["VELOCITY_MASK", "ControlConfig", "FlightLog", "guard_setpoints",
-           "velocity_setpoint", "FlockController", "LOG_WEIGHTS_MAX"]
-
-LOG_WEIGHTS_MAX = 100
-"""Largest flock whose weight matrices the flight log keeps (issue 17)."""
-
+__all__ = ["ControlConfig", "FlockController", "TickHook"]
 
 @dataclass(frozen=True)
 class ControlConfig:
@@ -176,156 +173,6 @@ class ControlConfig:
                                  f"at least age_caution = {self.age_caution:g} s")
 
 
-def guard_setpoints(v: np.ndarray, fallback: np.ndarray | None, v_max: float
-                    ) -> tuple[np.ndarray, np.ndarray]:
-    """Make velocity setpoints safe to send.
-
-    ``v`` (N, 2) m/s from the planner (anything: NaN, inf, huge); ``fallback`` (N, 2) m/s
-    used for a row that is not finite (e.g. the vehicle's measured velocity; rows of it
-    that are not finite themselves become 0). Every row of the result is finite with a
-    norm in [0, ``v_max``] (longer rows are scaled down, keeping their direction).
-    Returns (safe (N, 2), changed (N,) bool: rows replaced or scaled).
-    """
-    v = np.array(v, dtype=float, copy=True).reshape(-1, 2)
-    bad = ~np.isfinite(v).all(axis=1)
-    if bad.any():
-        fb = np.zeros_like(v) if fallback is None else \
-            np.array(fallback, dtype=float).reshape(-1, 2)
-        fb = np.where(np.isfinite(fb).all(axis=1)[:, None], fb, 0.0)
-        v[bad] = fb[bad]
-    with np.errstate(over="ignore", invalid="ignore"):
-        norm = np.hypot(v[:, 0], v[:, 1])
-    norm = np.where(np.isfinite(norm), norm, np.inf)  # rows too large to square
-    over = norm > v_max
-    if over.any():
-        big = np.abs(v[over]).max(axis=1, keepdims=True)
-        unit = v[over] / big
-        unit /= np.hypot(unit[:, 0], unit[:, 1])[:, None]
-        v[over] = unit * (v_max * (1.0 - 1e-12))
-    # rounding can leave a norm a hair above v_max: scale once more if so
-    norm = np.hypot(v[:, 0], v[:, 1])
-    v = np.where((norm > v_max)[:, None], v * (v_max / np.maximum(norm, 1e-300))[:, None], v)
-    return v, bad | over
-
-
-def velocity_setpoint(target_system: int, target_component: int, vn: float, ve: float,
-                      time_boot_ms: int = 0) -> Any:
-    """SET_POSITION_TARGET_LOCAL_NED, LOCAL_NED, velocity only (vn, ve m/s, vd 0)."""
-    return velocity_message(target_system, target_component, vn, ve, time_boot_ms)
-
-
-@dataclass
-class FlightLog:
-    """Time series of the flock phase, over P participating vehicles (rows NaN while a
-    vehicle was left out). K ticks planned, K+1 samples at t = 0, ts, ..., K ts.
-
-    t (K+1,) mission s; positions (K+1, P, 2) m; velocities (K+1, P, 2) m/s; speed, yaw,
-    delta (K+1, P); dcore (K+1,); v_target (K, P, 2) m/s (as sent); obj1, obj2 (K, P);
-    weights (K, P, P) (empty, (K, 0, 0), above :data:`LOG_WEIGHTS_MAX` vehicles: the
-    matrix is P^2 a tick, 2.9 GB for a 1000-vehicle mission); obstacle (K+1,); latency
-    (K,) wall s from snapshot to last setpoint sent; included (K+1, P) bool."""
-
-    sysids: list[int]
-    t: np.ndarray
-    positions: np.ndarray
-    velocities: np.ndarray
-    speed: np.ndarray
-    yaw: np.ndarray
-    delta: np.ndarray
-    dcore: np.ndarray
-    v_target: np.ndarray
-    weights: np.ndarray
-    obj1: np.ndarray
-    obj2: np.ndarray
-    obstacle: np.ndarray
-    included: np.ndarray
-    latency: np.ndarray
-    obstacles: np.ndarray
-    plan_latency: np.ndarray | None = None
-    """(K,) wall s inside plan_tick alone."""
-    tick_cpu: np.ndarray | None = None
-    """(K,) CPU s the bridge's thread spent from the snapshot to the last setpoint sent (the
-    tick's own cost: on a busy machine its wall latency also counts the waits for a core)."""
-    residual: np.ndarray | None = None
-    """(K, P) m: each vehicle's prediction residual at tick k (NaN where none was
-    measured; :meth:`FlockController._residual`)."""
-    late: np.ndarray | None = None
-    """(K,) vehicle s each tick's sends were past its instant (negative: early, the lead;
-    issue 15's overrun levels, :func:`gcs.guard.overrun_level`)."""
-    level: np.ndarray | None = None
-    """(K,) the overrun level each tick was flown at (0 on time, 1 caution, 2 hold; -1
-    not flown)."""
-    overrun: dict = field(default_factory=dict)
-    """The degradations counted (:class:`gcs.guard.OverrunStats`)."""
-    link_bytes: tuple[int, int] = (0, 0)
-    """(received, sent) bytes on the participants' links during the flock phase."""
-    setpoints_sent: int = 0
-    guarded: int = 0
-    """Setpoints the guard had to replace or scale."""
-    missed_ticks: int = 0
-    """Ticks skipped because the loop was more than one ts late."""
-    holds: list = field(default_factory=list)
-    """(mission t, vehicle s held) for every operator hold: the mission clock stops."""
-    stale_reports: list = field(default_factory=list)
-    """(mission t, sysid, reason) for every vehicle left out of a tick."""
-    wall_time: float = 0.0
-    cpu_time: float = 0.0
-    """CPU seconds of the bridge's process during the flock phase."""
-    meta: dict = field(default_factory=dict)
-
-    @classmethod
-    def empty(cls, sysids: list[int], k: int, obstacles: np.ndarray, ts: float) -> FlightLog:
-        p = len(sysids)
-        nan = np.nan
-        wshape = (k, p, p) if p <= LOG_WEIGHTS_MAX else (k, 0, 0)
-        return cls(sysids=list(sysids), t=np.arange(k + 1) * ts,
-                   positions=np.full((k + 1, p, 2), nan), velocities=np.full((k + 1, p, 2), nan),
-                   speed=np.full((k + 1, p), nan), yaw=np.full((k + 1, p), nan),
-                   delta=np.full((k + 1, p), nan), dcore=np.full(k + 1, nan),
-                   v_target=np.full((k, p, 2), nan), weights=np.full(wshape, nan),
-                   obj1=np.full((k, p), nan), obj2=np.full((k, p), nan),
-                   obstacle=np.full(k + 1, -1), included=np.zeros((k + 1, p), dtype=bool),
-                   latency=np.full(k, nan), obstacles=np.asarray(obstacles, float).reshape(-1, 3),
-                   plan_latency=np.full(k, nan), tick_cpu=np.full(k, nan),
-                   residual=np.full((k, p), nan),
-                   late=np.full(k, nan), level=np.full(k, -1))
-
-    def truncated(self, k: int) -> FlightLog:
-        """The log up to sample ``k`` (a flight stopped early)."""
-        from dataclasses import replace
-        s1, s0 = slice(0, k + 1), slice(0, k)
-        return replace(self, t=self.t[s1], positions=self.positions[s1],
-                       velocities=self.velocities[s1], speed=self.speed[s1], yaw=self.yaw[s1],
-                       delta=self.delta[s1], dcore=self.dcore[s1], v_target=self.v_target[s0],
-                       weights=self.weights[s0], obj1=self.obj1[s0], obj2=self.obj2[s0],
-                       obstacle=self.obstacle[s1], included=self.included[s1],
-                       latency=self.latency[s0], plan_latency=self.plan_latency[s0],
-                       tick_cpu=None if self.tick_cpu is None else self.tick_cpu[s0],
-                       residual=self.residual[s0],
-                       late=None if self.late is None else self.late[s0],
-                       level=None if self.level is None else self.level[s0])
-
-    def executed(self) -> np.ndarray:
-        """Samples actually taken (a missed tick leaves its row empty), bool (K+1,)."""
-        return self.included.any(axis=1)
-
-    def survivors(self) -> np.ndarray:
-        """Columns of the vehicles included at every sample taken."""
-        rows = self.executed()
-        if not rows.any():
-            return np.zeros(0, dtype=np.intp)
-        return np.flatnonzero(self.included[rows].all(axis=0))
-
-    def as_run(self) -> dict:
-        """The survivors' series at the samples taken, as a dict
-        :func:`planner.metrics.summarise` accepts."""
-        cols, rows = self.survivors(), self.executed()
-        pick = np.ix_(rows, cols)
-        return {"t": self.t[rows], "positions": self.positions[rows][:, cols],
-                "speed": self.speed[pick], "yaw": self.yaw[pick], "delta": self.delta[pick],
-                "obstacles": self.obstacles, "wall_time": self.wall_time}
-
-
 TickHook = Callable[[int, float, dict], None]
 """``hook(k, mission_t, data)`` after each tick (recording, table)."""
 
@@ -417,8 +264,8 @@ class FlockController:
             link.send_velocity(v.addr, v.sysid, v.compid, float(sp[0]), float(sp[1]),
                                int(now * 1000))
         else:
-            v.send(velocity_setpoint(v.sysid, v.compid, float(sp[0]), float(sp[1]),
-                                     int(now * 1000)))
+            v.send(velocity_message(v.sysid, v.compid, float(sp[0]), float(sp[1]),
+                                    int(now * 1000)))
         v.setpoint_t = now
         self.sent += 1
 

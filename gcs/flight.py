@@ -159,7 +159,8 @@ class FlightOptions:
             if getattr(self, name) not in allowed:
                 raise GcsConfigError(name, getattr(self, name), " or ".join(allowed))
         if self.sitl is None and not self.connect:
-            raise GcsConfigError("connect", None, "at least one link URL, or a built-in simulator (sitl)")
+            raise GcsConfigError("connect", None,
+                                 "at least one link URL, or a built-in simulator (sitl)")
         if self.allow_unsigned and not self.signing_key:
             raise GcsConfigError("allow_unsigned", True, "only with a signing key")
         if self.origin is not None and not (len(self.origin) == 2

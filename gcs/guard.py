@@ -16,7 +16,7 @@ Faulty rows are replaced, in this order of preference, by:
 2. ``"hold"`` - the vehicle's measured velocity (it keeps flying as it flies; 0 if that
    is not finite either).
 
-Then :func:`gcs.control.guard_setpoints` (the existing guard, not duplicated here) makes
+Then :func:`guard_setpoints` (the existing guard, not duplicated here) makes
 every row finite with a speed in [0, v_max]: longer rows are scaled down keeping their
 direction, as before. Each substitution is counted per kind in
 :class:`GuardStats` and reported once per kind and vehicle as an event by the caller.
@@ -39,7 +39,8 @@ __all__ = ["GuardConfig", "GuardStats", "GuardedTick", "plan_guarded", "faulty_r
            "report_substitutions", "report_cleared", "predicted_holds", "keep_clear",
            "SETPOINT_TIMEOUT",
            "BRAKE_DECEL", "OverrunStats", "ON_TIME", "CAUTION", "HOLD", "sample_ages",
-           "overrun_level", "held_vehicles", "degrade_setpoints", "flock_stalled"]
+           "overrun_level", "held_vehicles", "degrade_setpoints", "flock_stalled",
+           "guard_setpoints"]
 
 
 @dataclass(frozen=True)
@@ -100,6 +101,38 @@ def faulty_rows(v: np.ndarray, weights: np.ndarray | None = None,
         else:
             bad[:] = True
     return bad
+
+
+def guard_setpoints(v: np.ndarray, fallback: np.ndarray | None, v_max: float
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Make velocity setpoints safe to send.
+
+    ``v`` (N, 2) m/s from the planner (anything: NaN, inf, huge); ``fallback`` (N, 2) m/s
+    used for a row that is not finite (e.g. the vehicle's measured velocity; rows of it
+    that are not finite themselves become 0). Every row of the result is finite with a
+    norm in [0, ``v_max``] (longer rows are scaled down, keeping their direction).
+    Returns (safe (N, 2), changed (N,) bool: rows replaced or scaled).
+    """
+    v = np.array(v, dtype=float, copy=True).reshape(-1, 2)
+    bad = ~np.isfinite(v).all(axis=1)
+    if bad.any():
+        fb = np.zeros_like(v) if fallback is None else \
+            np.array(fallback, dtype=float).reshape(-1, 2)
+        fb = np.where(np.isfinite(fb).all(axis=1)[:, None], fb, 0.0)
+        v[bad] = fb[bad]
+    with np.errstate(over="ignore", invalid="ignore"):
+        norm = np.hypot(v[:, 0], v[:, 1])
+    norm = np.where(np.isfinite(norm), norm, np.inf)  # rows too large to square
+    over = norm > v_max
+    if over.any():
+        big = np.abs(v[over]).max(axis=1, keepdims=True)
+        unit = v[over] / big
+        unit /= np.hypot(unit[:, 0], unit[:, 1])[:, None]
+        v[over] = unit * (v_max * (1.0 - 1e-12))
+    # rounding can leave a norm a hair above v_max: scale once more if so
+    norm = np.hypot(v[:, 0], v[:, 1])
+    v = np.where((norm > v_max)[:, None], v * (v_max / np.maximum(norm, 1e-300))[:, None], v)
+    return v, bad | over
 
 
 def plan_guarded(scenario: Any, t: float, pos: np.ndarray, vel: np.ndarray, obstacle: int,

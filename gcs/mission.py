@@ -41,9 +41,10 @@ from planner.scenario import Scenario
 from . import progress, resume
 from .clock import Clock
 from .commands import Outcome, command, mode_name, mode_params
-from .control import ControlConfig, FlightLog, FlockController
+from .control import ControlConfig, FlockController
 from .errors import GcsConfigError, VehiclesMissingError
 from .fleet import Event, Fleet, Vehicle, sysid_ranges
+from .flightlog import FlightLog
 from .link import LinkManager
 from .lockstep import Lockstep
 from .speedlimit import SpeedLimits

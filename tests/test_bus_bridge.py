@@ -17,7 +17,8 @@ import pytest
 from flight_files import HOME, short_scenario
 
 from gcs.bus import BusConfig, FleetBus, attach_bus
-from gcs.control import ControlConfig, guard_setpoints
+from gcs.control import ControlConfig
+from gcs.guard import guard_setpoints
 from gcs.measure.bus_bench import free_port
 from gcs.mission import Bridge, MissionConfig
 from planner.config import FlockConfig

@@ -84,7 +84,7 @@ def _rgb(packed: int) -> tuple[int, int, int]:
 def test_recorder_hand_worked(tmp_path: Path) -> None:
     """Two UAVs for two ticks: positions north up, one colour per UAV in the map and the
     series, one desired line each, the desired yaw averaged across +-180 deg, tracks."""
-    from gcs.control import FlightLog
+    from gcs.flightlog import FlightLog
     from gcs.recording import Recorder
     scen = SimpleNamespace(name="hand", obstacles=[[100.0, 40.0, 5.0]], t_max=1.0, ts=0.5,
                            initial_positions=np.array([[0.0, 0.0], [0.0, 5.0]]),

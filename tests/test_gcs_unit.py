@@ -11,10 +11,12 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from gcs.commands import mode_name, mode_params
-from gcs.control import VELOCITY_MASK, guard_setpoints, velocity_setpoint
 from gcs.errors import GcsConfigError, LinkUrlError
 from gcs.fleet import FlatEarth
+from gcs.guard import guard_setpoints
 from gcs.link import parse_url
+from gcs.wire import VELOCITY_MASK
+from gcs.wire import velocity_message as velocity_setpoint
 
 
 @pytest.mark.parametrize("url, kind, host, port", [
@@ -97,7 +99,7 @@ def test_flat_earth_matches_simulator() -> None:
 
 
 def test_flight_log_survivors_ignore_missed_ticks() -> None:
-    from gcs.control import FlightLog
+    from gcs.flightlog import FlightLog
     log = FlightLog.empty([1, 2, 3], 4, np.zeros((0, 3)), 0.5)
     log.included[:] = True
     log.included[2] = False          # a missed tick: nobody sampled

@@ -9,8 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from gcs.control import ControlConfig, FlightLog
+from gcs.control import ControlConfig
 from gcs.errors import GcsConfigError
+from gcs.flightlog import FlightLog
 from gcs.guard import (
     CAUTION,
     HOLD,

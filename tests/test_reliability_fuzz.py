@@ -150,7 +150,7 @@ def test_absurd_positions_still_give_a_safe_setpoint(lat, lon, v):
             0, lat[s - 1], lon[s - 1], 0, 0, v[2 * s - 2], v[2 * s - 1], 0, 0), s, 1), ("h", s))
     _assert_finite(fleet)
     pos, vel, _ = fleet.snapshot(fleet.by_slot, 0.0)
-    from gcs.control import guard_setpoints
+    from gcs.guard import guard_setpoints
     g = plan_guarded(_SC, 0.0, pos, vel, -1, FixedWeights(), FlockConfig(),
                      np.random.default_rng(0))
     safe, _ = guard_setpoints(g.v_target, vel, 15.0)

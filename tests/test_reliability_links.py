@@ -12,9 +12,9 @@ import numpy as np
 from flight_files import HOME, short_scenario
 
 from gcs.control import ControlConfig
+from gcs.measure.reliability import Level, fly_level, table
 from gcs.mission import Bridge, MissionConfig
 from gcs.recording import Recorder
-from gcs.measure.reliability import Level, fly_level, table
 from planner.config import FlockConfig
 from planner.scenario import load_scenario
 
