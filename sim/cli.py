@@ -16,11 +16,12 @@ import signal
 import sys
 from collections.abc import Sequence
 
+from .config import SimConfig, parse_udp_address
 from .errors import LinkError, SimError
 from .faults import FaultConfig, parse_kill_revive
 from .physics import AirframeConfig
 from .signing import load_key
-from .simulator import SimConfig, Simulator, parse_udp_address
+from .simulator import Simulator
 
 __all__ = ["main", "build_parser", "config_from_args"]
 

@@ -22,8 +22,9 @@ from planner.planners import make_planner
 from planner.runner import plan_tick
 from planner.scenario import load_scenario
 
+from .config import SimConfig
 from .physics import VEL
-from .simulator import SimConfig, Simulator
+from .simulator import Simulator
 
 __all__ = ["fly", "main"]
 

@@ -13,10 +13,11 @@ stays as its oracle (``tests/test_sim_contacts.py``).
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
-__all__ = ["contact_pairs", "warm_up"]
+__all__ = ["contact_pairs", "warm_up", "ContactWatch"]
 
 
 def _pairs_py(pos, alt, airborne, limit2):  # pragma: no cover - compiled below
@@ -83,3 +84,37 @@ def warm_up() -> None:
     not at the first step with two vehicles airborne (seconds on a busy machine: long
     enough for the ground station to lose every vehicle)."""
     contact_pairs(np.zeros((2, 2)), np.ones(2), np.ones(2, dtype=bool), 0.25, np.zeros((0, 3)))
+
+
+class ContactWatch:
+    """Who touches whom from one physics step to the next: each contact is news once, at
+    the step it starts (``obstacles`` (M, 3) north m, east m, radius m; ``radius`` m, a
+    vehicle's body)."""
+
+    def __init__(self, n: int, obstacles: np.ndarray, radius: float) -> None:
+        self.obstacles = obstacles
+        self.radius = radius
+        self.touching: set[tuple[int, int]] = set()
+        """Slot pairs (i < j) touching at the last step (:func:`contact_pairs`)."""
+        self.touching_obst = np.zeros((n, len(obstacles)), dtype=bool)
+        """(N, M) the vehicles overlapping each obstacle at the last step."""
+
+    def update(self, pos: np.ndarray, alt: np.ndarray, airborne: np.ndarray
+               ) -> tuple[list[tuple[int, int]], list[tuple[Any, Any]], float]:
+        """This step's news from ``pos`` (N, 2) m, ``alt`` (N,) m, ``airborne`` (N,) bool:
+        (the vehicle pairs that started touching, in order; the (vehicle, obstacle)
+        pairs that did; the smallest 3-D distance between two airborne vehicles, m, inf
+        with fewer than two)."""
+        if not airborne.any():
+            self.touching = set()
+            self.touching_obst[:] = False
+            return [], [], math.inf
+        pairs, obst, closest = contact_pairs(pos, alt, airborne, self.radius, self.obstacles)
+        touching = set(map(tuple, pairs.tolist())) if len(pairs) else set()
+        started = sorted(touching - self.touching)
+        self.touching = touching
+        started_obst: list[tuple[Any, Any]] = []
+        if obst.size:
+            started_obst = list(zip(*np.nonzero(obst & ~self.touching_obst), strict=True))
+            self.touching_obst = obst
+        return started, started_obst, closest

@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from .airframe import limits_si
 from .modes import Mode
 from .physics import GROUND, HOLD, LAND, POS, TAKEOFF
-from .typemask import IGNORE_POS, IGNORE_VEL, POSITION_MASK
+from .typemask import IGNORE_POS, IGNORE_VEL, POSITION_MASK, VELOCITY_ALTITUDE_MASK
 
 __all__ = ["FlightLogic"]
 
@@ -120,6 +120,20 @@ class FlightLogic:
         x, y, _ = self.local_ned()
         self.target[:] = (x, y, -alt, 0.0, 0.0, 0.0)
         self.target_mask = POSITION_MASK
+
+    def start_airborne(self, alt: float, velocity: np.ndarray) -> None:
+        """Start in the air at home, ``alt`` m up, armed, in the guided mode, flying the
+        horizontal ``velocity`` (2,) m/s at constant altitude as if that setpoint had just
+        arrived (it expires like any other: GUID_TIMEOUT / COM_OF_LOSS_T)."""
+        f, i = self.fleet, self.i
+        f.place(i, f.home[i], alt, velocity)
+        self.armed = True
+        self.flying = True
+        self.mode = self.profile.mode(self.profile.guided_mode)
+        self._set_speeds()
+        target = np.array([0.0, 0.0, -alt, velocity[0], velocity[1], 0.0])
+        self._record_setpoint(target, VELOCITY_ALTITUDE_MASK)
+        self._apply_target()
 
     # ------------------------------------------------------------------ arming
     def arm(self, arm: bool, force: bool = False) -> str | None:

@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from .simulator import SimConfig, Simulator
+from .config import SimConfig
+from .simulator import Simulator
 from .typemask import VELOCITY_MASK
 
 __all__ = ["REFERENCE", "Reference", "load_reference", "replay", "step_figures", "main"]

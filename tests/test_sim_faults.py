@@ -13,10 +13,11 @@ import numpy as np
 import pytest
 
 from sim.client import MavClient
+from sim.config import SimConfig, grid_positions, parse_udp_address
 from sim.errors import SimConfigError
 from sim.faults import FaultConfig, parse_kill
 from sim.physics import AirframeConfig
-from sim.simulator import SimConfig, Simulator, grid_positions, parse_udp_address
+from sim.simulator import Simulator
 
 
 def _run(sim: Simulator, seconds: float) -> None:
