@@ -23,7 +23,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from .errors import PortInUseError
 from .faults import Faults
-from .telemetry import Snapshot, StreamTable, Telemetry
+from .streams import StreamTable
+from .telemetry import Snapshot, Telemetry
 from .wire import pack_fields
 
 __all__ = ["Channel", "SharedUdpLink", "VehicleUdpLink", "VehicleTcpServer", "new_parser",

@@ -32,7 +32,8 @@ from .lockstep import REPEAT, REPORT, Lockstep, pack
 from .modes import profile_named
 from .physics import GROUND, Fleet
 from .signing import SigningGate, signing_time
-from .telemetry import StreamTable, Telemetry, default_rates
+from .streams import StreamTable, default_rates
+from .telemetry import Telemetry
 from .vehicle import Vehicle
 from .wire import parse_datagram
 

@@ -3,7 +3,7 @@ it receives.
 
 Pure logic, no sockets: :meth:`Vehicle.handle` takes a decoded pymavlink message and the
 *channel* it came on (any object with ``send(msg)`` and ``streams``, a
-:class:`sim.telemetry.StreamTable`); replies go back on that channel, events
+:class:`sim.streams.StreamTable`); replies go back on that channel, events
 (STATUSTEXT, PARAM_VALUE after a change) go to every channel through ``emit``.
 :meth:`Vehicle.update` runs the timers (start-up, takeoff and landing progress, setpoint
 timeout, GCS failsafe, auto-disarm) at the simulated time ``clock()`` s.

@@ -19,16 +19,18 @@ from gcs.link import Endpoint, Link
 from gcs.statustext import Reassembler
 from gcs.streams import silence_unused, unused_streams
 from sim.simulator import SimConfig, Simulator
-from sim.telemetry import (
+from sim.streams import (
     ARDUCOPTER_PORT_RATES,
     ARDUCOPTER_SR_DEFAULTS,
     ARDUPILOT_RATES,
+    PX4_RATES,
+    default_rates,
+)
+from sim.telemetry import (
     EVENT_ID,
     MODES_MONITOR_ID,
-    PX4_RATES,
     EventMessage,
     ModesMonitorMessage,
-    default_rates,
     statustext_messages,
 )
 

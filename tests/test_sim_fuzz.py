@@ -76,7 +76,7 @@ def _wire(msg) -> bytes | None:
 def test_any_message_sequence_keeps_the_autopilot_consistent(profile, seq):
     sim = Simulator(SimConfig(count=2, gcs=None, autopilot=profile.name, ekf_delay=0.5))
     v = sim.vehicles[0]
-    from sim.telemetry import StreamTable
+    from sim.streams import StreamTable
     sink = Sink(StreamTable(0.0, sim.telemetry.supported, sim._clock))
     parser = new_parser()
     for msg, wait in seq:
@@ -126,7 +126,7 @@ def test_hostile_bytes_never_escape_the_simulator_receive_path(signed, data):
     sim = Simulator(SimConfig(count=2, gcs=None, ekf_delay=0.2, airborne=True,
                               signing_key=bytes(32) if signed else None))
     v = sim.vehicles[0]
-    from sim.telemetry import StreamTable
+    from sim.streams import StreamTable
     sink = Sink(StreamTable(0.0, sim.telemetry.supported, sim._clock))
     chan = type("C", (), {"vehicle": v, "send": sink.send, "streams": sink.streams})()
     for k, (chunk, steps) in enumerate(data):

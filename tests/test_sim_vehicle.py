@@ -13,7 +13,8 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 from sim.geo import FlatEarth
 from sim.modes import ARDUPILOT, PX4, px4_mode
 from sim.physics import HOLD, POS, TAKEOFF, VEL, Fleet
-from sim.telemetry import StreamTable, Telemetry
+from sim.streams import StreamTable
+from sim.telemetry import Telemetry
 from sim.vehicle import FORCE_MAGIC, Vehicle
 
 HOME_AMSL = 584.0
