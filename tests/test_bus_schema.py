@@ -249,3 +249,44 @@ def test_wait_remote_skips_dead_nodes():
         assert __import__("time").monotonic() - t0 < 10.0
         assert asyncio.run(bus.wait_remote(7, [1], timeout=2.0)) is True
         assert asyncio.run(bus.wait_remote(8, [1], timeout=0.05)) is False
+
+
+def test_wait_weights_wakes_on_a_plan():
+    """RemoteWeights' wait: back when every live row is of the tick (woken by the plan's
+    arrival on a zenoh thread, here a thread calling the subscriber), not waiting for a
+    dead node's UAV, and at the timeout without the tick."""
+    import threading
+    import time
+
+    from gcs.bus import FleetBus
+    from gcs.bus.fleetbus import _Remote
+    from gcs.measure.bus_bench import free_port
+
+    now = [100.0]
+    plan = {"v": 1, "kind": "plan", "t": 3.5, "tick": 7, "seq": 7, "sent": 1.0, "node": "a",
+            "planner": "nn", "sysid": [1], "v_target": [[1.0, 0.0]], "dcore": 0.0,
+            "obstacle": -1, "compute": 0.001, "columns": [1, 2], "weights": [[1.0, 0.5]]}
+
+    class Sample:
+        key_expr = "flock/w2/plan/a"
+
+        class payload:  # noqa: N801 (zenoh's attribute)
+            @staticmethod
+            def to_bytes() -> bytes:
+                return schema.encode(plan)
+
+    with FleetBus(BusConfig(fleet="w2", listen=(f"tcp/127.0.0.1:{free_port()}",)),
+                  clock=lambda: now[0]) as bus:
+        w = np.array([0.5, 1.0])
+        bus._remote[1] = _Remote(np.zeros(2), 99.9, 6, 3.0, "a", w, (1, 2))  # tick 6
+        bus._remote[2] = _Remote(np.zeros(2), 90.0, 3, 1.5, "b", w, (1, 2))  # dead
+        t0 = time.monotonic()
+        assert bus.wait_weights([1, 2], 7, timeout=0.05)[1][1] == 6  # the timeout
+        assert time.monotonic() - t0 >= 0.05
+        timer = threading.Timer(0.05, bus._on_plan, (Sample(),))
+        timer.start()
+        t0 = time.monotonic()
+        rows = bus.wait_weights([1, 2], 7, timeout=30.0)
+        timer.join()
+        assert time.monotonic() - t0 < 10.0  # woken by the plan, not the timeout
+        assert list(rows) == [1] and rows[1][1] == 7 and rows[1][0].tolist() == [1.0, 0.5]

@@ -94,6 +94,8 @@ class FleetBus:
         self.on_plan = on_plan
         self.counters = _Counters()
         self._lock = threading.Lock()
+        self._plan_arrived = threading.Condition(self._lock)
+        """Notified (under ``_lock``) by every plan accepted: :meth:`wait_weights`."""
         self._commands: deque[Command] = deque(maxlen=1000)
         self._pending: set[str] = set()
         """Ids of commands delivered by :meth:`commands` and not yet acknowledged."""
@@ -319,6 +321,7 @@ class FleetBus:
                 self._remote[sid] = _Remote(row, now, msg["tick"], msg["t"], msg["node"],
                                             wrow, cols)
             self.counters.received += 1
+            self._plan_arrived.notify_all()
         if self.on_plan is not None:
             self.on_plan(msg)
 
@@ -366,9 +369,30 @@ class FleetBus:
         now = self.clock() if now is None else now
         cols = tuple(int(c) for c in columns)
         with self._lock:
-            return {s: (r.w.copy(), r.tick) for s in cols
-                    if (r := self._remote.get(s)) is not None and r.columns == cols
-                    and r.w is not None and now - r.received <= max_age}
+            return self._weights(cols, now, max_age)
+
+    def _weights(self, cols: tuple[int, ...], now: float, max_age: float
+                 ) -> dict[int, tuple[np.ndarray, int]]:
+        """:meth:`remote_weights` (the caller holds ``_lock``)."""
+        return {s: (r.w.copy(), r.tick) for s in cols
+                if (r := self._remote.get(s)) is not None and r.columns == cols
+                and r.w is not None and now - r.received <= max_age}
+
+    def wait_weights(self, columns: Sequence[int], tick: int, timeout: float,
+                     max_age: float = DEFAULT_REMOTE_AGE) -> dict[int, tuple[np.ndarray, int]]:
+        """:meth:`remote_weights` as soon as every row it holds is of ``tick``, or after
+        ``timeout`` wall s. Rows of UAVs whose nodes are dead (no fresh plan) or planned
+        from other ``columns`` are not waited for. Blocks the calling thread, woken by each
+        plan's arrival (and every 5 ms, for rows that age out meanwhile), not polling."""
+        cols = tuple(int(c) for c in columns)
+        deadline = time.monotonic() + timeout
+        with self._plan_arrived:
+            while True:
+                rows = self._weights(cols, self.clock(), max_age)
+                left = deadline - time.monotonic()
+                if all(tk == tick for _, tk in rows.values()) or left <= 0:
+                    return rows
+                self._plan_arrived.wait(min(left, 0.005))
 
     def remote_tick(self, sysids: Iterable[int]) -> dict[int, int | None]:
         """sysid -> the tick of its latest remote setpoint (None: none yet)."""

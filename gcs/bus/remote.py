@@ -3,8 +3,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from .fleetbus import FleetBus
@@ -69,13 +67,10 @@ class RemoteWeights:
         # not a fallback row
         wait = max(self.wait, LOCKSTEP_WAIT) if getattr(bridge.clock, "lockstep", False) \
             else self.wait
-        deadline = time.monotonic() + wait
-        while True:  # blocks the loop at most ``wait`` s (the round trip is ~5-10 ms)
-            rows = self.bus.remote_weights(ids, max_age=self.max_age)
-            # wait only for the UAVs whose planners are alive (a fresh plan of any tick)
-            if all(tk == k for _, tk in rows.values()) or time.monotonic() >= deadline:
-                break
-            time.sleep(0.0005)
+        # blocks the loop at most ``wait`` s (the round trip is ~5-10 ms): plan_tick asks
+        # for the weights synchronously, from inside the controller's tick; only the UAVs
+        # whose planners are alive (a fresh plan of any tick) are waited for
+        rows = self.bus.wait_weights(ids, k, wait, max_age=self.max_age)
         self.bus.remote_setpoints(max_age=self.max_age, sysids=ids)  # reports hand-overs
         w = None
         sources = []
