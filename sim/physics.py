@@ -162,27 +162,67 @@ class Fleet:
         self.shape_acc[i] = 0.0
 
     def step(self) -> None:
-        """Advance every vehicle by one physics step (``airframe.dt`` s)."""
-        af = self.airframe
-        dt = af.dt
-        cfg = self._cfg
-        motion = self.motion
-        speed, yaw, pos = self.speed, self.yaw, self.pos
-        ground = motion == GROUND
+        """Advance every vehicle by one physics step (``airframe.dt`` s): horizontally
+        (:meth:`_horizontal`), vertically (:meth:`_vertical`), and no non-finite value
+        into the state (:meth:`_keep_finite`)."""
+        dt = self.airframe.dt
+        speed, yaw = self.speed, self.yaw
+        ground = self.motion == GROUND
+        new_pos, new_speed, new_yaw = self._horizontal(ground)
+        alt_new, vz_new = self._vertical(ground)
+        self._keep_finite(new_pos, new_speed, new_yaw, alt_new, vz_new)
+        self.yaw_rate = wrap_angle(new_yaw - yaw) / dt
+        self.accel = (new_speed - speed) / dt
+        self.pos, self.speed, self.yaw = new_pos, new_speed, new_yaw
+        self.alt, self.vz = alt_new, vz_new
 
+    def _horizontal(self, ground: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Each row's horizontal step by its airframe and motion (``ground`` (N,) bool):
+        the ideal airframe in VEL from V_min up, the shaped airframes in VEL
+        (:meth:`_shaped`), the simple model otherwise; nothing moves below 0.3 m.
+        Returns (pos (N, 2), speed (N,), yaw (N,)); updates the shaping state."""
+        motion, speed, yaw, pos = self.motion, self.speed, self.yaw, self.pos
         airborne = (self.alt > 0.3) & ~ground
         shaped = self.shaped & (motion == VEL) & airborne
-        # Ideal airframe: the paper's model, v* held over the step.
-        if not self.shaped.all():
-            if af.velocity_tau == 1.0:
-                p_id, s_id, y_id = integrate(pos, speed, yaw, self.v_cmd, cfg, duration=dt)
-            else:
-                p_id, s_id, y_id = _integrate_tau(pos, speed, yaw, self.v_cmd, cfg, dt,
-                                                  af.velocity_tau)
-        else:
-            p_id, s_id, y_id = pos, speed, yaw
+        p_id, s_id, y_id = self._ideal()
+        vel, p_simple, s_simple, y_simple = self._simple()
 
-        # Simple model: first-order, acceleration-limited velocity response.
+        ideal = (motion == VEL) & (speed >= _ENGAGE * self._cfg.v_min) & airborne \
+            & ~self.shaped
+        frozen = ~airborne
+        new_pos = np.where(ideal[:, None], p_id, p_simple)
+        new_speed = np.where(ideal, s_id, s_simple)
+        new_yaw = np.where(ideal, y_id, y_simple)
+        if shaped.any():
+            new_pos, new_speed, new_yaw = self._shaped(shaped, vel, new_pos, new_speed, new_yaw)
+        else:
+            self.shape_vel = velocity_of(new_speed, new_yaw)
+            self.shape_acc = np.zeros((self.n, 2))
+        # On the ground (or below 0.3 m) nothing moves horizontally.
+        new_pos = np.where(frozen[:, None], pos, new_pos)
+        new_speed = np.where(frozen, 0.0, new_speed)
+        new_yaw = np.where(frozen, yaw, new_yaw)
+        return new_pos, new_speed, new_yaw
+
+    def _ideal(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Ideal airframe: the paper's model, v* held over the step (every row; the
+        unchanged state when every vehicle is shaped). Returns (pos, speed, yaw)."""
+        af = self.airframe
+        if self.shaped.all():
+            return self.pos, self.speed, self.yaw
+        if af.velocity_tau == 1.0:
+            return integrate(self.pos, self.speed, self.yaw, self.v_cmd, self._cfg,
+                             duration=af.dt)
+        return _integrate_tau(self.pos, self.speed, self.yaw, self.v_cmd, self._cfg, af.dt,
+                              af.velocity_tau)
+
+    def _simple(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Simple model: a first-order, acceleration-limited velocity response toward
+        ``pos_cmd`` (POS), ``v_cmd`` (VEL, as a multirotor below V_min) or zero (every
+        row). Returns (velocity before (N, 2), pos (N, 2), speed (N,), yaw (N,))."""
+        af, cfg = self.airframe, self._cfg
+        dt = af.dt
+        motion, speed, yaw, pos = self.motion, self.speed, self.yaw, self.pos
         vel = velocity_of(speed, yaw)
         vd = np.zeros_like(vel)
         is_pos = motion == POS
@@ -206,26 +246,16 @@ class Fleet:
         p_simple = pos + 0.5 * (vel + vel_new) * dt
         s_simple, y_simple = speed_yaw_of(vel_new)
         y_simple = np.where(s_simple > 1e-3, y_simple, yaw)
+        return vel, p_simple, s_simple, y_simple
 
-        ideal = is_vel & (speed >= _ENGAGE * cfg.v_min) & airborne & ~self.shaped
-        frozen = ~airborne
-        new_pos = np.where(ideal[:, None], p_id, p_simple)
-        new_speed = np.where(ideal, s_id, s_simple)
-        new_yaw = np.where(ideal, y_id, y_simple)
-        if shaped.any():
-            new_pos, new_speed, new_yaw = self._shaped(shaped, vel, new_pos, new_speed, new_yaw)
-        else:
-            self.shape_vel = velocity_of(new_speed, new_yaw)
-            self.shape_acc = np.zeros((self.n, 2))
-        # On the ground (or below 0.3 m) nothing moves horizontally.
-        new_pos = np.where(frozen[:, None], pos, new_pos)
-        new_speed = np.where(frozen, 0.0, new_speed)
-        new_yaw = np.where(frozen, yaw, new_yaw)
-
-        # Vertical.
+    def _vertical(self, ground: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each row's vertical step (``ground`` (N,) bool): a climb-rate command moves the
+        altitude target (so vz = 0 holds the altitude, as an autopilot's position
+        controller does); the target is tracked with a P gain. Returns (alt (N,) m,
+        vz (N,) m/s); updates ``alt_cmd``."""
+        af = self.airframe
+        dt = af.dt
         alt, vz = self.alt, self.vz
-        # A climb-rate command moves the altitude target (so vz = 0 holds the altitude,
-        # as an autopilot's position controller does); the target is tracked with a P gain.
         vz_ff = np.where(self.vz_mode, np.clip(self.vz_cmd, -self.descent, self.climb), 0.0)
         self.alt_cmd = np.maximum(self.alt_cmd + vz_ff * dt, -1.0)
         vzd = vz_ff + af.alt_gain * (self.alt_cmd - alt)
@@ -239,11 +269,18 @@ class Fleet:
         alt_new = np.where(below, 0.0, alt_new)
         vz_new = np.where(below & (vz_new < 0), 0.0, vz_new)
         vz_new = np.where(ground, 0.0, vz_new)
+        return alt_new, vz_new
 
+    def _keep_finite(self, new_pos: np.ndarray, new_speed: np.ndarray, new_yaw: np.ndarray,
+                     alt_new: np.ndarray, vz_new: np.ndarray) -> None:
+        """Never let a non-finite value into the state: a row with one keeps its position,
+        yaw and altitude, stops, and restarts its shaping (``new_*`` changed in place;
+        counted in ``nonfinite_steps``)."""
+        speed, yaw, pos, alt = self.speed, self.yaw, self.pos, self.alt
         ok = (np.isfinite(new_pos).all(axis=1) & np.isfinite(new_speed) & np.isfinite(new_yaw)
               & np.isfinite(alt_new) & np.isfinite(vz_new)
               & np.isfinite(self.shape_vel).all(axis=1) & np.isfinite(self.shape_acc).all(axis=1))
-        if not ok.all():  # never let a non-finite value into the state
+        if not ok.all():
             self.nonfinite_steps += 1
             self.shape_vel[~ok] = velocity_of(speed, yaw)[~ok]
             self.shape_acc[~ok] = 0.0
@@ -252,10 +289,6 @@ class Fleet:
             new_yaw[~ok] = yaw[~ok]
             alt_new[~ok] = alt[~ok]
             vz_new[~ok] = 0.0
-        self.yaw_rate = wrap_angle(new_yaw - yaw) / dt
-        self.accel = (new_speed - speed) / dt
-        self.pos, self.speed, self.yaw = new_pos, new_speed, new_yaw
-        self.alt, self.vz = alt_new, vz_new
 
     def _shaped(self, rows: np.ndarray, vel: np.ndarray, new_pos: np.ndarray,
                 new_speed: np.ndarray, new_yaw: np.ndarray
