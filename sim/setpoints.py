@@ -142,57 +142,14 @@ class Setpoints:
         normalised type_mask of a SET_POSITION_TARGET_* message; raises
         :class:`SetpointRejected`."""
         mask = int(msg.type_mask)
-        x_used, y_used = (mask & X_IGNORE) == 0, (mask & Y_IGNORE) == 0
-        z_used = (mask & Z_IGNORE) == 0
-        vx_used, vy_used = (mask & VX_IGNORE) == 0, (mask & VY_IGNORE) == 0
-        vz_used = (mask & VZ_IGNORE) == 0
-        if x_used != y_used or vx_used != vy_used:
-            raise SetpointRejected("x and y must be used together")
-        if not (x_used or z_used or vx_used or vz_used):
-            if (mask & IGNORE_ACC) != IGNORE_ACC:
-                raise SetpointRejected("acceleration targets unsupported")
-            if (mask & IGNORE_YAW) != IGNORE_YAW:
-                raise SetpointRejected("yaw-only targets unsupported")
-            raise SetpointRejected("every field ignored")
-        frame = int(msg.coordinate_frame)
-        used = []
-        if x_used:
-            used += [msg.lat_int, msg.lon_int] if glob else [msg.x, msg.y]
-        if z_used:
-            used.append(msg.alt if glob else msg.z)
-        if vx_used:
-            used += [msg.vx, msg.vy]
-        if vz_used:
-            used.append(msg.vz)
-        if not all(math.isfinite(v) for v in used):
-            raise SetpointRejected("non-finite value")
-        f, i = self.fleet, self.i
-        x = y = z = vx = vy = vz = 0.0
+        used = _fields_used(mask)
+        x_used, z_used, vx_used, vz_used = used
+        _check_finite(msg, glob, used)
         here = self.local_ned()
         if glob:
-            if frame not in _GLOBAL_FRAMES:
-                raise SetpointRejected(f"frame {frame} unsupported")
-            if x_used:
-                ne = self.geo.to_ne(msg.lat_int * 1e-7, msg.lon_int * 1e-7) - f.home[i]
-                x, y = float(ne[0]), float(ne[1])
-            if z_used:
-                alt = float(msg.alt)
-                z = -(alt - self.home_amsl if _GLOBAL_FRAMES[frame] == "amsl" else alt)
-            if vx_used:
-                vx, vy = float(msg.vx), float(msg.vy)
-            if vz_used:
-                vz = float(msg.vz)
+            x, y, z, vx, vy, vz = self._global_target(msg, used)
         else:
-            if frame not in _LOCAL_FRAMES:
-                raise SetpointRejected(f"frame {frame} unsupported")
-            x, y, z = float(msg.x), float(msg.y), float(msg.z)
-            vx, vy, vz = float(msg.vx), float(msg.vy), float(msg.vz)
-            if frame in (M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED):
-                c, s = math.cos(float(f.yaw[i])), math.sin(float(f.yaw[i]))
-                x, y = c * x - s * y, s * x + c * y
-                vx, vy = c * vx - s * vy, s * vx + c * vy
-            if frame != M.MAV_FRAME_LOCAL_NED:
-                x, y, z = x + here[0], y + here[1], z + here[2]
+            x, y, z, vx, vy, vz = self._local_target(msg, here)
         if x_used and math.hypot(x, y) > ABSURD_POSITION:
             raise SetpointRejected("position too far")
         if z_used and not -10000.0 <= z <= 0.5:
@@ -210,3 +167,74 @@ class Setpoints:
             vz = 0.0
         norm = mask & (IGNORE_POS | IGNORE_VEL) | IGNORE_ACC | IGNORE_YAW
         return np.array([x, y, z, vx, vy, vz]), norm
+
+    def _global_target(self, msg: Any, used: tuple[bool, bool, bool, bool]) -> tuple[float, ...]:
+        """The used fields of a SET_POSITION_TARGET_GLOBAL_INT in the local frame (the rest
+        0): (x, y, z, vx, vy, vz) m, m/s."""
+        x_used, z_used, vx_used, vz_used = used
+        frame = int(msg.coordinate_frame)
+        if frame not in _GLOBAL_FRAMES:
+            raise SetpointRejected(f"frame {frame} unsupported")
+        x = y = z = vx = vy = vz = 0.0
+        if x_used:
+            ne = self.geo.to_ne(msg.lat_int * 1e-7, msg.lon_int * 1e-7) - self.fleet.home[self.i]
+            x, y = float(ne[0]), float(ne[1])
+        if z_used:
+            alt = float(msg.alt)
+            z = -(alt - self.home_amsl if _GLOBAL_FRAMES[frame] == "amsl" else alt)
+        if vx_used:
+            vx, vy = float(msg.vx), float(msg.vy)
+        if vz_used:
+            vz = float(msg.vz)
+        return x, y, z, vx, vy, vz
+
+    def _local_target(self, msg: Any, here: tuple[float, float, float]) -> tuple[float, ...]:
+        """Every field of a SET_POSITION_TARGET_LOCAL_NED in the local frame (body frames
+        turned by the yaw, offset frames from ``here``): (x, y, z, vx, vy, vz) m, m/s."""
+        frame = int(msg.coordinate_frame)
+        if frame not in _LOCAL_FRAMES:
+            raise SetpointRejected(f"frame {frame} unsupported")
+        x, y, z = float(msg.x), float(msg.y), float(msg.z)
+        vx, vy, vz = float(msg.vx), float(msg.vy), float(msg.vz)
+        if frame in (M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED):
+            yaw = float(self.fleet.yaw[self.i])
+            c, s = math.cos(yaw), math.sin(yaw)
+            x, y = c * x - s * y, s * x + c * y
+            vx, vy = c * vx - s * vy, s * vx + c * vy
+        if frame != M.MAV_FRAME_LOCAL_NED:
+            x, y, z = x + here[0], y + here[1], z + here[2]
+        return x, y, z, vx, vy, vz
+
+
+def _fields_used(mask: int) -> tuple[bool, bool, bool, bool]:
+    """Whether a type_mask uses (x and y, z, vx and vy, vz); raises
+    :class:`SetpointRejected` for what the simulator does not fly."""
+    x_used, y_used = (mask & X_IGNORE) == 0, (mask & Y_IGNORE) == 0
+    z_used = (mask & Z_IGNORE) == 0
+    vx_used, vy_used = (mask & VX_IGNORE) == 0, (mask & VY_IGNORE) == 0
+    vz_used = (mask & VZ_IGNORE) == 0
+    if x_used != y_used or vx_used != vy_used:
+        raise SetpointRejected("x and y must be used together")
+    if not (x_used or z_used or vx_used or vz_used):
+        if (mask & IGNORE_ACC) != IGNORE_ACC:
+            raise SetpointRejected("acceleration targets unsupported")
+        if (mask & IGNORE_YAW) != IGNORE_YAW:
+            raise SetpointRejected("yaw-only targets unsupported")
+        raise SetpointRejected("every field ignored")
+    return x_used, z_used, vx_used, vz_used
+
+
+def _check_finite(msg: Any, glob: bool, used: tuple[bool, bool, bool, bool]) -> None:
+    """Raise :class:`SetpointRejected` if a used field of ``msg`` is not finite."""
+    x_used, z_used, vx_used, vz_used = used
+    values = []
+    if x_used:
+        values += [msg.lat_int, msg.lon_int] if glob else [msg.x, msg.y]
+    if z_used:
+        values.append(msg.alt if glob else msg.z)
+    if vx_used:
+        values += [msg.vx, msg.vy]
+    if vz_used:
+        values.append(msg.vz)
+    if not all(math.isfinite(v) for v in values):
+        raise SetpointRejected("non-finite value")
