@@ -23,7 +23,11 @@ import numpy as np
 from .config import FlockConfig
 
 __all__ = ["derivative", "integrate", "snap", "wrap_angle", "velocity_of", "speed_yaw_of",
-           "step"]
+           "speed_and_yaw", "COURSE_MIN_SPEED", "step"]
+
+COURSE_MIN_SPEED = 0.5
+"""m/s: below this a measured velocity's direction is noise, so a vehicle's yaw phi is
+its reported heading instead of its course (:func:`speed_and_yaw`)."""
 
 
 def wrap_angle(angle: np.ndarray | float) -> np.ndarray:
@@ -41,6 +45,13 @@ def speed_yaw_of(velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     velocity = np.asarray(velocity, dtype=float)
     return np.hypot(velocity[..., 0], velocity[..., 1]), np.arctan2(velocity[..., 1],
                                                                     velocity[..., 0])
+
+
+def speed_and_yaw(velocity: np.ndarray, heading: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(V_xy, phi) of measured velocities ``B + (2,)``: phi the course where V_xy >
+    :data:`COURSE_MIN_SPEED`, else the vehicle's ``heading`` ``B`` (rad)."""
+    speed, course = speed_yaw_of(velocity)
+    return speed, np.where(speed > COURSE_MIN_SPEED, course, heading)
 
 
 def derivative(speed: np.ndarray, yaw: np.ndarray, v_target: np.ndarray,
