@@ -10,17 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gcs.predict import propagate
-from gcs.response import (
-    CANDIDATES,
-    EQ1,
-    PRIORS,
-    SHAPED_PRIOR,
-    Response,
-    ResponseModels,
-    propagate_lag,
-    propagate_shaped,
-    propagate_shaped_numpy,
-)
+from gcs.response import CANDIDATES, EQ1, PRIORS, SHAPED_PRIOR, Response, ResponseModels
+from gcs.response_flight import propagate_lag, propagate_shaped, propagate_shaped_numpy
 from planner.config import FlockConfig
 from planner.dynamics import speed_yaw_of
 from sim.airframe import AIRFRAMES

@@ -46,7 +46,7 @@ def compose_setpoints(sysids: Sequence[int], remote: dict[int, np.ndarray],
     """The tick's setpoints in remote mode: (v (N, 2) m/s, sources (N,)). Row i is
     ``remote[sysids[i]]`` ("remote") when fresh, else ``fallback[i]`` ("fallback": the
     bridge's own plan of the same snapshot, (N, 2)) or, with ``fallback`` None, (0, 0)
-    ("hold"). Pass the result through ``gcs.control.guard_setpoints`` before sending."""
+    ("hold"). Pass the result through ``gcs.guard.guard_setpoints`` before sending."""
     v = np.zeros((len(sysids), 2))
     sources = []
     for i, sid in enumerate(sysids):

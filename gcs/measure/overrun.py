@@ -1,4 +1,4 @@
-"""``python -m gcs.overrun``: the bridge at real time beside CPU-bound processes (issue 15).
+"""``python -m gcs.measure.overrun``: the bridge at real time beside CPU-bound processes (issue 15).
 
 Per load (0, 1, 2 busy processes this command starts itself: a Python busy loop that
 ends itself after ``--hog-timeout`` wall s whatever happens, and is killed when the
@@ -10,9 +10,9 @@ every physics step) against D_II, its collisions, the degradations the bridge co
 the lateness of the sends, CTOHA and CTOYA.
 
 ```
-python -m gcs.overrun                          # paper-49, 49 vehicles, loads 0 1 2
-python -m gcs.overrun --loads 2 --gcs-arg=--no-overrun   # the same without the levels
-python -m gcs.overrun --count 5 --scenario paper-5 --loads 0   # a quick look
+python -m gcs.measure.overrun                          # paper-49, 49 vehicles, loads 0 1 2
+python -m gcs.measure.overrun --loads 2 --gcs-arg=--no-overrun   # the same without the levels
+python -m gcs.measure.overrun --count 5 --scenario paper-5 --loads 0   # a quick look
 ```
 
 Only :func:`main` exits.
@@ -104,7 +104,7 @@ HEAD = ("| busy processes | exit | true min pair m | >= D_II | sim collisions | 
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m gcs.overrun",
+    p = argparse.ArgumentParser(prog="python -m gcs.measure.overrun",
                                 description=__doc__.splitlines()[0])
     p.add_argument("--count", type=int, default=49)
     p.add_argument("--scenario", default="paper-49")
