@@ -93,7 +93,7 @@ def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     return out
 
 
-@pytest.mark.parametrize("package", ["planner", "sim"])
+@pytest.mark.parametrize("package", ["planner", "sim", "gcs"])
 def test_no_import_cycles(package):
     """No two modules import each other, directly or round a loop, lazy imports included
     (a package's ``__init__`` re-exporting its modules is not a cycle)."""
