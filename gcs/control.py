@@ -44,7 +44,7 @@ from planner.sparse import warm_up as warm_sparse
 from .clock import Clock
 from .errors import GcsConfigError
 from .fleet import Fleet, Vehicle
-from .flightlog import FlightLog
+from .flightlog import FlightLog, TickRecord
 from .guard import (
     CAUTION,
     ON_TIME,
@@ -175,8 +175,8 @@ class ControlConfig:
                                  f"at least age_caution = {self.age_caution:g} s")
 
 
-TickHook = Callable[[int, float, dict], None]
-"""``hook(k, mission_t, data)`` after each tick (recording, table)."""
+TickHook = Callable[[int, float, TickRecord], None]
+"""``hook(k, mission_t, record)`` after each tick (progress, recording, table, bus)."""
 
 
 class FlockController(SetpointSending, Prediction, Pacing, OperatorHold):
@@ -194,7 +194,8 @@ class FlockController(SetpointSending, Prediction, Pacing, OperatorHold):
         self.flock = flock.replace(ts=scenario.ts) if flock.ts != scenario.ts else flock
         self.cfg = cfg
         self.rng = rng
-        self.on_tick = on_tick
+        self.tick_hooks: list[TickHook] = [] if on_tick is None else [on_tick]
+        """Called in turn after each tick (subscribers append themselves)."""
         self.targets: dict[int, np.ndarray] = {}
         """slot -> the setpoint (2,) being resent."""
         self.sent = 0
@@ -392,11 +393,14 @@ class FlockController(SetpointSending, Prediction, Pacing, OperatorHold):
         log.obj1[k, cols], log.obj2[k, cols] = tick.obj1, tick.obj2
         if log.weights.shape[1]:
             log.weights[k, cols[:, None], cols[None, :]] = tick.weights
-        data.update(delta=tick.delta, v_target=safe, obj1=tick.obj1, obj2=tick.obj2,
-                    efv=tick.efv, final=False)
-        if self.on_tick is not None:
-            self.on_tick(k, t_k, data)
+        data.delta, data.v_target, data.efv = tick.delta, safe, tick.efv
+        data.obj1, data.obj2 = tick.obj1, tick.obj2
+        self._publish(k, t_k, data)
         return True
+
+    def _publish(self, k: int, t_k: float, record: TickRecord) -> None:
+        for hook in self.tick_hooks:
+            hook(k, t_k, record)
 
     def _snapshot(self, r: _Run, k: int, t_k: float, at: float) -> tuple | None:
         """The tick's fresh vehicles and their states at ``at`` (logged): (fresh, stale,
@@ -434,26 +438,24 @@ class FlockController(SetpointSending, Prediction, Pacing, OperatorHold):
         log.included[k, cols] = True
         log.positions[k, cols], log.velocities[k, cols] = pos, vel
         log.speed[k, cols], log.yaw[k, cols] = speed, yaw
-        data: dict = {"fresh": fresh, "stale": stale, "positions": pos,
-                      "speed": speed, "yaw": yaw, "cols": cols}
+        data = TickRecord(cols, pos, speed, yaw, fresh=fresh, stale=stale)
         return fresh, stale, cols, vel, data
 
     def _final_sample(self, r: _Run, k: int, t_k: float, cols: np.ndarray,
-                      data: dict) -> None:
+                      data: TickRecord) -> None:
         """The last sample: the desired yaw logged, no plan."""
         from planner.heading import desired_yaw
         sc, log = self.scenario, r.log
-        pos = data["positions"]
+        pos = data.positions
         dcore, c_delta, r.obstacle = guidance(sc, min(t_k, sc.t_max), pos, r.obstacle,
                                               self.flock)
         log.delta[k, cols], log.dcore[k] = desired_yaw(pos, dcore, c_delta), dcore
         log.obstacle[k] = r.obstacle
-        data.update(delta=log.delta[k, cols], final=True)
-        if self.on_tick is not None:
-            self.on_tick(k, t_k, data)
+        data.delta, data.final = log.delta[k, cols], True
+        self._publish(k, t_k, data)
 
     def _plan(self, r: _Run, k: int, t_k: float, at: float, fresh: list[Vehicle],
-              stale: list[Vehicle], vel: np.ndarray, data: dict) -> tuple:
+              stale: list[Vehicle], vel: np.ndarray, data: TickRecord) -> tuple:
         """The tick's setpoints (K, 2) m/s, safe to send, with the rows the guard changed
         (K,) and the planner's tick: planned from the states predicted to when they act,
         guarded (:mod:`gcs.guard`) and degraded by how late the tick is (issue 15)."""
@@ -470,9 +472,9 @@ class FlockController(SetpointSending, Prediction, Pacing, OperatorHold):
         # latency), not for the instant already past
         acts = max(at, self.clock.now() + self.lead) if level >= CAUTION else at
         ppos, pvel, pspeed, pyaw = self._predicted(fresh, acts, fl) if self.cfg.predict \
-            else (data["positions"], vel, data["speed"], data["yaw"])
+            else (data.positions, vel, data.speed, data.yaw)
         self.tick_vehicles = fresh
-        data.update(plan_positions=ppos, plan_velocities=pvel, plan_yaw=pyaw)
+        data.plan_positions, data.plan_velocities, data.plan_yaw = ppos, pvel, pyaw
         guarded = plan_guarded(sc, t_k, ppos, pvel, r.obstacle, self.planner, fl,
                                self.rng, pspeed, pyaw, stats=self.guard_stats)
         tick = guarded.tick
@@ -495,7 +497,7 @@ class FlockController(SetpointSending, Prediction, Pacing, OperatorHold):
         return safe, changed, tick
 
     def _after_sends(self, r: _Run, k: int, t_k: float, at: float, fresh: list[Vehicle],
-                     cols: np.ndarray, data: dict) -> None:
+                     cols: np.ndarray, data: TickRecord) -> None:
         """Off the tick's critical path: the log's states nowcast to the tick's instant,
         the prediction's residual, and whether the flight keeps pace."""
         now = self._nowcast(at, self.flock) if self.cfg.predict else None
@@ -504,10 +506,10 @@ class FlockController(SetpointSending, Prediction, Pacing, OperatorHold):
             pos, vel, speed, yaw = now
             log.positions[k, cols], log.velocities[k, cols] = pos, vel
             log.speed[k, cols], log.yaw[k, cols] = speed, yaw
-            data.update(positions=pos, speed=speed, yaw=yaw)
+            data.positions, data.speed, data.yaw = pos, speed, yaw
             residual = self._residual(self.flock)
             log.residual[k, cols] = residual
-            data.update(residual=residual)
+            data.residual = residual
         self._watch_slip(t_k, len(fresh))
 
 

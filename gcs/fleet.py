@@ -195,7 +195,9 @@ class Fleet:
         """Fleet origin; None: the first position heard becomes the origin."""
         self.lost_after = float(lost_after)
         self.mode_name = mode_name or (lambda ap, cm: str(cm))
-        self.on_event = on_event
+        self.event_hooks: list[Callable[[Event], None]] = [] if on_event is None \
+            else [on_event]
+        """Called in turn with each event (subscribers append themselves)."""
         self.vehicles: dict[tuple[str, int, int], Vehicle] = {}
         self.by_slot: list[Vehicle] = []
         self.events: list[Event] = []
@@ -214,8 +216,8 @@ class Fleet:
     def event(self, kind: str, sysid: int, text: str, level: str = "info") -> Event:
         ev = Event(self.clock.now(), kind, sysid, text, level)
         self.events.append(ev)
-        if self.on_event is not None:
-            self.on_event(ev)
+        for hook in self.event_hooks:
+            hook(ev)
         return ev
 
     # ------------------------------------------------------------------ lookup

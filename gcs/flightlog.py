@@ -10,10 +10,11 @@ metrics input), and :func:`planner.metrics.save_run` writes it as a run file.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
-__all__ = ["FlightLog", "LOG_WEIGHTS_MAX"]
+__all__ = ["FlightLog", "TickRecord", "LOG_WEIGHTS_MAX"]
 
 LOG_WEIGHTS_MAX = 100
 """Largest flock whose weight matrices the flight log keeps (issue 17)."""
@@ -128,3 +129,45 @@ class FlightLog:
         return {"t": self.t[rows], "positions": self.positions[rows][:, cols],
                 "speed": self.speed[pick], "yaw": self.yaw[pick], "delta": self.delta[pick],
                 "obstacles": self.obstacles, "wall_time": self.wall_time}
+
+
+@dataclass
+class TickRecord:
+    """What one tick saw, planned and sent, over its K fresh vehicles, for the tick's
+    subscribers (:attr:`gcs.control.FlockController.tick_hooks`: the progress log, the
+    recording, the table, the bus). Arrays in the fleet frame, m, m/s, rad."""
+
+    cols: np.ndarray
+    """(K,) the vehicles' columns in the flight log."""
+    positions: np.ndarray
+    """(K, 2) m at the tick's instant (nowcast after the sends where the bridge predicts)."""
+    speed: np.ndarray
+    """(K,) m/s."""
+    yaw: np.ndarray
+    """(K,) rad."""
+    fresh: list[Any] = field(default_factory=list)
+    """The K vehicles (:class:`gcs.fleet.Vehicle`)."""
+    stale: list[Any] = field(default_factory=list)
+    """The participants left out of this tick."""
+    final: bool = False
+    """The last sample: desired yaw only, nothing planned or sent."""
+    delta: np.ndarray | None = None
+    """(K,) desired yaw, rad."""
+    plan_positions: np.ndarray | None = None
+    """(K, 2) m the plan started from (each state predicted to when its setpoint acts)."""
+    plan_velocities: np.ndarray | None = None
+    plan_yaw: np.ndarray | None = None
+    v_target: np.ndarray | None = None
+    """(K, 2) m/s as sent."""
+    obj1: np.ndarray | None = None
+    obj2: np.ndarray | None = None
+    efv: np.ndarray | None = None
+    residual: np.ndarray | None = None
+    """(K,) m: each vehicle's prediction residual (NaN where none was measured)."""
+    min_distance: float | None = None
+    """m, the tick's closest pair (set by :func:`gcs.progress.watch_tick`)."""
+
+    @property
+    def sysids(self) -> list[int]:
+        return [v.sysid for v in self.fresh]
+

@@ -44,7 +44,7 @@ from .commands import Outcome, command, mode_name, mode_params
 from .control import ControlConfig, FlockController
 from .errors import GcsConfigError, VehiclesMissingError
 from .fleet import Event, Fleet, Vehicle, sysid_ranges
-from .flightlog import FlightLog
+from .flightlog import FlightLog, TickRecord
 from .link import LinkManager
 from .lockstep import Lockstep
 from .speedlimit import SpeedLimits
@@ -235,7 +235,7 @@ class Bridge:
         if self.recorder is not None:
             self.recorder.event(ev.t, ev)
 
-    def _on_tick(self, k: int, t: float, data: dict) -> None:
+    def _on_tick(self, k: int, t: float, data: TickRecord) -> None:
         progress.watch_tick(self, k, t, data)
         if self.recorder is not None:
             self.recorder.tick(t, data, self.flock)

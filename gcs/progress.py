@@ -216,20 +216,21 @@ def poll_progress(bridge: Any) -> None:
         PROGRESS.info("%s", line)
 
 
-def watch_tick(bridge: Any, k: int, t: float, data: dict) -> None:
-    """After tick ``k``: pairs closer than D_II (an ERROR event each), the tick's minimum
-    distance into ``data["min_distance"]`` (the recording uses it) and the progress
-    line when one is due."""
-    pos = data["positions"]
+def watch_tick(bridge: Any, k: int, t: float, data: Any) -> None:
+    """After tick ``k`` (``data`` its :class:`gcs.flightlog.TickRecord`): pairs closer
+    than D_II (an ERROR event each), the tick's minimum distance into
+    ``data.min_distance`` (the recording uses it) and the progress line when one is
+    due."""
+    pos = data.positions
     dist = pair_distances(pos)
-    data["min_distance"] = float(dist.min()) if len(pos) > 1 else math.inf
-    ids = [v.sysid for v in data["fresh"]]
+    data.min_distance = float(dist.min()) if len(pos) > 1 else math.inf
+    ids = data.sysids
     for a, b, m in bridge.pairs.update(ids, dist):
         bridge.fleet.event("collision", a, f"vehicles {a} and {b} {m:.2f} m apart at "
                            f"t = {t:.1f} s (closer than D_II = {bridge.pairs.d:g} m)", "error")
     if bridge.progress is not None and PROGRESS.isEnabledFor(logging.INFO):
         fl = bridge.controller.log
         latency = float(fl.latency[k]) if fl is not None and k < len(fl.latency) else math.nan
-        line = bridge.progress.tick(t, len(ids), data["min_distance"], latency)
+        line = bridge.progress.tick(t, len(ids), data.min_distance, latency)
         if line:
             PROGRESS.info("%s", line)

@@ -54,6 +54,7 @@ from .blueprint import (
     map_xy,
     uav_colors,
 )
+from .flightlog import TickRecord
 from .progress import pair_distances
 
 __all__ = ["Recorder", "default_path", "blueprint", "ENTITIES", "TRACK_S"]
@@ -196,14 +197,13 @@ class Recorder:
         level = {"info": "INFO", "warning": "WARN", "error": "ERROR"}.get(ev.level, "INFO")
         self.rec.log("events", rr.TextLog(ev.text, level=level))
 
-    def tick(self, t: float, data: dict, flock: Any) -> None:
+    def tick(self, t: float, data: TickRecord, flock: Any) -> None:
         """One tick: the fresh vehicles' state, plan and setpoints (batched)."""
         rr, rec = self.rr, self.rec
-        ids = [v.sysid for v in data["fresh"]] if "fresh" in data else \
-            [self.sysids[c] for c in data["cols"]]
+        ids = data.sysids if data.fresh else [self.sysids[c] for c in data.cols]
         cols = np.fromiter((self._index[s] for s in ids), dtype=np.intp, count=len(ids))
         n = len(self.sysids)
-        pos = data["positions"]
+        pos = data.positions
         xy = map_xy(pos)
         rec.set_time("mission_time", duration=float(t))
         colors = self.colors[cols]
@@ -228,27 +228,27 @@ class Recorder:
             out = np.full(n, np.nan)
             out[cols] = values
             return out
-        rec.log("airspeed/uav", rr.Scalars(full(data["speed"])))
+        rec.log("airspeed/uav", rr.Scalars(full(data.speed)))
         rec.log("airspeed/desired", rr.Scalars(float(flock.v_e_xy)))
-        rec.log("yaw/uav", rr.Scalars(full(np.degrees(data["yaw"]))))
-        if "delta" in data and len(data["delta"]):
-            d = np.asarray(data["delta"], dtype=float)
+        rec.log("yaw/uav", rr.Scalars(full(np.degrees(data.yaw))))
+        if data.delta is not None and len(data.delta):
+            d = np.asarray(data.delta, dtype=float)
             rec.log("yaw/desired", rr.Scalars(float(np.degrees(
                 math.atan2(np.sin(d).mean(), np.cos(d).mean())))))
         if len(pos) > 1:
-            m = data.get("min_distance")
+            m = data.min_distance
             rec.log("min_distance", rr.Scalars(float(pair_distances(pos).min()
                                                      if m is None else m)))
-        if data.get("residual") is not None:
-            rec.log("prediction/residual", rr.Scalars(full(data["residual"])))
-        if not data.get("final"):
-            v = data["v_target"]
+        if data.residual is not None:
+            rec.log("prediction/residual", rr.Scalars(full(data.residual)))
+        if not data.final and data.v_target is not None:
+            v = data.v_target
             rec.log("flock/setpoints", rr.Arrows2D(origins=xy, vectors=map_xy(v), colors=colors,
                                                    radii=rr.Radius.ui_points(1.0),
                                                    draw_order=DRAW["setpoints"]))
             rec.log("setpoints/speed", rr.Scalars(full(np.hypot(v[:, 0], v[:, 1]))))
-            rec.log("objectives/obj1", rr.Scalars(float(np.sum(data["obj1"]))))
-            rec.log("objectives/obj2", rr.Scalars(float(np.sum(data["obj2"]))))
+            rec.log("objectives/obj1", rr.Scalars(float(np.sum(data.obj1))))
+            rec.log("objectives/obj2", rr.Scalars(float(np.sum(data.obj2))))
         self.ticks += 1
 
     def close(self, log: Any = None) -> None:

@@ -84,7 +84,7 @@ def _rgb(packed: int) -> tuple[int, int, int]:
 def test_recorder_hand_worked(tmp_path: Path) -> None:
     """Two UAVs for two ticks: positions north up, one colour per UAV in the map and the
     series, one desired line each, the desired yaw averaged across +-180 deg, tracks."""
-    from gcs.flightlog import FlightLog
+    from gcs.flightlog import FlightLog, TickRecord
     from gcs.recording import Recorder
     scen = SimpleNamespace(name="hand", obstacles=[[100.0, 40.0, 5.0]], t_max=1.0, ts=0.5,
                            initial_positions=np.array([[0.0, 0.0], [0.0, 5.0]]),
@@ -98,10 +98,10 @@ def test_recorder_hand_worked(tmp_path: Path) -> None:
     for k, north in enumerate((0.0, 5.0, 10.0)):
         pos = np.array([[north, 0.0], [north + 3.0, 4.0]])  # 5 m apart
         log.positions[k] = pos
-        rec.tick(0.5 * k, {"cols": np.array([0, 1]), "positions": pos,
-                           "speed": np.array([9.0, 11.0]), "yaw": np.radians([170.0, -170.0]),
-                           "delta": np.radians([170.0, -170.0]), "v_target": pos * 0 + 1,
-                           "obj1": np.array([1.0, 2.0]), "obj2": np.array([3.0, 4.0])},
+        rec.tick(0.5 * k, TickRecord(np.array([0, 1]), pos, np.array([9.0, 11.0]),
+                                     np.radians([170.0, -170.0]),
+                                     delta=np.radians([170.0, -170.0]), v_target=pos * 0 + 1,
+                                     obj1=np.array([1.0, 2.0]), obj2=np.array([3.0, 4.0])),
                  flock)
     rec.close(log)
     rows = _read(path)

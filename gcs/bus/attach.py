@@ -10,6 +10,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from ..flightlog import TickRecord
 from .fleetbus import FleetBus
 from .keys import DEFAULT_REMOTE_AGE
 from .remote import RemoteWeights
@@ -66,8 +67,9 @@ _EXITS = {"land_all": "land", "rtl": "rtl"}
 
 
 class _Attachment:
-    """The hooks and the serving task :func:`attach_bus` puts on one bridge. The hooks it
-    replaces (``fleet.on_event``, ``controller.on_tick``) are called first."""
+    """The hooks and the serving task :func:`attach_bus` puts on one bridge: it subscribes
+    to the fleet's events (``fleet.event_hooks``) and to each tick
+    (``controller.tick_hooks``), after the bridge's own subscribers."""
 
     def __init__(self, bridge, bus: FleetBus, rate: float,
                  remote_planner: RemoteWeights | None) -> None:
@@ -75,40 +77,36 @@ class _Attachment:
         self.fleet, self.ctl = bridge.fleet, bridge.controller
         self.scenario = getattr(bridge.scenario, "name", None)
         self.remote_planner = remote_planner
-        self.prev_event, self.prev_tick = self.fleet.on_event, self.ctl.on_tick
         self.pending: list[tuple[float, float]] = []
         """Accepted set_velocity (heading rad, speed m/s), applied between two ticks."""
 
     def on_event(self, ev) -> None:
         """Every fleet event to ``flock/F/events``."""
-        if self.prev_event is not None:
-            self.prev_event(ev)
         t0 = getattr(self.bridge, "t0", None)
         self.bus.publish_event(ev.kind, ev.text, ev.sysid, ev.level,
                                t=None if t0 is None else ev.t - t0)
 
-    def on_tick(self, k: int, t: float, data: dict) -> None:
+    def on_tick(self, k: int, t: float, data: TickRecord) -> None:
         """After each tick: its snapshot (local planning only; in remote mode
         :class:`RemoteWeights` put it before planning) and its setpoints as sent."""
-        if self.prev_tick is not None:
-            self.prev_tick(k, t, data)
-        fresh, cols = data["fresh"], data["cols"]
-        ids = [v.sysid for v in fresh]
+        fresh, cols = data.fresh, data.cols
+        ids = data.sysids
         rp = self.remote_planner
         if rp is None:  # the arrays the tick planned (predicted, gcs.predict)
             fleet, ctl = self.fleet, self.ctl
-            pos = data.get("plan_positions", data["positions"])
-            vel = data.get("plan_velocities", ctl.log.velocities[k][cols])
+            planned = data.plan_positions is not None
+            pos = data.plan_positions if planned else data.positions
+            vel = data.plan_velocities if planned else ctl.log.velocities[k][cols]
             age = self.bridge.clock.now() - fleet.t_seen[[v.slot for v in fresh]]
-            self.bus.publish_state(t, ids, pos, vel, data.get("plan_yaw", data["yaw"]),
+            self.bus.publish_state(t, ids, pos, vel, data.plan_yaw if planned else data.yaw,
                                    [v.mode for v in fresh], [v.armed for v in fresh], age,
                                    tick=k, scenario=self.scenario,
                                    guidance=getattr(ctl, "guidance", None))
-        if not data.get("final") and "v_target" in data:
+        if not data.final and data.v_target is not None:
             src = "local"
             if rp is not None and rp.last_tick == k and len(rp.last_sources) == len(ids):
                 src = rp.last_sources
-            self.bus.publish_setpoints(t, ids, data["v_target"], src)
+            self.bus.publish_setpoints(t, ids, data.v_target, src)
         self.apply_pending()
 
     def apply_pending(self) -> None:
@@ -197,5 +195,6 @@ def attach_bus(bridge, bus: FleetBus, rate: float = 10.0, *, remote: bool = Fals
     att = _Attachment(bridge, bus, rate, remote_planner)
     if remote_planner is not None:
         ctl.planner = remote_planner
-    bridge.fleet.on_event, ctl.on_tick = att.on_event, att.on_tick
+    bridge.fleet.event_hooks.append(att.on_event)
+    ctl.tick_hooks.append(att.on_tick)
     return asyncio.ensure_future(att.serve())

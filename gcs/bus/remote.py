@@ -41,7 +41,7 @@ class RemoteWeights:
         """The controller's fresh vehicles of this tick, in its row order (None if they
         cannot be matched exactly to the snapshot)."""
         ctl = self.bridge.controller
-        fresh = getattr(ctl, "tick_vehicles", None)
+        fresh = ctl.tick_vehicles
         if ctl.log is None or not fresh or len(fresh) != len(snap.velocities):
             return None
         return list(fresh)
