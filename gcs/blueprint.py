@@ -97,10 +97,10 @@ def frame_of_scenario(scenario: Any) -> Frame:
     """Before the flight: the start, the obstacles and the start flown straight for the
     scenario's t_max (where the flock would be without turning)."""
     pts = [np.asarray(scenario.obstacles, dtype=float).reshape(-1, 3)[:, :2]]
-    start = getattr(scenario, "initial_positions", None)
+    start = scenario.initial_positions
     if start is not None:
         start = np.asarray(start, dtype=float).reshape(-1, 2)
-        vel = getattr(scenario, "initial_velocities", None)
+        vel = scenario.initial_velocities
         vel = np.zeros((1, 2)) if vel is None else np.asarray(vel, dtype=float).reshape(-1, 2)
         pts += [start, start + vel.mean(axis=0) * float(scenario.t_max)]
     return frame(np.concatenate(pts), aspect=MAP_ASPECT)

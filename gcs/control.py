@@ -233,6 +233,8 @@ class FlockController(SetpointSending, Prediction, Pacing, OperatorHold):
             warm_up(self.flock)  # compile the predictor now, not at the first tick
         single_blas_thread()  # the network's products: one thread, not two waiting (issue 17)
         warm_sparse(self.flock)  # the plan's compiled kernels, before the first tick
+        self.guidance: tuple[float, float] | None = None
+        """An operator's (heading rad, speed m/s) in force (gcs.bus set_velocity), or None."""
         self.tick_vehicles: list[Vehicle] = []
         """The vehicles (rows) the tick being planned plans."""
         self.prediction_s: list[float] = []

@@ -415,7 +415,7 @@ class Fleet:
         # lockstep: a frame is read while the clock still shows the simulator's previous
         # report (up to a grant, 0.1 s, before the sample's instant), so its arrival is no
         # bound; its stamp less phi is exact, and never past the clock's present
-        lockstep = getattr(self.clock, "lockstep", False)
+        lockstep = self.clock.lockstep
         for j, v in enumerate(vehicles):
             phi, rtt, arrived = v.timesync.phi, v.timesync.rtt_max, self.t_pos[v.slot]
             if lockstep and phi is not None:

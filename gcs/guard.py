@@ -170,7 +170,7 @@ def plan_guarded(scenario: Any, t: float, pos: np.ndarray, vel: np.ndarray, obst
         tick = fixed() or None
         v = np.full((n, 2), np.nan)
     source = np.full(n, "planner", dtype=object)
-    bad = faulty_rows(v, getattr(tick, "weights", None) if tick is not None else None,
+    bad = faulty_rows(v, tick.weights if tick is not None else None,
                       cfg.max_weight)
     if bad.any():
         ft = fixed()

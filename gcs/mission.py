@@ -198,6 +198,8 @@ class Bridge:
         self._tasks: list[asyncio.Task] = []
         self._streams_set: set[tuple] = set()
         self.interrupted = False
+        self.t0: float | None = None
+        """Clock time of mission time 0, once the flock phase has one."""
         self.refusals = progress.RefusalLog()
         """Refusals heard while arming, each (vehicle, reason) logged once."""
         self.arming: set[int] = set()

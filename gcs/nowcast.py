@@ -50,7 +50,7 @@ class Prediction:
         """:func:`gcs.predict.propagate` with each vehicle's own response model."""
         return self.response.propagate(np.fromiter((v.slot for v in vehicles), dtype=np.intp,
                                                    count=len(vehicles)),
-                                       [getattr(v, "autopilot", "") for v in vehicles], *args)
+                                       [v.autopilot for v in vehicles], *args)
 
     def _nowcast(self, at: float, fl: FlockConfig
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
@@ -94,7 +94,7 @@ class Prediction:
                                 start[new], fl)
             out[new] = np.hypot(*(q - pos[new]).T)
             self.residuals.extend(out[new].tolist())
-            self.response.observe(slots[new], [getattr(v, "autopilot", "") for v in movers],
+            self.response.observe(slots[new], [v.autopilot for v in movers],
                                   p0[new],
                                   velocity_of(v0[new], a0[new]), s0[new],
                                   velocity_of(speed[new], yaw[new]), start[new], times,

@@ -32,7 +32,7 @@ class Pacing:
         vehicle s. In lockstep a slow machine slows the whole flight: one warning each
         time the pace since the first tick (mission s per wall s, over at least 10 wall
         s) has fallen another 10 % below the speedup."""
-        if getattr(self.clock, "lockstep", False):
+        if self.clock.lockstep:
             wall = time.monotonic() if wall is None else wall
             now = self.clock.now()
             if self._pace is None:
@@ -49,7 +49,7 @@ class Pacing:
                                  f"(this machine cannot keep up with {n} vehicles; the "
                                  "flight slows, its outcome does not change)", "warning")
             return
-        slip = float(getattr(self.clock, "slip", 0.0) or 0.0)
+        slip = float(self.clock.slip)
         if slip < self._slip_reported + 0.5:
             return
         self._slip_reported = slip

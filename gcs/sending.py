@@ -29,7 +29,7 @@ class SetpointSending:
         bytes pymavlink would give, without its objects); a stand-in vehicle with only
         ``send(msg)`` gets the pymavlink message."""
         now = self.clock.now() if now is None else now
-        link = getattr(v, "link", None)
+        link = v.link
         if isinstance(link, Link):
             link.send_velocity(v.addr, v.sysid, v.compid, float(sp[0]), float(sp[1]),
                                int(now * 1000))

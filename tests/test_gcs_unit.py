@@ -157,7 +157,8 @@ def test_setpoint_stream_widens_to_every_participant() -> None:
     def vehicle(slot: int):
         def send(msg) -> None:
             sent[msg.target_system] += 1
-        return SimpleNamespace(slot=slot, sysid=slot + 1, compid=1, send=send, setpoint_t=0.0)
+        return SimpleNamespace(slot=slot, sysid=slot + 1, compid=1, send=send, setpoint_t=0.0,
+                               link=None)
 
     px4, ardupilot = vehicle(0), vehicle(1)
     ctl = FlockController(None, Clock(), load_scenario("paper-5"), None, FlockConfig(),
@@ -194,31 +195,37 @@ def test_a_tick_s_new_setpoint_is_sent_in_a_burst_of_copies() -> None:
     from planner.scenario import load_scenario
 
     sent: list[tuple[float, int, float]] = []
+    clock = Clock(lockstep=True)  # time moves only when the test says: any machine, any load
 
     def vehicle(slot: int):
         def send(msg) -> None:
-            sent.append((asyncio.get_running_loop().time(), msg.target_system, msg.vx))
-        return SimpleNamespace(slot=slot, sysid=slot + 1, compid=1, send=send, setpoint_t=0.0)
+            sent.append((clock.now(), msg.target_system, msg.vx))
+        return SimpleNamespace(slot=slot, sysid=slot + 1, compid=1, send=send, setpoint_t=0.0,
+                               link=None)
 
     a, b = vehicle(0), vehicle(1)
-    ctl = FlockController(None, Clock(), load_scenario("paper-5"), None, FlockConfig(),
+    ctl = FlockController(None, clock, load_scenario("paper-5"), None, FlockConfig(),
                           ControlConfig(), np.random.default_rng(0))
 
     async def main() -> None:
+        clock.advance(0.0)
         for v, vx in ((a, 5.0), (b, 6.0)):
             ctl.targets[v.slot] = np.array([vx, 0.0])
             ctl._send(v, ctl.targets[v.slot])
         ctl._start_burst([a, b])
-        await asyncio.sleep(0.03)                  # after the first copy, before the second
-        ctl.targets[b.slot] = np.array([7.0, 0.0])  # b's next setpoint
-        await asyncio.sleep(0.1)
+        await asyncio.sleep(0)  # the burst starts at t = 0
+        for i in range(1, 14):  # 10 ms a step
+            clock.advance(i * 0.01)
+            for _ in range(5):
+                await asyncio.sleep(0)
+            if i == 3:  # after the second copy (0.02 s), before the third (0.04 s)
+                ctl.targets[b.slot] = np.array([7.0, 0.0])  # b's next setpoint
 
     asyncio.run(main())
     to_a = [(t, vx) for t, s, vx in sent if s == 1]
     to_b = [(t, vx) for t, s, vx in sent if s == 2]
     assert [vx for _, vx in to_a] == [5.0, 5.0, 5.0]
-    gaps = np.diff([t for t, _ in to_a])
-    assert np.all((gaps > 0.015) & (gaps < 0.06)), gaps
+    assert np.diff([t for t, _ in to_a]) == pytest.approx([0.02, 0.02], abs=1e-9)
     assert [vx for _, vx in to_b] == [6.0, 6.0]     # the third would have been stale
     with pytest.raises(GcsConfigError):
         ControlConfig(burst=0)

@@ -335,8 +335,9 @@ def test_the_residual_is_a_new_sample_s_distance_from_its_prediction():
 
     ctl = FlockController(None, Clock(), load_scenario("paper-5"), None, CFG,
                           ControlConfig(predict=False), np.random.default_rng(0))
-    timed = [SimpleNamespace(slot=s, timesync=SimpleNamespace(phi=0.01)) for s in range(3)]
-    untimed = SimpleNamespace(slot=3, timesync=SimpleNamespace(phi=None))
+    timed = [SimpleNamespace(slot=s, autopilot="generic", timesync=SimpleNamespace(phi=0.01))
+             for s in range(3)]
+    untimed = SimpleNamespace(slot=3, autopilot="generic", timesync=SimpleNamespace(phi=None))
     fresh = [*timed, untimed]
     north = np.zeros(4)
     ctl._inputs = (fresh, np.zeros((4, 2)), np.full(4, 10.0), north, np.full(4, 1.0))

@@ -75,14 +75,14 @@ class _Attachment:
                  remote_planner: RemoteWeights | None) -> None:
         self.bridge, self.bus, self.rate = bridge, bus, rate
         self.fleet, self.ctl = bridge.fleet, bridge.controller
-        self.scenario = getattr(bridge.scenario, "name", None)
+        self.scenario = bridge.scenario.name
         self.remote_planner = remote_planner
         self.pending: list[tuple[float, float]] = []
         """Accepted set_velocity (heading rad, speed m/s), applied between two ticks."""
 
     def on_event(self, ev) -> None:
         """Every fleet event to ``flock/F/events``."""
-        t0 = getattr(self.bridge, "t0", None)
+        t0 = self.bridge.t0
         self.bus.publish_event(ev.kind, ev.text, ev.sysid, ev.level,
                                t=None if t0 is None else ev.t - t0)
 
@@ -101,7 +101,7 @@ class _Attachment:
             self.bus.publish_state(t, ids, pos, vel, data.plan_yaw if planned else data.yaw,
                                    [v.mode for v in fresh], [v.armed for v in fresh], age,
                                    tick=k, scenario=self.scenario,
-                                   guidance=getattr(ctl, "guidance", None))
+                                   guidance=ctl.guidance)
         if not data.final and data.v_target is not None:
             src = "local"
             if rp is not None and rp.last_tick == k and len(rp.last_sources) == len(ids):
@@ -152,7 +152,7 @@ class _Attachment:
         bridge, bus, fleet = self.bridge, self.bus, self.fleet
         while True:
             now = bridge.clock.now()
-            t0 = getattr(bridge, "t0", None)
+            t0 = bridge.t0
             bus.publish_state(now - t0 if t0 is not None else now,
                               **fleet_telemetry(fleet, fleet.by_slot, now),
                               scenario=self.scenario)

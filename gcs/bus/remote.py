@@ -60,12 +60,12 @@ class RemoteWeights:
         self.bus.publish_state(float(log.t[k]), ids, snap.positions, snap.velocities,
                                snap.yaw, [v.mode for v in fresh], [v.armed for v in fresh],
                                bridge.clock.now() - fleet.t_seen[[v.slot for v in fresh]],
-                               tick=k, scenario=getattr(bridge.scenario, "name", None),
+                               tick=k, scenario=bridge.scenario.name,
                                want_weights=True,
-                               guidance=getattr(bridge.controller, "guidance", None))
+                               guidance=bridge.controller.guidance)
         # in lockstep the simulator waits too: a busy machine's slow node costs wall time,
         # not a fallback row
-        wait = max(self.wait, LOCKSTEP_WAIT) if getattr(bridge.clock, "lockstep", False) \
+        wait = max(self.wait, LOCKSTEP_WAIT) if bridge.clock.lockstep \
             else self.wait
         # blocks the loop at most ``wait`` s (the round trip is ~5-10 ms): plan_tick asks
         # for the weights synchronously, from inside the controller's tick; only the UAVs
