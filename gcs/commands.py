@@ -29,14 +29,10 @@ __all__ = ["Outcome", "command", "mode_params", "mode_name", "guided_mode_name",
 
 M = mavlink2
 
-ARDUPILOT_MODES = {
-    0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
-    7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP", 15: "AUTOTUNE",
-    16: "POSHOLD", 17: "BRAKE", 18: "THROW", 19: "AVOID_ADSB", 20: "GUIDED_NOGPS",
-    21: "SMART_RTL", 22: "FLOWHOLD", 23: "FOLLOW", 24: "ZIGZAG", 25: "SYSTEMID",
-    26: "AUTOROTATE", 27: "AUTO_RTL",
-}
-"""ArduCopter custom_mode numbers."""
+ARDUPILOT_MODES = {value: entry.name.removeprefix("COPTER_MODE_")
+                   for value, entry in M.enums["COPTER_MODE"].items()
+                   if not entry.name.endswith("_ENUM_END")}
+"""ArduCopter custom_mode numbers (pymavlink's COPTER_MODE enum): 4 GUIDED, 5 LOITER, ..."""
 
 PX4_MODES = {
     (1, 0): "MANUAL", (2, 0): "ALTCTL", (3, 0): "POSCTL", (4, 1): "AUTO.READY",
@@ -58,7 +54,7 @@ RESULT_NAMES = {
     M.MAV_RESULT_ACCEPTED: "accepted", M.MAV_RESULT_TEMPORARILY_REJECTED: "temporarily rejected",
     M.MAV_RESULT_DENIED: "denied", M.MAV_RESULT_UNSUPPORTED: "unsupported",
     M.MAV_RESULT_FAILED: "failed", M.MAV_RESULT_IN_PROGRESS: "in progress",
-    6: "cancelled",
+    6: "cancelled",  # MAV_RESULT_CANCELLED, newer than pymavlink's ardupilotmega
 }
 
 

@@ -32,8 +32,12 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 __all__ = ["velocity_frame", "velocity_message", "VELOCITY_MASK", "Position", "parse_datagram"]
 
 M = mavlink2
-VELOCITY_MASK = 3527
-"""type_mask: position, acceleration, yaw and yaw rate ignored; velocity used."""
+VELOCITY_MASK = (M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y_IGNORE
+                 | M.POSITION_TARGET_TYPEMASK_Z_IGNORE | M.POSITION_TARGET_TYPEMASK_AX_IGNORE
+                 | M.POSITION_TARGET_TYPEMASK_AY_IGNORE | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+                 | M.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+                 | M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+"""type_mask 3527: position, acceleration, yaw and yaw rate ignored; velocity used."""
 
 _CLS = M.MAVLink_set_position_target_local_ned_message
 _PAYLOAD = _CLS.unpacker  # "<IfffffffffffHBBB": the fields in wire order
