@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from planner.runner import RunResult
+
 __all__ = ["FlightLog", "TickRecord", "LOG_WEIGHTS_MAX"]
 
 LOG_WEIGHTS_MAX = 100
@@ -25,11 +27,15 @@ class FlightLog:
     """Time series of the flock phase, over P participating vehicles (rows NaN while a
     vehicle was left out). K ticks planned, K+1 samples at t = 0, ts, ..., K ts.
 
-    t (K+1,) mission s; positions (K+1, P, 2) m; velocities (K+1, P, 2) m/s; speed, yaw,
-    delta (K+1, P); dcore (K+1,); v_target (K, P, 2) m/s (as sent); obj1, obj2 (K, P);
-    weights (K, P, P) (empty, (K, 0, 0), above :data:`LOG_WEIGHTS_MAX` vehicles: the
-    matrix is P^2 a tick, 2.9 GB for a 1000-vehicle mission); obstacle (K+1,); latency
-    (K,) wall s from snapshot to last setpoint sent; included (K+1, P) bool."""
+    The fields of a :class:`planner.runner.RunResult` (an offline run's series), with the
+    same names and units: t (K+1,) mission s; positions (K+1, P, 2) m; velocities
+    (K+1, P, 2) m/s; speed, yaw, delta (K+1, P); dcore (K+1,); v_target (K, P, 2) m/s,
+    as sent; obj1, obj2 (K, P); weights (K, P, P), empty (K, 0, 0) above
+    :data:`LOG_WEIGHTS_MAX` vehicles (the matrix is P^2 a tick, 2.9 GB for a
+    1000-vehicle mission); obstacle (K+1,); obstacles (M, 3); wall_time; meta. Then what
+    only a live flight has: the sysids, who was in each tick, each tick's latency, cost
+    and overrun level. :meth:`as_run` gives the RunResult of the vehicles present
+    throughout, which the metrics and the run files take."""
 
     sysids: list[int]
     t: np.ndarray
@@ -45,7 +51,9 @@ class FlightLog:
     obj2: np.ndarray
     obstacle: np.ndarray
     included: np.ndarray
+    """(K+1, P) bool: the vehicle was in the tick's plan."""
     latency: np.ndarray
+    """(K,) wall s from the snapshot to the last setpoint sent."""
     obstacles: np.ndarray
     plan_latency: np.ndarray | None = None
     """(K,) wall s inside plan_tick alone."""
@@ -121,14 +129,24 @@ class FlightLog:
             return np.zeros(0, dtype=np.intp)
         return np.flatnonzero(self.included[rows].all(axis=0))
 
-    def as_run(self) -> dict:
-        """The survivors' series at the samples taken, as a dict
-        :func:`planner.metrics.summarise` accepts."""
+    def as_run(self) -> RunResult:
+        """The survivors' series at the samples taken, as an offline run's
+        (:func:`planner.metrics.summarise`, :func:`planner.metrics.save_run`); its meta
+        names the survivors' sysids."""
         cols, rows = self.survivors(), self.executed()
-        pick = np.ix_(rows, cols)
-        return {"t": self.t[rows], "positions": self.positions[rows][:, cols],
-                "speed": self.speed[pick], "yaw": self.yaw[pick], "delta": self.delta[pick],
-                "obstacles": self.obstacles, "wall_time": self.wall_time}
+        ticks = rows[:len(self.v_target)]
+        pick, tpick = np.ix_(rows, cols), np.ix_(ticks, cols)
+        w = self.weights[ticks]
+        if w.shape[1]:
+            w = w[:, cols][:, :, cols]
+        return RunResult(
+            t=self.t[rows], positions=self.positions[rows][:, cols],
+            velocities=self.velocities[rows][:, cols], speed=self.speed[pick],
+            yaw=self.yaw[pick], delta=self.delta[pick], dcore=self.dcore[rows],
+            v_target=self.v_target[ticks][:, cols], weights=w, obj1=self.obj1[tpick],
+            obj2=self.obj2[tpick], obstacle=self.obstacle[rows], obstacles=self.obstacles,
+            wall_time=self.wall_time,
+            meta=dict(self.meta, sysids=[self.sysids[c] for c in cols]))
 
 
 @dataclass

@@ -93,8 +93,8 @@ def summary(result: FlightResult, bridge: Bridge, sim_stats: dict | None = None)
             from planner.metrics import pair_distance_series, phase_settling, summarise
             run = fl.as_run()
             m = summarise(run, bridge.flock)
-            pd = pair_distance_series(run["positions"])
-            phases = phase_settling(run["t"], run["speed"], run["yaw"], run["delta"],
+            pd = pair_distance_series(run.positions)
+            phases = phase_settling(run.t, run.speed, run.yaw, run.delta,
                                     bridge.scenario.segments(), bridge.flock)
             out.update({
                 "ctoha_s": m.ctoha, "ctoya_s": m.ctoya, "min_distance_m": m.min_distance,

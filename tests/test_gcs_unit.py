@@ -106,7 +106,9 @@ def test_flight_log_survivors_ignore_missed_ticks() -> None:
     log.included[3, 1] = False       # vehicle 2 left out once
     assert log.survivors().tolist() == [0, 2]
     run = log.as_run()
-    assert run["t"].tolist() == [0.0, 0.5, 1.5, 2.0] and run["positions"].shape == (4, 2, 2)
+    assert run.t.tolist() == [0.0, 0.5, 1.5, 2.0] and run.positions.shape == (4, 2, 2)
+    assert run.v_target.shape == (3, 2, 2) and run.weights.shape == (3, 2, 2)
+    assert run.meta["sysids"] == [1, 3]
 
 
 def test_fleet_table_fits_49_vehicles() -> None:
