@@ -26,8 +26,9 @@ from typing import Any
 import numpy as np
 
 from .control import ControlConfig
+from .control_config import CONTROL_LIMITS
 from .errors import GcsConfigError, PlannerLoadError
-from .mission import Bridge, FlightResult, MissionConfig
+from .mission import MISSION_LIMITS, Bridge, FlightResult, MissionConfig
 from .report import summary
 from .sitl import DEFAULT_HOME, Sitl
 
@@ -35,17 +36,26 @@ __all__ = ["FlightOptions", "FlightReport", "fly", "fly_async", "LIMITS", "defau
 
 log = logging.getLogger("gcs")
 
-LIMITS: dict[str, tuple[float, float]] = {
-    "sitl": (1, 250), "expect": (1, 250), "expect_timeout": (0.1, 3600), "sysid": (1, 255),
-    "duration": (0.1, 1e6), "speedup": (0.01, 1000), "alt": (1, 1000), "alt_step": (0, 100),
-    "arm_timeout": (0, 3600), "takeoff_timeout": (1, 3600), "land_timeout": (1, 3600),
-    "setpoint_rate": (1, 100), "setpoint_burst": (1, 10), "position_rate": (1, 100),
-    "stale_after": (0.05, 60), "shaped_lead": (0, 2), "lockstep_timeout": (0.1, 3600),
-    "remote_age": (0.05, 60), "remote_wait": (0.0, 1.0),
+OWN_LIMITS: dict[str, tuple[float, float]] = {
+    "sitl": (1, 250), "sysid": (1, 255), "speedup": (0.01, 1000),
+    "lockstep_timeout": (0.1, 3600), "remote_age": (0.05, 60), "remote_wait": (0.0, 1.0),
 }
-"""Each numeric option's range, inclusive: checked by :class:`FlightOptions` and, with
-the same numbers, by ``gcs``'s argument parser (a MAVLink system id is 8 bits, so one
+"""The ranges of the options only a flight has (a MAVLink system id is 8 bits, so one
 link carries at most 250 vehicles)."""
+
+_MISSION = {"expect": "expect", "expect_timeout": "expect_timeout", "alt": "altitude",
+            "alt_step": "altitude_step", "arm_timeout": "arm_timeout",
+            "takeoff_timeout": "takeoff_timeout", "land_timeout": "land_timeout",
+            "position_rate": "position_rate", "duration": "duration"}
+_CONTROL = {"setpoint_rate": "setpoint_rate", "setpoint_burst": "burst",
+            "stale_after": "stale_after", "shaped_lead": "shaped_lead"}
+
+LIMITS: dict[str, tuple[float, float]] = {
+    **OWN_LIMITS, **{k: MISSION_LIMITS[v] for k, v in _MISSION.items()},
+    **{k: CONTROL_LIMITS[v] for k, v in _CONTROL.items()}}
+"""Each numeric option's range, inclusive, by option: its own, or the
+:class:`gcs.mission.MissionConfig` / :class:`gcs.control.ControlConfig` setting's it
+becomes (written once, there). ``gcs``'s parser shows them."""
 
 
 @dataclass(frozen=True)
@@ -147,15 +157,16 @@ class FlightOptions:
     """planner remote: the local planner for UAVs without a fresh plan."""
 
     def __post_init__(self) -> None:
-        for name, (lo, hi) in LIMITS.items():
+        for name, (lo, hi) in OWN_LIMITS.items():
             value = getattr(self, name)
             if value is not None and not (isinstance(value, (int, float))
                                           and math.isfinite(value) and lo <= value <= hi):
                 raise GcsConfigError(name, value, f"{lo:g} to {hi:g}")
+        self.mission_config()  # the sequence's and the loop's settings check themselves
+        self.control_config()
         for name, allowed in (("autopilot", ("ardupilot", "px4")),
                               ("planner", ("nn", "mopso", "fixed", "remote")),
-                              ("fallback_planner", ("nn", "mopso", "fixed")),
-                              ("on_exit", ("land", "rtl", "hold"))):
+                              ("fallback_planner", ("nn", "mopso", "fixed"))):
             if getattr(self, name) not in allowed:
                 raise GcsConfigError(name, getattr(self, name), " or ".join(allowed))
         if self.sitl is None and not self.connect:
@@ -169,6 +180,23 @@ class FlightOptions:
             raise GcsConfigError("origin", self.origin, "(lat, lon) degrees with |lat| < 85")
         object.__setattr__(self, "connect", tuple(self.connect))
         object.__setattr__(self, "sim_args", tuple(self.sim_args))
+
+    def mission_config(self) -> MissionConfig:
+        """The flight sequence's settings (validated there)."""
+        expect = self.expect or self.sitl or 1
+        return MissionConfig(
+            expect=expect, expect_timeout=self.expect_timeout, altitude=self.alt,
+            altitude_step=self.alt_step, arm_timeout=self.arm_timeout,
+            takeoff_timeout=self.takeoff_timeout, land_timeout=self.land_timeout,
+            on_exit=self.on_exit, airborne=self.airborne, position_rate=self.position_rate,
+            duration=self.duration, expect_sysids=tuple(range(1, expect + 1)))
+
+    def control_config(self) -> ControlConfig:
+        """The control loop's settings (validated there)."""
+        return ControlConfig(setpoint_rate=self.setpoint_rate, stale_after=self.stale_after,
+                             extrapolate=self.extrapolate, predict=self.predict,
+                             burst=self.setpoint_burst, shaped_lead=self.shaped_lead,
+                             overrun=self.overrun)
 
     @property
     def lockstepped(self) -> bool:
@@ -357,17 +385,7 @@ def _recorder(o: FlightOptions) -> tuple[Any, str | None]:
 def _bridge(o: FlightOptions, urls: list[str], scenario: Any, planner: Any,
             recorder: Any) -> Bridge:
     from planner.config import FlockConfig
-    expect = o.expect or o.sitl or 1
-    mission = MissionConfig(
-        expect=expect, expect_timeout=o.expect_timeout, altitude=o.alt,
-        altitude_step=o.alt_step, arm_timeout=o.arm_timeout,
-        takeoff_timeout=o.takeoff_timeout, land_timeout=o.land_timeout,
-        on_exit=o.on_exit, airborne=o.airborne, position_rate=o.position_rate,
-        duration=o.duration, expect_sysids=tuple(range(1, expect + 1)))
-    control = ControlConfig(setpoint_rate=o.setpoint_rate, stale_after=o.stale_after,
-                            extrapolate=o.extrapolate, predict=o.predict,
-                            burst=o.setpoint_burst, shaped_lead=o.shaped_lead,
-                            overrun=o.overrun)
+    mission, control = o.mission_config(), o.control_config()
     table = None
     if o.table and sys.stderr.isatty():
         from .table import FleetTable

@@ -51,7 +51,8 @@ from .sequence import VehicleReport, VehicleSteps
 from .speedlimit import SpeedLimits
 from .streams import silence_unused
 
-__all__ = ["MissionConfig", "VehicleReport", "FlightResult", "Bridge", "STREAMS"]
+__all__ = ["MissionConfig", "MISSION_LIMITS", "VehicleReport", "FlightResult", "Bridge",
+           "STREAMS"]
 
 M = mavlink2
 log = logging.getLogger("gcs")
@@ -70,6 +71,21 @@ STREAMS: dict[int, float] = {
 """Requested rates, Hz of vehicle time (0: off; the bridge uses only positions, modes and
 landed state, and at 10x every message costs ten times). GLOBAL_POSITION_INT is set by
 ``position_rate``."""
+
+
+MISSION_LIMITS: dict[str, tuple[float, float]] = {
+    "expect": (1, 250), "expect_timeout": (0.1, 3600), "altitude": (1, 1000),
+    "altitude_step": (0, 100), "arm_timeout": (0, 3600), "arm_retry": (0.05, 60),
+    "takeoff_timeout": (1, 3600), "land_timeout": (1, 3600), "position_rate": (1, 100),
+    "command_timeout": (0.01, 60), "command_retries": (0, 20), "stop_resend": (0.01, 10),
+    "duration": (0.1, 1e6),
+}
+"""Each numeric setting's range, inclusive (s, Hz, m; a MAVLink system id is 8 bits, so
+one link carries at most 250 vehicles): the one place these limits are written
+(``gcs``'s parser takes them from here)."""
+
+_FLAGS = {"altitude": "--alt", "altitude_step": "--alt-step", "arm_retry": "arm_retry",
+          "stop_resend": "stop_resend"}
 
 
 @dataclass(frozen=True)
@@ -117,24 +133,14 @@ class MissionConfig:
     """Flock-phase length, s (default: the scenario's t_max)."""
 
     def __post_init__(self) -> None:
-        def check(name: str, value: float, lo: float, hi: float, flag: str) -> None:
+        for name, (lo, hi) in MISSION_LIMITS.items():
+            value = getattr(self, name)
+            if value is None and name == "duration":
+                continue
             if not (isinstance(value, (int, float)) and math.isfinite(value)
                     and lo <= value <= hi):
+                flag = _FLAGS.get(name, "--" + name.replace("_", "-"))
                 raise GcsConfigError(flag, value, f"{lo:g} to {hi:g}")
-        check("expect", self.expect, 1, 250, "--expect")
-        check("expect_timeout", self.expect_timeout, 0.1, 3600, "--expect-timeout")
-        check("altitude", self.altitude, 1, 1000, "--alt")
-        check("altitude_step", self.altitude_step, 0, 100, "--alt-step")
-        check("arm_timeout", self.arm_timeout, 0, 3600, "--arm-timeout")
-        check("arm_retry", self.arm_retry, 0.05, 60, "arm_retry")
-        check("takeoff_timeout", self.takeoff_timeout, 1, 3600, "--takeoff-timeout")
-        check("land_timeout", self.land_timeout, 1, 3600, "--land-timeout")
-        check("position_rate", self.position_rate, 1, 100, "--position-rate")
-        check("command_timeout", self.command_timeout, 0.01, 60, "--command-timeout")
-        check("command_retries", self.command_retries, 0, 20, "--command-retries")
-        check("stop_resend", self.stop_resend, 0.01, 10, "stop_resend")
-        if self.duration is not None:
-            check("duration", self.duration, 0.1, 1e6, "--duration")
         if self.on_exit not in ("land", "rtl", "hold"):
             raise GcsConfigError("--on-exit", self.on_exit, "land, rtl or hold")
 

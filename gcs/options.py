@@ -45,6 +45,10 @@ def _opt(name: str, kind: type) -> dict:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """``gcs``'s parser: one declarative table of options (longer than a function should
+    be, on purpose: one ``add_argument`` per flag, read top to bottom like ``gcs --help``).
+    Numeric ranges and defaults come from :data:`gcs.flight.LIMITS` and
+    :class:`gcs.flight.FlightOptions`."""
     p = _Parser(prog="gcs", description="MAVLink swarm ground-control bridge flying the "
                 "He & Wang velocity-controllable flocking controller. Also: gcs review "
                 "FILE.rrd, gcs bench.")
