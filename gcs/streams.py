@@ -43,7 +43,7 @@ Command = Callable[..., Awaitable[Any]]
 
 def _unknown_ids(v: Any) -> dict[int, int]:
     """Unknown message ids counted so far on ``v``'s link (id -> frames)."""
-    return dict(getattr(getattr(v, "link", None), "unknown_ids", None) or {})
+    return dict(v.link.unknown_ids)
 
 
 def unused_streams(before: dict[int, int], after: dict[int, int],

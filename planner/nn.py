@@ -56,6 +56,7 @@ test oracle.
 from __future__ import annotations
 
 import os
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
@@ -200,13 +201,16 @@ def _position_box(model: WeightModel) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
+_CLIP_BOUNDS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+"""model -> its raw-input clip box, computed once per model."""
+
+
 def _input_clip_bounds(model: WeightModel) -> tuple[np.ndarray, np.ndarray]:
-    cached = getattr(model, "_nn_clip_bounds", None)
+    cached = _CLIP_BOUNDS.get(model)
     if cached is None:
         a = model.x_norm.reverse(np.full(model.x_norm.size, -INPUT_CLIP))
         b = model.x_norm.reverse(np.full(model.x_norm.size, INPUT_CLIP))
-        cached = (np.minimum(a, b), np.maximum(a, b))
-        model._nn_clip_bounds = cached  # type: ignore[attr-defined]
+        cached = _CLIP_BOUNDS[model] = (np.minimum(a, b), np.maximum(a, b))
     return cached
 
 

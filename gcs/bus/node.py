@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.config import FlockConfig
-from planner.dynamics import speed_yaw_of
+from planner.dynamics import speed_and_yaw
 from planner.errors import PlannerError
 from planner.runner import plan_tick
 from planner.scenario import apply_guidance, load_scenario
@@ -71,8 +71,8 @@ def parse_uavs(text: str) -> tuple[int, ...]:
 def snapshot_arrays(msg: dict) -> tuple[list[int], np.ndarray, np.ndarray, np.ndarray,
                                         np.ndarray]:
     """(sysids, positions (K, 2) m, velocities (K, 2) m/s, speed (K,) m/s, yaw (K,) rad)
-    of the rows of a ``fleet_state`` payload with a position and a velocity. yaw = course
-    where speed > 0.5 m/s, else the published heading (0 if none)."""
+    of the rows of a ``fleet_state`` payload with a position and a velocity. yaw: course or
+    the published heading (0 if none), :func:`planner.dynamics.speed_and_yaw`."""
     rows = [i for i, (p, v) in enumerate(zip(msg["pos"], msg["vel"], strict=True))
             if p is not None and v is not None]
     ids = [msg["sysid"][i] for i in rows]
@@ -80,8 +80,8 @@ def snapshot_arrays(msg: dict) -> tuple[list[int], np.ndarray, np.ndarray, np.nd
     vel = np.array([msg["vel"][i] for i in rows], dtype=float).reshape(-1, 2)
     hdg = np.array([msg["yaw"][i] if msg["yaw"][i] is not None else 0.0 for i in rows],
                    dtype=float)
-    speed, course = speed_yaw_of(vel)
-    return ids, pos, vel, speed, np.where(speed > 0.5, course, hdg)
+    speed, yaw = speed_and_yaw(vel, hdg)
+    return ids, pos, vel, speed, yaw
 
 
 @dataclass(frozen=True)
