@@ -38,6 +38,8 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from planner.geo import EARTH_RADIUS, FlatEarth
+
 from .clock import Clock
 from .predict import TimeSync
 from .speedlimit import param_name
@@ -47,8 +49,6 @@ __all__ = ["FlatEarth", "Vehicle", "Fleet", "Event", "EARTH_RADIUS", "REBOOT_BAC
            "autopilot_name", "sysid_ranges"]
 
 M = mavlink2
-EARTH_RADIUS = 6_378_137.0
-"""m, WGS-84 equatorial radius (the same approximation as the simulator's)."""
 REBOOT_BACK = 10.0
 """s: a GLOBAL_POSITION_INT this much older than the newest accepted is a reboot (see the
 module docstring), not a reordered datagram."""
@@ -64,21 +64,6 @@ def autopilot_name(mav_autopilot: int) -> str:
     if mav_autopilot == M.MAV_AUTOPILOT_PX4:
         return "px4"
     return "generic"
-
-
-@dataclass(frozen=True)
-class FlatEarth:
-    """Local North/East metres around (lat0, lon0) degrees (equirectangular)."""
-
-    lat0: float
-    """Origin latitude, deg."""
-    lon0: float
-    """Origin longitude, deg."""
-
-    def to_ne(self, lat: float, lon: float) -> tuple[float, float]:
-        """(north, east) m of (lat, lon) deg."""
-        k = math.radians(1.0) * EARTH_RADIUS
-        return ((lat - self.lat0) * k, (lon - self.lon0) * k * math.cos(math.radians(self.lat0)))
 
 
 @dataclass(frozen=True)

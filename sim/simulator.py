@@ -21,12 +21,13 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from planner.geo import FlatEarth
+
 from .airframe import DEFAULT_AIRFRAME, airframe_named
 from .config import SimConfig, grid_positions
 from .contacts import ContactWatch
 from .contacts import warm_up as warm_contacts
 from .faults import Faults
-from .geo import FlatEarth
 from .link import Channel, SharedUdpLink, VehicleTcpServer, VehicleUdpLink, new_parser
 from .lockstep import REPEAT, REPORT, Lockstep, pack
 from .modes import profile_named

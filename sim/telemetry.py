@@ -25,7 +25,8 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from .geo import FlatEarth
+from planner.geo import FlatEarth
+
 from .physics import GRAVITY, Fleet
 
 __all__ = ["MSG", "Snapshot", "Telemetry", "SENSORS", "EVENT_ID", "MODES_MONITOR_ID",

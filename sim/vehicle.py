@@ -25,9 +25,10 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from planner.geo import FlatEarth
+
 from .commands import FORCE_MAGIC, Commands
 from .flight import FlightLogic
-from .geo import FlatEarth
 from .modes import AutopilotProfile, Mode
 from .params import ParamProtocol, ParamStore, profile_sysid
 from .physics import LAND, TAKEOFF, Fleet

@@ -91,11 +91,15 @@ def test_modes() -> None:
     assert mode_name("ardupilot", 4) == "GUIDED"
 
 
-def test_flat_earth_matches_simulator() -> None:
-    from sim.geo import FlatEarth as SimFlat
-    ours, theirs = FlatEarth(-35.36, 149.16), SimFlat(-35.36, 149.16)
-    lat, lon = theirs.to_latlon(np.array([123.4, -567.8]))
-    assert np.allclose(ours.to_ne(float(lat), float(lon)), [123.4, -567.8], atol=1e-6)
+def test_flat_earth_by_hand() -> None:
+    """One degree is 6 378 137 m x pi / 180 = 111 319.49 m north; east, that times
+    cos(lat0): 55 659.75 m at 60 deg. The bridge and the simulator share this one
+    conversion (planner.geo), so a position sent comes back where it was."""
+    assert np.allclose(FlatEarth(0.0, 0.0).to_ne(1.0, 0.0), [111_319.4908, 0.0], atol=1e-3)
+    assert np.allclose(FlatEarth(60.0, 7.0).to_ne(60.0, 8.0), [0.0, 55_659.7454], atol=1e-3)
+    geo = FlatEarth(-35.36, 149.16)
+    lat, lon = geo.to_latlon(np.array([123.4, -567.8]))
+    assert np.allclose(geo.to_ne(float(lat), float(lon)), [123.4, -567.8], atol=1e-6)
 
 
 def test_flight_log_survivors_ignore_missed_ticks() -> None:

@@ -10,7 +10,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from planner.config import FlockConfig
 from planner.dynamics import integrate
-from sim.geo import EARTH_RADIUS, FlatEarth
+from planner.geo import EARTH_RADIUS, FlatEarth
 from sim.modes import ARDUPILOT
 from sim.physics import GROUND, HOLD, VEL, AirframeConfig, Fleet, contacts
 from sim.telemetry import Telemetry

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from sim.geo import FlatEarth
+from planner.geo import FlatEarth
 from sim.modes import ARDUPILOT, PX4, px4_mode
 from sim.physics import HOLD, POS, TAKEOFF, VEL, Fleet
 from sim.streams import StreamTable
