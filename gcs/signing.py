@@ -38,6 +38,10 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from planner import files
+from planner.errors import KeyFileError
+from planner.files import KEY_BYTES
+
 from .errors import GcsError
 
 __all__ = ["KEY_BYTES", "SIGNING_EPOCH", "STALE_LIMIT", "SigningKeyError", "SigningConfig",
@@ -45,8 +49,6 @@ __all__ = ["KEY_BYTES", "SIGNING_EPOCH", "STALE_LIMIT", "SigningKeyError", "Sign
 
 log = logging.getLogger("gcs")
 
-KEY_BYTES = 32
-"""Length of a MAVLink 2 signing key, bytes."""
 SIGNING_EPOCH = 1420070400.0
 """2015-01-01T00:00:00Z, Unix s: the origin of MAVLink signing timestamps."""
 STALE_LIMIT = 60.0
@@ -84,33 +86,20 @@ def signing_time(now: float | None = None) -> int:
 
 
 def parse_key(data: bytes, where: str = "(key)") -> bytes:
-    """32 raw bytes, or 64 hex characters -> the key; raises :class:`SigningKeyError`."""
-    if len(data) == KEY_BYTES:
-        return bytes(data)
-    text = data.strip()
-    if len(text) == 2 * KEY_BYTES:
-        try:
-            return bytes.fromhex(text.decode("ascii"))
-        except (UnicodeDecodeError, ValueError):
-            pass
-    raise SigningKeyError(where, "expected 32 raw bytes or 64 hexadecimal characters")
+    """32 raw bytes, or 64 hex characters -> the key (:func:`planner.files.parse_key`);
+    raises :class:`SigningKeyError`."""
+    try:
+        return files.parse_key(data, where)
+    except KeyFileError as exc:
+        raise SigningKeyError(exc.path, f"expected {exc.expected}") from None
 
 
 def load_key(path: str | os.PathLike) -> SigningConfig:
-    """Read and check a key file (see the module docstring)."""
-    name = os.fspath(path)
+    """Read and check a key file (see the module docstring; :func:`planner.files.read_key`)."""
     try:
-        st = os.stat(name)
-        if not os.path.isfile(name):
-            raise SigningKeyError(name, "not a regular file")
-        if st.st_mode & 0o077:
-            raise SigningKeyError(name, f"group or others may access it (mode "
-                                  f"{st.st_mode & 0o777:03o}); chmod 600 {name}")
-        with open(name, "rb") as fh:
-            data = fh.read(4097)
-    except OSError as exc:
-        raise SigningKeyError(name, f"cannot read it ({exc.strerror or exc})") from None
-    return SigningConfig(parse_key(data, name), name)
+        return SigningConfig(files.read_key(path), os.fspath(path))
+    except KeyFileError as exc:
+        raise SigningKeyError(exc.path, f"expected {exc.expected}") from None
 
 
 class SignatureCheck:

@@ -35,3 +35,14 @@ class ScenarioError(PlannerError, ValueError):
         self.expected = expected
         where = f"{source}: {field}" if field else f"{source}"
         super().__init__(f"{where}: {expected}")
+
+
+class KeyFileError(PlannerError, ValueError):
+    """A signing key file that cannot be used. Attributes: ``path``, ``expected`` (what
+    it should be, e.g. "a regular file")."""
+
+    def __init__(self, path: str, expected: str) -> None:
+        self.path = path
+        self.expected = expected
+        super().__init__(f"{path}: expected {expected}")
+

@@ -32,13 +32,15 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from planner import files
+from planner.errors import KeyFileError
+from planner.files import KEY_BYTES
+
 from .errors import SimConfigError
 
 __all__ = ["KEY_BYTES", "STALE_LIMIT", "SIGNING_EPOCH", "load_key", "parse_key",
            "signing_time", "SigningGate"]
 
-KEY_BYTES = 32
-"""Length of a MAVLink 2 signing key, bytes."""
 STALE_LIMIT = 60.0
 """A new stream whose first timestamp is more than this many s behind the signing clock
 is refused (the MAVLink 2 rule), s."""
@@ -57,36 +59,21 @@ def signing_time(now: float | None = None) -> int:
 
 
 def parse_key(data: bytes, where: str = "key") -> bytes:
-    """32 raw bytes, or 64 hex characters -> the 32-byte key; raises SimConfigError."""
-    if len(data) == KEY_BYTES:
-        return bytes(data)
-    text = data.strip()
-    if len(text) == 2 * KEY_BYTES:
-        try:
-            return bytes.fromhex(text.decode("ascii"))
-        except (UnicodeDecodeError, ValueError):
-            pass
-    raise SimConfigError("--signing-key", where,
-                         "a file of 32 raw bytes or 64 hexadecimal characters")
+    """32 raw bytes, or 64 hex characters -> the 32-byte key
+    (:func:`planner.files.parse_key`); raises SimConfigError."""
+    try:
+        return files.parse_key(data, where)
+    except KeyFileError as exc:
+        raise SimConfigError("--signing-key", exc.path, exc.expected) from None
 
 
 def load_key(path: str | os.PathLike) -> bytes:
-    """Read and check a key file (see the module docstring); raises SimConfigError naming
-    the file, never showing its content."""
-    name = os.fspath(path)
+    """Read and check a key file (see the module docstring; :func:`planner.files.read_key`);
+    raises SimConfigError naming the file, never showing its content."""
     try:
-        st = os.stat(name)
-        if not os.path.isfile(name):
-            raise SimConfigError("--signing-key", name, "a regular file")
-        if st.st_mode & 0o077:
-            raise SimConfigError("--signing-key", name, f"a file only its owner can access "
-                                 f"(mode is {st.st_mode & 0o777:03o}; chmod 600 {name})")
-        with open(name, "rb") as fh:
-            data = fh.read(4097)
-    except OSError as exc:
-        raise SimConfigError("--signing-key", name,
-                             f"a readable key file ({exc.strerror or exc})") from None
-    return parse_key(data, name)
+        return files.read_key(path)
+    except KeyFileError as exc:
+        raise SimConfigError("--signing-key", exc.path, exc.expected) from None
 
 
 class SigningGate:
