@@ -27,7 +27,7 @@ lead that puts the setpoints at the tick's instant is at most 0.05 s)."""
 
 def verdict(s: dict[str, Any]) -> dict[str, Any] | None:
     """``{"held": bool, "reasons": [...], "largest_n_measured": ...}`` for a flight's
-    summary ``s`` (:func:`gcs.cli.summary` with ``sim``, ``lockstep`` and
+    summary ``s`` (:func:`gcs.report.summary` with ``sim``, ``lockstep`` and
     ``clock_slip_s``), or None for a flight without ticks."""
     if "ticks" not in s:
         return None
