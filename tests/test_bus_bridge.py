@@ -41,7 +41,10 @@ async def _fly(path: str, tmp: Path, autopilot: str = "ardupilot") -> dict:
     run(replace(sc, t_max=8.0), planner, FlockConfig(ts=sc.ts), np.random.default_rng(0))
     bridge = Bridge(["udpin:127.0.0.1:0"], sc, planner,
                     MissionConfig(expect=5, airborne=True, on_exit="hold", duration=FLIGHT,
-                                  expect_sysids=(1, 2, 3, 4, 5)),
+                                  expect_sysids=(1, 2, 3, 4, 5),
+                                  # a busy machine compiling the simulator's kernels
+                                  # afresh (a new clone) once took more than 20 s
+                                  expect_timeout=180.0),
                     ControlConfig(), speedup=10.0, origin=HOME[:2], flock=FlockConfig(),
                     lockstep=True)
     await bridge.open()
