@@ -68,8 +68,9 @@ class FlightOptions:
     """Link URLs: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, serial:DEVICE[:BAUD]."""
     expect: int | None = None
     """Vehicles to wait for (default: ``sitl``, else 1)."""
-    expect_timeout: float = 20.0
-    """Wall s to wait for them."""
+    expect_timeout: float | None = None
+    """Wall s to wait for them (default 20; 120 with ``sitl``, whose simulator may first
+    compile its kernels on a busy machine)."""
     sysid: int = 255
     """The bridge's MAVLink system id (255, SYSID_MYGCS)."""
     origin: tuple[float, float] | None = None
@@ -185,7 +186,8 @@ class FlightOptions:
         """The flight sequence's settings (validated there)."""
         expect = self.expect or self.sitl or 1
         return MissionConfig(
-            expect=expect, expect_timeout=self.expect_timeout, altitude=self.alt,
+            expect=expect, expect_timeout=self.expect_timeout if self.expect_timeout
+            is not None else (120.0 if self.sitl is not None else 20.0), altitude=self.alt,
             altitude_step=self.alt_step, arm_timeout=self.arm_timeout,
             takeoff_timeout=self.takeoff_timeout, land_timeout=self.land_timeout,
             on_exit=self.on_exit, airborne=self.airborne, position_rate=self.position_rate,

@@ -61,7 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--expect", **_opt("expect", int), metavar="N",
                      help="wait for N vehicles (default: --sitl N, else 1)")
     src.add_argument("--expect-timeout", **_opt("expect_timeout", float),
-                     help="wall s to wait for them (default 20)")
+                     help="wall s to wait for them (default 20; 120 with --sitl, whose "
+                     "simulator may first compile its kernels)")
     src.add_argument("--sysid", **_opt("sysid", int),
                      help="the bridge's MAVLink system id (default 255, SYSID_MYGCS)")
     src.add_argument("--origin", metavar="LAT,LON",
