@@ -128,6 +128,8 @@ class Fleet:
         """(N,) True where the vehicle flies a shaped (autopilot-like) airframe."""
         self.lag = np.zeros(n)
         """(N,) s, the shaped airframe's lag behind its desired velocity."""
+        self.corner = np.zeros(n, dtype=bool)
+        """(N,) True where the shaping is ArduCopter's (:attr:`AirframeProfile.corner`)."""
         self.vel_lim = np.full(n, 10.0)
         """(N,) m/s, horizontal speed limit of velocity setpoints (shaped airframes)."""
         self.acc_lim = np.full(n, 2.5)
@@ -144,6 +146,7 @@ class Fleet:
         """Fly ``rows`` (default all) on ``profile`` (limits are set by the autopilot)."""
         self.shaped[rows] = profile.shaped
         self.lag[rows] = profile.lag
+        self.corner[rows] = profile.corner
 
     @property
     def velocity(self) -> np.ndarray:
@@ -298,7 +301,7 @@ class Fleet:
         velocity. Returns (pos (N, 2), speed (N,), yaw (N,))."""
         dt = self.airframe.dt
         sv, sa = shape_velocity(self.v_cmd, self.shape_vel, self.shape_acc, self.vel_lim,
-                                self.acc_lim, self.jerk_lim, dt)
+                                self.acc_lim, self.jerk_lim, dt, self.corner)
         k = np.minimum(1.0, dt / np.maximum(self.lag, 1e-9))
         v = vel + (sv - vel) * k[:, None]
         p = self.pos + 0.5 * (vel + v) * dt

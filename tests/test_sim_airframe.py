@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from planner.dynamics import integrate
-from sim.airframe import AIRFRAMES, shape_velocity, sqrt_controller
+from sim.airframe import AIRFRAMES, _limit_corner, shape_velocity, sqrt_controller
 from sim.errors import SimConfigError
 from sim.physics import VEL, Fleet
 from sim.simulator import SimConfig, Simulator
@@ -41,23 +41,29 @@ def _segment_rms(ref, vel):
 def test_arducopter_replays_the_reference_sequence(reference, arducopter):
     """The reference's command sequence on the arducopter profile against ArduCopter SITL.
 
-    Bounds (measured 0.60 m/s RMS overall, per segment 0.01 / 0.22 / 0.22 / 0.38 / 0.81 /
-    1.14): the hover, the 0 -> 10 step, the 90-degree turn and the 15 m/s command are held
-    under 0.45 m/s RMS each; the whole sequence under 0.65 m/s (the ideal airframe: 4.5).
-    What is left is in the last two segments: ArduCopter brakes from its 10.25 m/s plateau
-    to 5 m/s about 0.4 s later and at about 1.8 m/s^2 rather than WPNAV_ACCEL's 2.5, and in
-    the 114-degree change it brakes before it turns; the straight-line slew that fits the
-    90-degree turn (0.22) does not fit that one (docs/sim.md)."""
+    Measured 0.32 m/s RMS overall (max 0.83), per segment 0.01 / 0.23 / 0.21 / 0.40 / 0.38
+    / 0.37 (hover, 0 -> 10, the 90-degree turn, 15 m/s, 15 -> 5, the 114-degree turn; before
+    ArduCopter's setpoint-relative corner rule and the held limit: 0.60, with 0.82 and 1.15
+    in the last two). Bounds, with a margin of about 0.05 m/s over what is measured (a
+    change of the shaping moves these by more; the lag's 0.15-0.25 s all give 0.32):
+    every segment under 0.45, the whole sequence under 0.36, no sample off by 1 m/s or
+    more (the ideal airframe: 4.5 RMS)."""
     per = _segment_rms(reference, arducopter)
     assert len(per) == 6
-    assert max(per[:4]) < 0.45, per
+    assert max(per) < 0.45, per
     fig = step_figures(reference, arducopter)
-    assert fig["rms_err"] < 0.65, fig
+    assert fig["rms_err"] < 0.36 and fig["max_err"] < 1.0, fig
     assert abs(fig["plateau_15"] - 10.25) < 0.3, fig  # WPNAV_SPEED 1000 cm/s
     # the 0 -> 10 step: jerk-limited start, WPNAV_ACCEL ramp, as the reference's
     assert fig["speed_0.5s"] < 0.6 and 3.5 < fig["speed_2s"] < 4.5 and fig["speed_6s"] > 9.5
     # the 90-degree change slews in a straight line: about 6 s, speed dipping near 7.1
     assert 5.0 < fig["turn_s"] < 7.5 and 6.8 < fig["turn_min_speed"] < 7.5
+    # 15 -> 5 m/s: held at the limit about 0.5 s (the acceleration pushing toward 15
+    # unwinds first), as the reference's 10.25 m/s is until 0.6 s after the change
+    t0 = reference.segments()[4][0]
+    speed = np.hypot(*arducopter.T)
+    held = (reference.t > t0) & (reference.t < t0 + 0.5)
+    assert speed[held].min() > 9.9, speed[held]
 
 
 def test_ideal_airframe_is_the_paper_model(reference):
@@ -104,6 +110,44 @@ def test_shape_velocity_first_steps_from_rest():
     np.testing.assert_allclose(v, [[10.0, 0.0]], atol=1e-6)
 
 
+def test_corner_rule_hand_values():
+    """ArduCopter's acceleration limit relative to the setpoint (A = 2.5): a 90-degree turn
+    (across = along) is a plain length limit, a straight-line slew; in the reference's
+    114-degree turn from (5, 0) toward (-4.16, 9.09) the across component is capped at
+    A / sqrt(2) = 1.768 and the along one gets the rest: (-2.343, 0.872), 159.6 degrees
+    (the reference: about (-2.4, 0.9) over its first 0.8 s); a zero setpoint: a length limit."""
+    a_max = np.array([2.5])
+    r = 2.5 / math.sqrt(2.0)
+    np.testing.assert_allclose(_limit_corner(np.array([[0.0, 10.0]]), np.array([[-10.0, 10.0]]),
+                                             a_max), [[-r, r]])
+    sp = np.array([[10 * math.cos(2.0), 10 * math.sin(2.0)]])
+    got = _limit_corner(sp, (sp - [[5.0, 0.0]]) * 10.0, a_max)
+    np.testing.assert_allclose(got, [[-2.343077, 0.871775]], atol=1e-6)
+    assert np.hypot(*got[0]) == pytest.approx(2.5)
+    np.testing.assert_allclose(_limit_corner(np.zeros((1, 2)), np.array([[3.0, 4.0]]), a_max),
+                               [[1.5, 2.0]])
+
+
+def test_corner_shaping_holds_at_the_limit_while_pushing():
+    """On a corner row a 15 m/s setpoint is flown at WPNAV_SPEED with the acceleration still
+    at WPNAV_ACCEL toward it; on a 5 m/s setpoint the speed stays at 10 while that
+    acceleration unwinds (A / J = 0.5 s), then falls; without corner the setpoint is capped
+    and the acceleration is zero at the limit."""
+    lims = (np.array([10.0]), np.array([2.5]), np.array([5.0]))
+    for corner, acc_at_limit in ((np.array([True]), 2.5), (None, 0.0)):
+        v, a = np.zeros((1, 2)), np.zeros((1, 2))
+        for _ in range(1000):
+            v, a = shape_velocity(np.array([[15.0, 0.0]]), v, a, *lims, 0.02, corner)
+        np.testing.assert_allclose(v, [[10.0, 0.0]], atol=1e-6)
+        assert a[0, 0] == pytest.approx(acc_at_limit, abs=1e-6)
+    v, a = np.array([[10.0, 0.0]]), np.array([[2.5, 0.0]])
+    speeds = []
+    for _ in range(50):
+        v, a = shape_velocity(np.array([[5.0, 0.0]]), v, a, *lims, 0.02, np.array([True]))
+        speeds.append(v[0, 0])
+    assert min(speeds[:24]) == pytest.approx(10.0) and speeds[-1] < 9.6
+
+
 finite = st.floats(-40.0, 40.0, allow_nan=False)
 
 
@@ -111,10 +155,10 @@ finite = st.floats(-40.0, 40.0, allow_nan=False)
 @given(target=st.tuples(finite, finite), vel=st.tuples(finite, finite),
        acc=st.tuples(st.floats(-3, 3), st.floats(-3, 3)),
        vmax=st.floats(0.0, 20.0), amax=st.floats(0.5, 15.0), jmax=st.floats(1.0, 80.0),
-       steps=st.integers(1, 40))
-def test_shape_velocity_invariants(target, vel, acc, vmax, amax, jmax, steps):
+       steps=st.integers(1, 40), corner=st.booleans())
+def test_shape_velocity_invariants(target, vel, acc, vmax, amax, jmax, steps, corner):
     """Finite; |a| <= accel_max once inside it; |da| <= jerk dt per step; |v| never grows
-    beyond max(vel_max, |v| before)."""
+    beyond max(vel_max, |v| before); with and without ArduCopter's corner rule."""
     t = np.array([target])
     v = np.array([vel])
     a = np.array([acc])
@@ -122,7 +166,7 @@ def test_shape_velocity_invariants(target, vel, acc, vmax, amax, jmax, steps):
     lims = (np.array([vmax]), np.array([amax]), np.array([jmax]))
     for _ in range(steps):
         before = float(np.hypot(*v[0]))
-        v2, a2 = shape_velocity(t, v, a, *lims, 0.02)
+        v2, a2 = shape_velocity(t, v, a, *lims, 0.02, np.array([corner]))
         assert np.isfinite(v2).all() and np.isfinite(a2).all()
         assert np.hypot(*a2[0]) <= amax * (1 + 1e-9)
         assert np.hypot(*(a2 - a)[0]) <= jmax * 0.02 * (1 + 1e-9)
