@@ -216,6 +216,11 @@ _WEST_MARGIN = 45.0   # first obstacle column this far west of the flock's west 
 _EAST_MARGIN = 70.0   # last column at least this far east of the flock's east column, m
 _AHEAD = 560.0        # first obstacle row this far north of the flock's front row, m
 _ROWS = (0.0, 65.0, 130.0, 195.0)  # Table 1's staggered rows: (0, 130) even, (65, 195) odd
+_RADIUS = 5.0         # Table 1's obstacle radius, m
+_PAPER_WIDTH = 60.0   # paper-49's flock width, m: wider flocks fly the lane field
+_LANE_MARGIN = 5.0    # lane walls' surfaces this far outside the flock's flanks, m (D_l / 2)
+_LANE_COLUMNS = 6     # columns of the lane field (paper-49's count), the lane between 2 and 3
+_C_DELTA = 80.0       # eq 23's C_delta while avoiding for paper-49's width, m
 
 
 def paper_scenario(n: int) -> Scenario:
@@ -223,27 +228,51 @@ def paper_scenario(n: int) -> Scenario:
     for ``n`` UAVs (2..1000), named ``paper-<n>``; ``load_scenario("paper-<n>")`` returns it
     for every n but 5 and 49, whose packaged files are loaded instead.
 
-    Everything but the layout is paper-49.toml's (t_max, ts, the initial velocity V^e for
-    every UAV, the phases). The layout follows paper-49's rules:
+    Everything but the layout and C_delta is paper-49.toml's (t_max, ts, the initial
+    velocity V^e for every UAV, the phases and their times). The rules:
 
     - the flock: a near-square grid at D_d = 10 m, ``cols = ceil(sqrt(n))`` east by
       ``rows = ceil(n / cols)`` north, filled row by row from north 0 (index k: row
       k // cols, column k % cols), centred on east 115 m; a short last (front) row is
       centred on the same line. Width W = 10 (cols - 1) m, front row at north
       F = 10 (rows - 1) m.
-    - the obstacles: Table 1's pattern (radius 5 m, columns every 35 m, rows staggered:
-      even columns at F + 560 and F + 690 m north, odd ones at F + 625 and F + 755 m), with
-      as many columns as it takes to span the flock's width with paper-49's margins: the
-      first column 45 m west of the flock's west column, the last at least 70 m east of
-      its east column, i.e. ``ceil((W + 115) / 35) + 1`` columns (2 per column).
+    - the obstacles, Table 1's staggered rows (radius 5 m; even columns at F + 560 and
+      F + 690 m north, odd ones at F + 625 and F + 755 m), in one of two fields:
+
+      - W <= 60 m (n <= 49, paper-49's width and narrower): Table 1's pitch, columns every
+        35 m, as many as it takes to span the flock's width with paper-49's margins: the
+        first column 45 m west of the flock's west column, the last at least 70 m east of
+        its east column, i.e. ``ceil((W + 115) / 35) + 1`` columns (2 obstacles each).
+      - W > 60 m (n >= 50): the lane field, 6 columns at pitch p = W + 20 m, east
+        ``115 + p (k - 2.5)`` (k = 0..5), so that the flock's centre line runs down the
+        middle of the lane between columns 2 and 3; the lane's surfaces lie 5 m (D_l / 2)
+        outside the flock's flanks (walls at W / 2 + 10 m either side of the line): the
+        flock fits with 5 m to spare on each side, and each wall obstacle, at lateral
+        offset R_o + D_l / 2 + W / 2 from the core, is inside eq 10's envelope
+        R_o + D_l + R_formation, so eq 10 still avoids it (a shift of D_l / 2).
+    - C_delta while an obstacle is avoided (eq 23): 80 m for W <= 60 m, 80 W / 60 m wider
+      (paper-49's 80 m for its 60 m width, scaled with the width).
+
+    Why the lane field past paper-49's width (issue 17, docs/scaling.md "250 vehicles"):
+    eq 10 sees an obstacle only within 105 m ahead of the core, and a square flock's front
+    row is F / 2 ahead of it: paper-49's (F / 2 = 30 m) sees its first obstacle 61 m ahead
+    of the front row and steers 40 m sideways past it on a staircase through Table 1's
+    35 m pitch, contracting (C_delta = 80) to fit its 60 m gaps; paper-250's (F / 2 = 75 m,
+    W = 150 m) has 30 m left for the 80 m shift the staircase needs, and at n = 1000
+    (F / 2 = 155 m) the front row has passed the obstacle before the core sees it. With
+    C_delta = 80 a front row F / 2 = 75 m ahead of the core aims at most 5 m ahead of
+    itself and converges on itself (paper-250 offline: a pair below D_II 1.5 s after eq 10
+    engages, before any obstacle is touched); 80 W / 60 keeps paper-49's angles.
 
     The check: n = 49 gives cols = rows = 7, W = F = 60, the grid north 0..60, east
-    85..145, six columns at east 40..215 and rows 620, 685, 750, 815 m north: paper-49.toml's
-    positions, velocities, obstacles (in its order), phases, t_max and ts exactly, and its
-    name and source (``paper-49``); only the description differs
-    (tests/test_scenario_n.py). The front-row rule keeps the distance from the flock's
-    leading row to the field as in paper-49, so a deep flock (32 rows at n = 1000) is not
-    already inside the field when the avoid phase starts at t = 60 s.
+    85..145, six columns at east 40..215 and rows 620, 685, 750, 815 m north, C_delta 80:
+    paper-49.toml's positions, velocities, obstacles (in its order), phases, t_max and ts
+    exactly, and its name and source (``paper-49``); only the description differs
+    (tests/test_scenario_n.py). n = 250: a 16 x 16 grid (W = F = 150, east 40..190), lane
+    walls at east 30 (rows 710, 840) and 200 (rows 775, 905), C_delta 200 m. The
+    front-row rule keeps the distance from the flock's leading row to the field as in
+    paper-49, so a deep flock (32 rows at n = 1000) is not already inside the field when
+    the avoid phase starts at t = 60 s.
     """
     name = f"paper-{n}"
     if isinstance(n, bool) or not isinstance(n, int) or not PAPER_N_MIN <= n <= PAPER_N_MAX:
@@ -258,23 +287,39 @@ def paper_scenario(n: int) -> Scenario:
         east = _CORE_EAST + _D_D * (c - (in_row - 1) / 2)
         positions.append([_D_D * r, east])
     width, front = _D_D * (cols - 1), _D_D * (rows - 1)
-    columns = math.ceil((width + _WEST_MARGIN + _EAST_MARGIN) / _PITCH - 1e-9) + 1
-    west = _CORE_EAST - width / 2 - _WEST_MARGIN
-    obstacles = [[front + _AHEAD + _ROWS[(k % 2) + j], west + _PITCH * k, 5.0]
-                 for k in range(columns) for j in (0, 2)]
+    east_of, kind = _obstacle_columns(width)
+    obstacles = [[front + _AHEAD + _ROWS[(k % 2) + j], e, _RADIUS]
+                 for k, e in enumerate(east_of) for j in (0, 2)]
     data = tomllib.loads((resources.files("planner") / "scenarios" / "paper-49.toml")
                          .read_text("utf-8"))
+    c_delta = _C_DELTA * max(1.0, width / _PAPER_WIDTH)
+    for phase in data["phases"]:
+        if "c_delta_avoiding" in phase:
+            phase["c_delta_avoiding"] = c_delta
     data["name"] = name
     data["description"] = (
         f"The paper-49 mission (He & Wang section 5.2) for {n} UAVs, generated "
         f"(planner.scenario.paper_scenario): a {rows}-row x {cols}-column grid at D_d = 10 m "
         f"(north 0..{front:g}, east {_CORE_EAST - width / 2:g}..{_CORE_EAST + width / 2:g} m) "
-        f"at V^e, {columns} columns of Table 1's obstacles spanning the flock's width "
-        f"(east {west:g}..{west + _PITCH * (columns - 1):g} m, first row {_AHEAD:g} m ahead "
-        "of the front row), paper-49's phases.")
+        f"at V^e, {len(east_of)} columns of Table 1's obstacles ({kind}, east "
+        f"{east_of[0]:g}..{east_of[-1]:g} m, first row {_AHEAD:g} m ahead of the front row), "
+        f"paper-49's phases, C_delta {c_delta:g} m while avoiding.")
     data["obstacles"] = obstacles
     data["start"]["positions"] = positions
     return _parse(data, name)
+
+
+def _obstacle_columns(width: float) -> tuple[list[float], str]:
+    """East of each obstacle column (m, west to east) for a flock ``width`` m wide centred on
+    east 115 m, and the field's kind: Table 1's pitch up to paper-49's width, else the lane
+    field (:func:`paper_scenario`)."""
+    if width <= _PAPER_WIDTH:
+        columns = math.ceil((width + _WEST_MARGIN + _EAST_MARGIN) / _PITCH - 1e-9) + 1
+        west = _CORE_EAST - width / 2 - _WEST_MARGIN
+        return [west + _PITCH * k for k in range(columns)], "spanning the flock's width"
+    pitch = width + 2 * (_RADIUS + _LANE_MARGIN)
+    return ([_CORE_EAST + pitch * (k - (_LANE_COLUMNS - 1) / 2) for k in range(_LANE_COLUMNS)],
+            f"a {pitch - 2 * _RADIUS:g} m lane down the flock's line")
 
 
 class _Fields:

@@ -4,7 +4,7 @@ to the flock's width; paper-N at N = 49 is paper-49.toml."""
 import math
 import subprocess
 import sys
-from dataclasses import fields
+from dataclasses import fields, replace
 
 import numpy as np
 import pytest
@@ -50,11 +50,14 @@ def test_grid_count_and_spacing(n, cols, rows):
     assert len(np.unique(p[:, 1])) >= cols and np.ptp(p[:, 1]) == 10.0 * (cols - 1)
     assert math.isclose((p[:, 1].min() + p[:, 1].max()) / 2, 115.0)  # paper-49's centre line
     assert np.array_equal(s.initial_velocities, np.tile([10.0, 0.0], (n, 1)))
-    assert s.phases == p49.phases and s.t_max == p49.t_max and s.ts == p49.ts
-    assert s.segments() == p49.segments()
+    # paper-49's phases but for eq 23's C_delta while avoiding, 80 m scaled with the width
+    c_delta = 80.0 * max(1.0, 10.0 * (cols - 1) / 60.0)
+    assert s.phases == tuple(replace(ph, c_delta_avoiding=c_delta) if ph.mode == "avoid"
+                             else ph for ph in p49.phases)
+    assert s.t_max == p49.t_max and s.ts == p49.ts and s.segments() == p49.segments()
 
 
-@pytest.mark.parametrize("n", [2, 49, 50, 250, 1000])
+@pytest.mark.parametrize("n", [2, 25, 48, 49])
 def test_obstacle_field_spans_the_flock(n):
     s = paper_scenario(n)
     p, ob = s.initial_positions, s.obstacles
@@ -67,6 +70,48 @@ def test_obstacle_field_spans_the_flock(n):
     assert sorted(np.unique(ob[:, 0]) - front) == [560.0, 625.0, 690.0, 755.0]
     for k, c in enumerate(columns):  # Table 1's stagger
         rows = sorted(ob[ob[:, 1] == c, 0] - front)
+        assert rows == ([560.0, 690.0] if k % 2 == 0 else [625.0, 755.0])
+
+
+def _lane_field(n):
+    """(flock west, east, front, obstacle columns' east, scenario) of paper-n."""
+    s = paper_scenario(n)
+    p = s.initial_positions
+    return p[:, 1].min(), p[:, 1].max(), p[:, 0].max(), np.unique(s.obstacles[:, 1]), s
+
+
+def test_lane_field_at_250_by_hand():
+    # 16 x 16 grid: W = F = 150, east 40..190; pitch W + 20 = 170, columns 115 + 170 (k - 2.5)
+    west, east, front, columns, s = _lane_field(250)
+    assert (west, east, front) == (40.0, 190.0, 150.0)
+    assert columns.tolist() == [-310.0, -140.0, 30.0, 200.0, 370.0, 540.0]
+    ob = {tuple(o) for o in s.obstacles.tolist()}
+    assert {(710.0, 30.0, 5.0), (840.0, 30.0, 5.0), (775.0, 200.0, 5.0), (905.0, 200.0, 5.0)} <= ob
+    # the lane's surfaces at 35 and 195: 5 m outside the flanks 40 and 190
+    assert (30.0 + 5.0, 200.0 - 5.0) == (west - 5.0, east + 5.0)
+    # eq 10's envelope R_o + D_l + R_formation = 5 + 10 + 75 = 90 > the walls' offset 85
+    assert abs(30.0 - 115.0) == abs(200.0 - 115.0) == 85.0 < 90.0
+    assert [ph.c_delta_avoiding for ph in s.phases if ph.mode == "avoid"] == [200.0]
+
+
+@pytest.mark.parametrize("n", [50, 100, 250, 500, 1000])
+def test_lane_field_fits_the_flock(n):
+    """Past paper-49's width the flock flies down a lane between two columns, its surfaces
+    D_l / 2 = 5 m outside the flanks and inside eq 10's envelope (docs/scaling.md)."""
+    west, east, front, columns, s = _lane_field(n)
+    width, line = east - west, (west + east) / 2
+    assert width > 60.0 and line == 115.0 and len(columns) == 6 and len(s.obstacles) == 12
+    assert np.allclose(np.diff(columns), width + 20.0) and (s.obstacles[:, 2] == 5.0).all()
+    lateral = s.obstacles[:, 1] - line
+    nearest = np.abs(lateral).min()
+    assert math.isclose(nearest - 5.0, width / 2 + 5.0)  # no surface within 5 m of a flank
+    assert nearest < 5.0 + 10.0 + width / 2  # inside the envelope: eq 10 avoids it
+    walls = s.obstacles[np.isclose(np.abs(lateral), nearest)]
+    assert sorted((walls[:, 1] > line).tolist()) == [False, False, True, True]
+    assert sorted(walls[walls[:, 1] < line, 0] - front) == [560.0, 690.0]  # even: west wall
+    assert sorted(walls[walls[:, 1] > line, 0] - front) == [625.0, 755.0]  # odd: east wall
+    for k, c in enumerate(columns):  # Table 1's stagger
+        rows = sorted(s.obstacles[s.obstacles[:, 1] == c, 0] - front)
         assert rows == ([560.0, 690.0] if k % 2 == 0 else [625.0, 755.0])
 
 
