@@ -173,6 +173,12 @@ class ResponseModels:
                 self._autopilot[s] = ap
                 self._choice[s] = CANDIDATES.index(prior)
 
+    def corner(self, slots) -> np.ndarray:
+        """(K,) bool: the vehicles in ``slots`` an ArduPilot autopilot shapes (its corner
+        rule: :func:`gcs.response_flight.propagate_shaped_numpy` ``corner``)."""
+        return np.fromiter((self._autopilot[s] == "ardupilot" for s in slots), dtype=bool,
+                           count=len(slots))
+
     def forget_state(self) -> None:
         """Drop every vehicle's kept hidden state (an operator's hold: the vehicles fly their
         hold mode, not the setpoints the state would be flown through); the next sample
@@ -239,7 +245,7 @@ class ResponseModels:
                 self._ht[s, 0], times, targets[:, fly], start[fly], self._tau[models],
                 np.where(self._is_shaped[models], self._acc[models], FLOCK_ACCEL),
                 np.where(self._is_shaped[models], self._jerk[models], FLOCK_JERK), v_max,
-                self.step)
+                self.step, self.corner(s))
             err = vel[fly] - vp
             dt = np.maximum(start[fly] - self._ht[s, 0], 1e-3)
             vd[fly] = vdp + err
@@ -307,7 +313,7 @@ class ResponseModels:
             ps, vs, _, _ = propagate_shaped(p[sh], vel[sh], vd, ad, start[sh], times,
                                             targets[:, sh], endk[sh], self._tau[m],
                                             self._acc[m], self._jerk[m], cfg.v_max,
-                                            self.step)
+                                            self.step, self.corner(slots[sh]))
             self._put(p, s, a, sh, ps, vs)
         return p, s, wrap_angle(a)
 
@@ -361,7 +367,7 @@ class ResponseModels:
                                                 cad.reshape(-1, 2), s0[rep], times,
                                                 targets[:, rep], s1[rep], tau, acc,
                                                 np.tile(self._jerk[cand], k), v_max,
-                                                self.step)
+                                                self.step, self.corner(slots)[rep])
                 sc = slots[:, None], cand[None, :]
                 self._cvd[sc] = (vd + v1[rep] - v).reshape(k, len(cand), 2)
                 self._cad[sc] = ad.reshape(k, len(cand), 2)

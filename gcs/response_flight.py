@@ -57,7 +57,8 @@ def propagate_shaped_numpy(positions: np.ndarray, vel: np.ndarray, vel_d: np.nda
                      acc_d: np.ndarray, start: np.ndarray, times: np.ndarray,
                      targets: np.ndarray, end: np.ndarray, lag: np.ndarray,
                      accel_max: np.ndarray, jerk_max: np.ndarray, v_max: float,
-                     step: float = 0.05) -> tuple[np.ndarray, ...]:
+                     step: float = 0.05, corner: np.ndarray | None = None
+                     ) -> tuple[np.ndarray, ...]:
     """Fly each row from its sample to ``end`` with the shaped model: the autopilot's
     velocity shaping as ArduCopter's AC_PosControl (``shape_vel_accel_xy``) and PX4's
     multicopter position control do it, and the airframe behind it.
@@ -70,8 +71,13 @@ def propagate_shaped_numpy(positions: np.ndarray, vel: np.ndarray, vel_d: np.nda
     first-order lag ``lag`` (K,) s (exact over each step). Other arguments as
     :func:`propagate_lag`; before ``times[0]`` and for NaN the setpoint is ``vel_d`` (the
     vehicle keeps what it was asked). Returns (positions, velocities, vel_d, acc_d) at
-    ``end``. The straightforward version (numpy over the rows), kept as the oracle of
-    the compiled one.
+    ``end``. ``corner`` (K,) bool, default none: rows shaped as ArduCopter does it
+    (sim.airframe's ``arducopter``): the setpoint not capped before the square-root
+    controller, the acceleration it asks limited relative to the setpoint's direction
+    (a length limit while its component across the setpoint is at least the one along
+    it, else the across part capped at ``accel_max`` / sqrt(2) and the along part given
+    the rest: ArduPilot's CORNER_ACCELERATION_RATIO), ``vel_d`` held at ``v_max``. The
+    straightforward version (numpy over the rows), kept as the oracle of the compiled one.
     """
     p, v, t, end, times, targets, n = _window(positions, vel, start, times, targets, end, step)
     # complex North + i East: a vector's length is abs(), one array operation per line
@@ -86,16 +92,20 @@ def propagate_shaped_numpy(positions: np.ndarray, vel: np.ndarray, vel_d: np.nda
     linear = jerk / (gain * gain)
     zt = targets[..., 0] + 1j * targets[..., 1] if len(times) else targets[..., 0]
     rows = np.arange(len(p))
+    corner = np.zeros(len(p), dtype=bool) if corner is None \
+        else np.broadcast_to(np.asarray(corner, dtype=bool), (len(p),))
     for _ in range(n):
         h = np.minimum(step, end - t)
-        goal = _setpoint_z(times, zt, t, rows, zd)
-        g = np.abs(goal)
-        goal = goal * np.minimum(1.0, v_max / np.maximum(g, 1e-12))
+        raw = _setpoint_z(times, zt, t, rows, zd)
+        g = np.abs(raw)
+        goal = np.where(corner, raw, raw * np.minimum(1.0, v_max / np.maximum(g, 1e-12)))
         err = goal - zd
         e = np.abs(err)
         far = np.sqrt(2.0 * jerk * np.maximum(e - 0.5 * linear, 0.0))
         c = np.minimum(np.where(e > linear, far, e * gain), e / np.maximum(h, 1e-9))
-        da = err * (np.minimum(c, acc) / np.maximum(e, 1e-12)) - za
+        want = err * (c / np.maximum(e, 1e-12))
+        plain = want * np.minimum(1.0, acc / np.maximum(np.abs(want), 1e-12))
+        da = np.where(corner, _corner_z(raw, want, acc), plain) - za
         dn = np.abs(da)
         za = za + da * np.minimum(1.0, jerk * h / np.maximum(dn, 1e-12))
         cap = np.maximum(v_max, np.abs(zd))
@@ -111,6 +121,26 @@ def propagate_shaped_numpy(positions: np.ndarray, vel: np.ndarray, vel_d: np.nda
             np.stack([zd.real, zd.imag], axis=1), np.stack([za.real, za.imag], axis=1))
 
 
+_CORNER_RATIO = 1.0 / math.sqrt(2.0)
+"""ArduPilot's CORNER_ACCELERATION_RATIO (sim.airframe's, the same rule)."""
+
+
+def _corner_z(u: np.ndarray, a: np.ndarray, acc: np.ndarray) -> np.ndarray:
+    """Complex accelerations ``a`` (K,) limited to ``acc`` (K,) relative to the direction
+    of the setpoints ``u`` (K,): see :func:`propagate_shaped_numpy` ``corner``."""
+    n = np.abs(u)
+    unit = u / np.maximum(n, 1e-12)
+    along = (np.conj(unit) * a).real
+    across = a - unit * along
+    across2 = np.abs(across) ** 2
+    cap = acc * _CORNER_RATIO
+    across = across * np.minimum(1.0, cap / np.maximum(np.abs(across), 1e-12))
+    rest = np.sqrt(np.maximum(acc * acc - np.abs(across) ** 2, 0.0))
+    cornered = across + unit * np.clip(along, -rest, rest)
+    plain = a * np.minimum(1.0, acc / np.maximum(np.abs(a), 1e-12))
+    return np.where((n <= 0.0) | (along * along <= across2), plain, cornered)
+
+
 def _setpoint_z(times, zt, t, rows, keep):
     """:func:`_setpoint` on complex setpoints ``zt`` (M, K)."""
     if not len(times):
@@ -120,8 +150,8 @@ def _setpoint_z(times, zt, t, rows, keep):
     return np.where((m < 0) | ~np.isfinite(vt), keep, vt)
 
 
-def _shaped_kernel(p, v, vd, ad, t, end, times, targets, lag, acc, jerk, v_max, step
-                   ):  # pragma: no cover - compiled (its oracle: propagate_shaped_numpy)
+def _shaped_kernel(p, v, vd, ad, t, end, times, targets, lag, acc, jerk, corner, v_max,
+                   step):  # pragma: no cover - compiled (its oracle: propagate_shaped_numpy)
     """:func:`propagate_shaped_numpy`'s loop one row at a time, in place."""
     m_count = len(times)
     for i in range(len(t)):
@@ -148,7 +178,8 @@ def _shaped_kernel(p, v, vd, ad, t, end, times, targets, lag, acc, jerk, v_max, 
             if m >= 0 and math.isfinite(targets[m, i, 0]) and math.isfinite(targets[m, i, 1]):
                 gx, gy = targets[m, i, 0], targets[m, i, 1]
             g = math.sqrt(gx * gx + gy * gy)
-            if g > v_max:
+            ux, uy = gx, gy  # the setpoint itself (the corner rule's direction)
+            if g > v_max and not corner[i]:
                 gx, gy = gx * v_max / g, gy * v_max / g
             ex, ey = gx - dx, gy - dy
             e = math.sqrt(ex * ex + ey * ey)
@@ -156,9 +187,28 @@ def _shaped_kernel(p, v, vd, ad, t, end, times, targets, lag, acc, jerk, v_max, 
                 c = math.sqrt(2.0 * j * (e - 0.5 * linear))
             else:
                 c = e * gain
-            c = min(c, e / max(h, 1e-9), a)
+            c = min(c, e / max(h, 1e-9))
             f = c / max(e, 1e-12)
-            dax, day = ex * f - axx, ey * f - ayy
+            wx, wy = ex * f, ey * f  # the acceleration asked, then limited
+            wn = math.sqrt(wx * wx + wy * wy)
+            unit = g > 0.0
+            if corner[i] and unit:
+                ox, oy = ux / g, uy / g
+                along = ox * wx + oy * wy
+                cx, cy = wx - ox * along, wy - oy * along
+                cn = math.sqrt(cx * cx + cy * cy)
+                if along * along > cn * cn:  # mostly along: across capped, along the rest
+                    cap = a * _CORNER_RATIO
+                    if cn > cap:
+                        cx, cy, cn = cx * cap / cn, cy * cap / cn, cap
+                    rest = math.sqrt(max(a * a - cn * cn, 0.0))
+                    along = min(max(along, -rest), rest)
+                    wx, wy = cx + ox * along, cy + oy * along
+                elif wn > a:
+                    wx, wy = wx * a / wn, wy * a / wn
+            elif wn > a:
+                wx, wy = wx * a / wn, wy * a / wn
+            dax, day = wx - axx, wy - ayy
             dn = math.sqrt(dax * dax + day * day)
             if dn > j * h:
                 f = j * h / dn
@@ -186,12 +236,13 @@ def propagate_shaped(positions: np.ndarray, vel: np.ndarray, vel_d: np.ndarray,
                      acc_d: np.ndarray, start: np.ndarray, times: np.ndarray,
                      targets: np.ndarray, end: np.ndarray, lag: np.ndarray,
                      accel_max: np.ndarray, jerk_max: np.ndarray, v_max: float,
-                     step: float = 0.05) -> tuple[np.ndarray, ...]:
+                     step: float = 0.05, corner: np.ndarray | None = None
+                     ) -> tuple[np.ndarray, ...]:
     """:func:`propagate_shaped_numpy` (its arguments and result), compiled with numba
     where the machine has it."""
     if not HAVE_NUMBA:
         return propagate_shaped_numpy(positions, vel, vel_d, acc_d, start, times, targets,
-                                      end, lag, accel_max, jerk_max, v_max, step)
+                                      end, lag, accel_max, jerk_max, v_max, step, corner)
     p, v, t, end, times, targets, _ = _window(positions, vel, start, times, targets, end, step)
     k = len(p)
     vd = np.array(vel_d, dtype=float).reshape(-1, 2).copy()
@@ -201,7 +252,9 @@ def propagate_shaped(positions: np.ndarray, vel: np.ndarray, vel_d: np.ndarray,
 
     _shaped_compiled(p, v, vd, ad, row(t), row(end), np.array(times, dtype=float, order="C"),
                      np.array(targets, dtype=float, order="C"), row(lag), row(accel_max),
-                     row(jerk_max), float(v_max), float(step))
+                     row(jerk_max), np.array(np.broadcast_to(
+                         np.asarray(False if corner is None else corner, dtype=np.bool_),
+                         (k,)), order="C"), float(v_max), float(step))
     return p, v, vd, ad
 
 

@@ -159,8 +159,11 @@ def test_the_compiled_shaped_flight_is_its_numpy_oracle(k, m, seed):
     targets[rng.random((m, k)) < 0.2] = np.nan
     end = rng.uniform(0.0, 1.0, k)
     lag, acc, jerk = rng.uniform(0.05, 1.0, k), rng.uniform(1.0, 8.0, k), rng.uniform(1, 40, k)
-    a = propagate_shaped(p, v, vd, ad, start, times, targets, end, lag, acc, jerk, 15.0)
-    b = propagate_shaped_numpy(p, v, vd, ad, start, times, targets, end, lag, acc, jerk, 15.0)
+    corner = rng.random(k) < 0.5  # ArduCopter's corner rule on some rows
+    a = propagate_shaped(p, v, vd, ad, start, times, targets, end, lag, acc, jerk, 15.0,
+                         corner=corner)
+    b = propagate_shaped_numpy(p, v, vd, ad, start, times, targets, end, lag, acc, jerk, 15.0,
+                               corner=corner)
     for x, y in zip(a, b, strict=True):
         assert np.isfinite(x).all()
         np.testing.assert_allclose(x, y, atol=1e-9)
@@ -213,3 +216,32 @@ def test_the_ideal_airframe_keeps_eq1():
 
 def test_priors_are_candidates():
     assert all(p in CANDIDATES for p in PRIORS.values()) and CANDIDATES[0] == EQ1
+
+
+def test_the_predictor_shapes_as_the_simulator_s_arducopter_does():
+    """The bridge's shaped flight with the corner rule and the simulator's arducopter
+    shaping (sim.airframe.shape_velocity ``corner``) are the same law: the simulator's
+    shaping alone (no lag) through a 114-degree turn from 5 m/s, and from 10 m/s held at a
+    10 m/s limit by an 18 m/s setpoint then told 5 m/s (its acceleration unwinds first),
+    is predicted by propagate_shaped to within float error."""
+    from sim.airframe import shape_velocity
+    dt = 0.02
+    cases = [((5.0, 0.0), [(0, (-4.16, 9.09))], 10.0),
+             ((10.0, 0.0), [(0, (18.0, 0.0)), (40, (5.0, 0.0))], 10.0)]
+    for v0, cmds, v_max in cases:
+        vel, acc = np.array([v0]), np.zeros((1, 2))
+        lim = (np.array([v_max]), np.array([2.5]), np.array([5.0]))
+        sp = None
+        for k in range(95):  # 1.9 s: within the predictor's window
+            sp = np.array([dict(cmds).get(k, sp[0] if sp is not None else None)])
+            vel, acc = shape_velocity(sp, vel, acc, *lim, dt, np.array([True]))
+        times = np.array([at * dt for at, _ in cmds])
+        targets = np.array([[c] for _, c in cmds], dtype=float)
+        _, _, vd, ad = propagate_shaped(np.zeros((1, 2)), np.array([v0]), np.array([v0]),
+                                        np.zeros((1, 2)), np.zeros(1), times, targets,
+                                        np.array([95 * dt]), np.array([1e-6]),
+                                        np.array([2.5]), np.array([5.0]), v_max, dt,
+                                        corner=np.array([True]))
+        np.testing.assert_allclose(vd, vel, atol=1e-6)
+        np.testing.assert_allclose(ad, acc, atol=1e-6)
+        assert np.hypot(*(vd[0] - v0)) > 0.5  # it did turn or slow

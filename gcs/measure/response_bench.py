@@ -1,5 +1,7 @@
 """``python -m gcs.measure.response_bench [N]``: the tick's cost of the response models
-(:mod:`gcs.response`) for N vehicles (default 49), in process; prints one JSON line."""
+(:mod:`gcs.response`) for N vehicles (default 49), in process; prints one JSON line. The
+vehicles fly the shaped model with ArduCopter's corner rule (the arducopter airframe's
+law) at ArduCopter's limits."""
 
 from __future__ import annotations
 
@@ -45,7 +47,8 @@ def bench(vehicles: int = 49, ticks: int = 120, seed: int = 0) -> dict[str, floa
         targets = np.array(cmd_v[-8:]).reshape(len(times), vehicles, 2)
         s = tk - 0.08  # the truth to the sample's instant (the model's own vehicle)
         p, v, vd, ad = propagate_shaped(p, v, vd, ad, np.full(vehicles, t), times, targets,
-                                        np.full(vehicles, s), *lim, cfg.v_max, 0.02)
+                                        np.full(vehicles, s), *lim, cfg.v_max, 0.02,
+                                        corner=np.ones(vehicles, dtype=bool))
         t = s
         start = np.full(vehicles, s)
         sp, yw = speed_yaw_of(v)
@@ -70,7 +73,7 @@ def bench(vehicles: int = 49, ticks: int = 120, seed: int = 0) -> dict[str, floa
                                                                     np.sin(heading)])
         p, v, vd, ad = propagate_shaped(p, v, vd, ad, np.full(vehicles, t), np.array(cmd_t),
                                         np.array(cmd_v), np.full(vehicles, tk), *lim,
-                                        cfg.v_max, 0.02)
+                                        cfg.v_max, 0.02, corner=np.ones(vehicles, dtype=bool))
         t = tk
     return {"plan_ms_median": float(np.median(plan) * 1e3),
             "plan_ms_mean": float(np.mean(plan) * 1e3),
