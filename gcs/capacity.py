@@ -16,7 +16,7 @@ from typing import Any
 
 __all__ = ["MEASURED", "TICK_P99_BUDGET_S", "verdict", "verdict_line"]
 
-MEASURED = {"machine": "2-core AMD EPYC VM, shared (docs/scaling.md)", "largest_n": 100,
+MEASURED = {"machine": "2-core AMD EPYC VM, shared (docs/scaling.md)", "largest_n": 250,
             "speedup": 1.0}
 """The largest ``gcs --sitl N`` measured to hold at real time here (docs/scaling.md)."""
 
