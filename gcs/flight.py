@@ -19,7 +19,7 @@ import math
 import signal
 import sys
 import time
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -205,10 +205,6 @@ class FlightOptions:
         """Lockstep as asked, else on with ``sitl``."""
         return self.lockstep if self.lockstep is not None else self.sitl is not None
 
-    def replace(self, **changes: Any) -> FlightOptions:
-        """A copy with ``changes`` (validated again)."""
-        names = {f.name for f in fields(self)}
-        return FlightOptions(**{n: changes.get(n, getattr(self, n)) for n in names})
 
 
 @dataclass
