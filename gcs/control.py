@@ -29,11 +29,12 @@ import gc
 import time
 from collections import deque
 from collections.abc import Awaitable, Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
+from planner.braking import brake_guard
 from planner.config import FlockConfig
 from planner.dynamics import speed_and_yaw
 from planner.runner import guidance
@@ -381,6 +382,14 @@ class FlockController(SetpointSending, Prediction, Pacing, OperatorHold):
         r.obstacle = tick.obstacle
         safe, changed = guard_setpoints(guarded.v_target, vel, fl.v_max)
         report_substitutions(self.fleet, fresh, guarded.source, t_k, self.guard_stats)
+        braking = self.cfg.braking
+        shaped = self.response.shaped([v.slot for v in fresh])
+        if braking is not None and shaped.any():  # from the state when they act: no lead
+            p_act = ppos - np.where(shaped[:, None], pvel * self.cfg.shaped_lead, 0.0) \
+                if self.cfg.predict else ppos
+            safe, braked = brake_guard(p_act, pvel, safe,
+                                       replace(braking, v_max=fl.v_max, tick=fl.ts))
+            self.guard_stats.braked += int(braked.sum())
         # the held stay in the plan (its separation keeps the others clear of them)
         safe, cleared = keep_clear(safe, ppos, predicted_holds(self.fleet, stale, at),
                                    radius=5.0 + margin)

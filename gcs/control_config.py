@@ -7,6 +7,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from planner.braking import BrakingConfig
+
 from .errors import GcsConfigError
 
 __all__ = ["ControlConfig", "CONTROL_LIMITS"]
@@ -42,6 +44,9 @@ class ControlConfig:
     extrapolate: bool = True
     """Carry each position along its velocity to the tick's instant."""
     predict: bool = True
+    """Plan from each vehicle's state predicted to the instant the tick's setpoint acts
+    (:mod:`gcs.predict`: the sample flown forward through the setpoints already sent,
+    over the delay TIMESYNC measures) instead of the snapshot."""
     shaped_lead: float = 0.6
     """s: a vehicle predicted with a shaped response (an autopilot's acceleration-limited
     velocity control, :mod:`gcs.response`) is planned from its predicted position carried
@@ -49,9 +54,11 @@ class ControlConfig:
     response, and a slower one closes its loops late (paper-49 closed loop on the
     arducopter airframe at 5 m/s^2, 20 m/s^3: closest pair 2.35 m without, 3.60 m with
     0.6 s; from rest 1.03 / 3.15 m: python -m sim.closedloop, docs/reliability.md)."""
-    """Plan from each vehicle's state predicted to the instant the tick's setpoint acts
-    (:mod:`gcs.predict`: the sample flown forward through the setpoints already sent,
-    over the delay TIMESYNC measures) instead of the snapshot."""
+    braking: BrakingConfig | None = BrakingConfig()
+    """The braking guard on every tick with a vehicle of a shaped response
+    (:func:`planner.braking.brake_guard`, on the positions the plan used): each pair's
+    commanded closing speed held to what it can brake from before ``d_safe``. None: off
+    (``--no-braking``). Its ``v_max`` is replaced by the flock's."""
     lead: bool = True
     """Start each tick early by the measured latency."""
     max_lead: float = 0.05

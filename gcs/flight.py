@@ -123,6 +123,8 @@ class FlightOptions:
     """Plan a vehicle with a shaped response from this many s further along (0: off)."""
     predict: bool = True
     """Plan from each vehicle's state predicted to when the setpoint acts."""
+    braking: bool = True
+    """The braking guard on vehicles of a shaped response (``ControlConfig.braking``)."""
     overrun: bool = True
     """Degrade on purpose when the bridge is late (docs/reliability.md)."""
     seed: int = 0
@@ -198,7 +200,8 @@ class FlightOptions:
         return ControlConfig(setpoint_rate=self.setpoint_rate, stale_after=self.stale_after,
                              extrapolate=self.extrapolate, predict=self.predict,
                              burst=self.setpoint_burst, shaped_lead=self.shaped_lead,
-                             overrun=self.overrun)
+                             overrun=self.overrun,
+                             **({} if self.braking else {"braking": None}))
 
     @property
     def lockstepped(self) -> bool:

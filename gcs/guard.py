@@ -68,6 +68,9 @@ class GuardStats:
     """Ticks in which the planner raised an exception."""
     cleared: int = 0
     """Setpoints turned away from a silent vehicle's predicted position."""
+    braked: int = 0
+    """Setpoints the braking guard changed (:func:`planner.braking.brake_guard`): a pair
+    closing faster than it could still stop."""
     last_error: str = ""
     """The last exception's type and message (one line)."""
     reported: set = field(default_factory=set)

@@ -120,6 +120,9 @@ def build_parser() -> argparse.ArgumentParser:
     fl.add_argument("--shaped-lead", **_opt("shaped_lead", float), metavar="S",
                     help="plan a vehicle with an autopilot's (shaped) response from its "
                          "position S s further along its velocity (default 0.6; 0 = off)")
+    fl.add_argument("--no-braking", action="store_true",
+                    help="no braking guard: do not hold a pair's commanded closing speed to "
+                    "what its vehicles can brake from (docs/reliability.md)")
     fl.add_argument("--no-predict", action="store_true",
                     help="plan from the snapshot, not from each vehicle's state predicted "
                     "to when the setpoint acts (TIMESYNC-measured delay, docs/reliability.md)")
@@ -199,7 +202,8 @@ def options_from_args(args: argparse.Namespace) -> FlightOptions:
         setpoint_rate=args.setpoint_rate, setpoint_burst=args.setpoint_burst,
         position_rate=args.position_rate, stale_after=args.stale_after,
         extrapolate=not args.no_extrapolate, shaped_lead=args.shaped_lead,
-        predict=not args.no_predict, overrun=not args.no_overrun, seed=args.seed,
+        predict=not args.no_predict, braking=not args.no_braking,
+        overrun=not args.no_overrun, seed=args.seed,
         wall_clock=args.wall_clock, lockstep=args.lockstep,
         lockstep_timeout=args.lockstep_timeout, record=args.record,
         recording=not args.no_record, view=args.view, save_run=args.save_run,

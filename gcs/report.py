@@ -74,7 +74,8 @@ def summary(result: FlightResult, bridge: Bridge, sim_stats: dict | None = None)
             "planner_guard": {"fixed": bridge.controller.guard_stats.fixed,
                               "hold": bridge.controller.guard_stats.hold,
                               "raised": bridge.controller.guard_stats.raised,
-                              "cleared": bridge.controller.guard_stats.cleared},
+                              "cleared": bridge.controller.guard_stats.cleared,
+                              "braked": bridge.controller.guard_stats.braked},
             "missed_ticks": int(fl.missed_ticks), "overrun": fl.overrun,  # issue 15
             "prediction_ms_median": float(np.median(bridge.controller.prediction_s) * 1e3)
             if bridge.controller.prediction_s else None,

@@ -3,7 +3,8 @@
 ``python -m sim.closedloop --airframe arducopter --scenario paper-49`` plans every ts from
 the simulator's true state (positions, velocities) with the planner of ``--planner`` and
 hands each vehicle its setpoint (capped at V_max, as the bridge's guard does) for the
-next ts of physics on the chosen airframe profile; it prints the closest pair and the
+next ts of physics on the chosen airframe profile, through the bridge's braking guard
+(``--no-braking``: without); it prints the closest pair and the
 smallest obstacle clearance over every physics step. What it isolates: whether an
 airframe's response alone keeps the flock apart (the bridge adds delay, loss and CPU
 contention on top). ``--accel`` / ``--jerk`` set the shaped airframes' limits (m/s^2,
@@ -14,9 +15,11 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 
+from planner.braking import BrakingConfig, brake_guard
 from planner.config import FlockConfig
 from planner.planners import make_planner
 from planner.runner import plan_tick
@@ -31,13 +34,18 @@ __all__ = ["fly", "main"]
 
 def fly(airframe: str, scenario: str = "paper-49", planner: str = "nn",
         model: str | None = None, accel: float | None = None, jerk: float | None = None,
-        seed: int = 0, lead: float = 0.0, hover: bool = False) -> dict[str, float]:
+        seed: int = 0, lead: float = 0.0, hover: bool = False,
+        braking: BrakingConfig | None = None, skip: float = 0.0,
+        noise: float = 0.0) -> dict[str, float]:
     """Fly ``scenario`` closed loop on ``airframe``; returns min_pair_m (the closest two
     vehicles, m, 2-D), min_pair_at_s and min_clearance_m (to an obstacle's surface, m).
 
     ``lead`` s: plan from positions carried that far along the velocity (the bridge's
     ``ControlConfig.shaped_lead``); ``hover``: start from the scenario's positions at rest
-    (as after a takeoff) instead of its initial velocity."""
+    (as after a takeoff) instead of its initial velocity; ``braking``: the braking guard
+    (:mod:`planner.braking`) on each tick's targets, planned from the lead positions;
+    ``skip``: the probability that a vehicle keeps its previous setpoint for a tick (a
+    lost setpoint); ``noise``: standard deviation, m, of the plan's position inputs."""
     sc = load_scenario(scenario)
     cfg = FlockConfig().replace(ts=sc.ts)
     pos0, vel0 = sc.initial_state(np.random.default_rng(seed))
@@ -58,13 +66,21 @@ def fly(airframe: str, scenario: str = "paper-49", planner: str = "nn",
     obs = np.asarray(sc.obstacles, dtype=float).reshape(-1, 3)
     per = round(sc.ts / f.airframe.dt)
     obstacle, best, best_t, clear = -1, np.inf, 0.0, np.inf
+    faults = np.random.default_rng(seed + 1)
     for k in range(sc.steps):
         vel = f.velocity
-        tick = plan_tick(sc, k * sc.ts, f.pos + vel * lead, vel, obstacle, weights, cfg, rng)
+        ahead = f.pos + vel * lead
+        if noise:
+            ahead = ahead + faults.normal(0.0, noise, ahead.shape)
+        tick = plan_tick(sc, k * sc.ts, ahead, vel, obstacle, weights, cfg, rng)
         obstacle = tick.obstacle
         v = tick.v_target
         s = np.hypot(v[:, 0], v[:, 1])
-        f.v_cmd[:] = v * np.minimum(1.0, cfg.v_max / np.maximum(s, 1e-9))[:, None]
+        v = v * np.minimum(1.0, cfg.v_max / np.maximum(s, 1e-9))[:, None]
+        if braking is not None:  # as the bridge has it: V_max, one tick of ts
+            v, _ = brake_guard(f.pos, vel, v, replace(braking, v_max=cfg.v_max, tick=sc.ts))
+        keep = faults.random(len(v)) < skip if skip else np.zeros(len(v), dtype=bool)
+        f.v_cmd[~keep] = v[~keep]
         f.motion[:] = VEL
         for _ in range(per):
             f.step()
@@ -91,9 +107,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--jerk", type=float, default=None, help="jerk limit, m/s^3")
     ap.add_argument("--lead", type=float, default=0.0, help="plan this far ahead, s")
     ap.add_argument("--hover", action="store_true", help="start at rest")
+    ap.add_argument("--no-braking", action="store_true",
+                    help="without the bridge's braking guard (planner/braking.py)")
+    ap.add_argument("--decel", type=float, default=BrakingConfig.decel)
+    ap.add_argument("--reaction", type=float, default=BrakingConfig.reaction)
+    ap.add_argument("--d-safe", type=float, default=BrakingConfig.d_safe)
+    ap.add_argument("--skip", type=float, default=0.0,
+                    help="probability a vehicle keeps last tick's setpoint")
+    ap.add_argument("--noise", type=float, default=0.0, help="plan input noise, m")
+    ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
+    braking = BrakingConfig(decel=args.decel, reaction=args.reaction,
+                            d_safe=args.d_safe) if not args.no_braking else None
     r = fly(args.airframe, args.scenario, args.planner, args.model, args.accel, args.jerk,
-            lead=args.lead, hover=args.hover)
+            seed=args.seed, lead=args.lead, hover=args.hover, braking=braking,
+            skip=args.skip, noise=args.noise)
     print(f"{args.airframe} {args.scenario} accel={args.accel} jerk={args.jerk} "
           f"lead={args.lead:g}{' from rest' if args.hover else ''}: closest pair "
           f"{r['min_pair_m']:.2f} m at {r['min_pair_at_s']:.1f} s, min obstacle clearance "

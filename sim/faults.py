@@ -5,18 +5,27 @@
   delay = latency / speedup);
 * ``reorder``: probability in [0, 1) that a datagram the simulator sends is held back and
   sent just after the next datagram of the same channel (a swap; the next one is never
-  held itself); from the one seeded generator, so a seed reproduces it;
+  held itself);
 * ``gps_noise``: standard deviation (m) of white noise on reported horizontal positions
   (GPS_RAW_INT, GLOBAL_POSITION_INT, LOCAL_POSITION_NED; the true state is not disturbed);
 * ``kills``: (sysid, t) pairs: vehicle ``sysid`` falls silent at simulated time ``t`` s
   (it keeps flying its last command, sends and hears nothing);
 * ``revives``: (sysid, t) pairs: vehicle ``sysid`` speaks and listens again from ``t`` s
   (``--kill SYSID@T:T_BACK``: the link returns; the vehicle was flying all along).
+
+Which packet is lost or held is seeded (``seed``). On the wall clock the draws come from one
+generator in the order packets pass, which the machine's timing sets. In lockstep
+(:meth:`Faults.use_steps`) each packet's fate is a keyed hash of the seed, its direction,
+the physics step it passes in and its frame without the sequence byte and checksum (and how
+many identical frames passed before it in that step): the same packet in the same step
+meets the same fate whatever else passed or in what order, so a seeded lossy flight is
+the same run to run.
 """
 
 from __future__ import annotations
 
 import asyncio
+import hashlib
 import math
 from collections import deque
 from collections.abc import Callable
@@ -26,7 +35,7 @@ import numpy as np
 
 from .errors import SimConfigError
 
-__all__ = ["FaultConfig", "Faults", "parse_kill", "parse_kill_revive"]
+__all__ = ["FaultConfig", "Faults", "frame_key", "parse_kill", "parse_kill_revive"]
 
 
 @dataclass(frozen=True)
@@ -98,6 +107,10 @@ class Faults:
         self.delay_steps = 0
         """In lockstep (:meth:`use_steps`): the delay in physics steps."""
         self._steps: Callable[[], int] | None = None
+        self._key = cfg.seed.to_bytes(8, "little", signed=True)
+        self._seen: dict[bytes, int] = {}
+        """Digests of the packets that passed in step ``_seen_step`` (lockstep fates)."""
+        self._seen_step = -1
         self._pending: deque[tuple[int, Callable[[bytes], None], bytes]] = deque()
 
     def use_steps(self, steps: Callable[[], int] | None, dt: float = 0.02) -> None:
@@ -126,16 +139,48 @@ class Faults:
             _, send, buf = pending.popleft()
             send(buf)
 
-    def hold(self) -> bool:
-        """True if this sent datagram is to be held back behind the next (``reorder``)."""
-        if self.cfg.reorder > 0.0 and self.rng.random() < self.cfg.reorder:
+    def hold(self, buf: bytes = b"") -> bool:
+        """True if the sent datagram ``buf`` is to be held back behind the next
+        (``reorder``)."""
+        if self.cfg.reorder > 0.0 and self._chance(2, buf) < self.cfg.reorder:
             self.reordered += 1
             return True
         return False
 
-    def drop(self) -> bool:
-        """True if this packet is lost."""
-        if self.cfg.loss > 0.0 and self.rng.random() < self.cfg.loss:
+    def drop(self, buf: bytes = b"", inbound: bool = False) -> bool:
+        """True if the packet ``buf`` (sent by the simulator, or ``inbound``) is lost."""
+        if self.cfg.loss > 0.0 and self._chance(int(inbound), buf) < self.cfg.loss:
             self.dropped += 1
             return True
         return False
+
+    def _chance(self, kind: int, buf: bytes) -> float:
+        """A uniform draw in [0, 1): from the generator on the wall clock; in lockstep the
+        keyed hash of (kind, step, ``buf``'s frame, its repeat count in the step)."""
+        if self._steps is None:
+            return float(self.rng.random())
+        step = self._steps()
+        if step != self._seen_step:
+            self._seen.clear()
+            self._seen_step = step
+        head = kind.to_bytes(1, "little") + step.to_bytes(8, "little") + frame_key(buf)
+        digest = hashlib.blake2b(head, digest_size=8, key=self._key).digest()
+        repeat = self._seen.get(digest, 0)
+        self._seen[digest] = repeat + 1
+        if repeat:
+            digest = hashlib.blake2b(digest + repeat.to_bytes(4, "little"), digest_size=8,
+                                     key=self._key).digest()
+        return int.from_bytes(digest, "little") / 2.0**64
+
+
+def frame_key(buf: bytes) -> bytes:
+    """``buf``'s first MAVLink frame without its sequence byte, checksum and signature,
+    and the datagram's length: what identifies a packet whatever was sent before it.
+    Bytes that are not a MAVLink frame are their own key."""
+    if len(buf) >= 10 and buf[0] == 0xFD:
+        end = 10 + buf[1]
+        return buf[:4] + buf[5:end] + len(buf).to_bytes(4, "little")
+    if len(buf) >= 6 and buf[0] == 0xFE:
+        end = 6 + buf[1]
+        return buf[:2] + buf[3:end] + len(buf).to_bytes(4, "little")
+    return bytes(buf)

@@ -84,7 +84,7 @@ class Channel:
     def _out(self, buf: bytes) -> None:
         self.sent += 1
         faults = self.faults
-        if faults.cfg.loss and faults.drop():
+        if faults.cfg.loss and faults.drop(buf):
             return
         self._route(buf)
 
@@ -99,7 +99,7 @@ class Channel:
         """``--reorder``: send ``buf`` then the datagram held back before it, if any; else
         hold ``buf`` back behind the next one (:meth:`Faults.hold`), or send it."""
         held, self._held = self._held, None
-        if held is None and self.faults.hold():
+        if held is None and self.faults.hold(buf):
             self._held = buf
             return
         self._deliver(buf)
@@ -140,7 +140,7 @@ class Channel:
             buf = pack_fields(out[0], out[1], mav)
             mav.seq = (mav.seq + 1) & 0xFF
             self.sent += 1
-            if faults.cfg.loss and faults.drop():
+            if faults.cfg.loss and faults.drop(buf):
                 continue
             frames.append(buf)
         if not frames:

@@ -202,7 +202,7 @@ class Simulator:
             self._granted.set()
             return
         faults = self.faults
-        if faults.cfg.loss and faults.drop():
+        if faults.cfg.loss and faults.drop(data, inbound=True):
             return
         if ls is not None and ls.active and self._clock_map is not None:
             # in lockstep: from the next step on (after the latency, in steps)

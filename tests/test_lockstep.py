@@ -232,7 +232,8 @@ def _fly(tmp_path, name: str, hogs: int = 0) -> tuple[dict, dict]:
     try:
         out = subprocess.run(
             [sys.executable, "-m", "gcs", "--sitl", "3", "--speedup", "10", "--duration",
-             "15", "--alt", "5", "--json", "--quiet", "--no-record", "--save-run", str(run)],
+             "15", "--alt", "5", "--json", "--quiet", "--no-record", "--save-run", str(run),
+             "--sim-arg=--loss=0.2"],
             capture_output=True, text=True, timeout=300)
     finally:
         for p in procs:
@@ -245,6 +246,7 @@ def _fly(tmp_path, name: str, hogs: int = 0) -> tuple[dict, dict]:
 
 
 def test_a_flight_in_lockstep_is_the_same_on_a_busy_machine(tmp_path):
+    """On a 20 % lossy link (each way): the packets lost are the same too (sim/faults.py)."""
     quiet, a = _fly(tmp_path, "quiet")
     busy, b = _fly(tmp_path, "busy", hogs=2)
     assert quiet["lockstep"]["gave_up"] is None and busy["lockstep"]["gave_up"] is None
@@ -252,6 +254,7 @@ def test_a_flight_in_lockstep_is_the_same_on_a_busy_machine(tmp_path):
     for key in a:  # bit for bit: the same samples, the same setpoints
         np.testing.assert_array_equal(a[key], b[key])
     assert quiet["sim"]["min_distance_m"] == busy["sim"]["min_distance_m"]
+    assert quiet["sim"]["setpoints"] == busy["sim"]["setpoints"] < quiet["setpoints_sent"]
     assert quiet["missed_ticks"] == busy["missed_ticks"] == 0
 
 

@@ -209,3 +209,46 @@ def test_kill_with_a_return_time_revives_the_link():
     assert sim.vehicles[1].silent and not sim.vehicles[0].silent
     _run(sim, 1.0)
     assert not sim.vehicles[1].silent
+
+
+def test_in_lockstep_a_packets_fate_is_its_own_whatever_passed_before():
+    """Loss in lockstep is a keyed hash of the packet and its step (sim/faults.py), so the
+    same frame in the same step meets the same fate whether or not other packets (a
+    heartbeat sent on the wall clock, a retry) passed first, and whatever its sequence
+    byte; identical frames in one step draw apart."""
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    from sim.faults import FaultConfig, Faults, frame_key
+
+    def frame(seq: int, vx: float) -> bytes:
+        mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+        mav.seq = seq % 256
+        return mav.set_position_target_local_ned_encode(
+            0, 3, 1, 1, 3527, 0, 0, 0, vx, 0, 0, 0, 0, 0, 0, 0).pack(mav)
+
+    def fates(extra: int, seq: int) -> list[bool]:
+        step = [0]
+        f = Faults(FaultConfig(loss=0.5, seed=7))
+        f.use_steps(lambda: step[0])
+        out = []
+        for k in range(200):
+            step[0] = k
+            for _ in range(extra):  # other packets first
+                f.drop(b"\xfd heartbeat %d" % k, inbound=True)
+            out.append(f.drop(frame(seq + k, float(k % 13)), inbound=True))
+        return out
+
+    a = fates(0, 0)
+    assert a == fates(3, 0) == fates(0, 77)  # other packets and the sequence byte: no say
+    assert 60 < sum(a) < 140  # about half lost
+    assert frame_key(frame(1, 2.0)) == frame_key(frame(9, 2.0))
+    assert frame_key(frame(1, 2.0)) != frame_key(frame(1, 3.0))
+    f = Faults(FaultConfig(loss=0.5, seed=7))
+    f.use_steps(lambda: 5)
+    copies = [f.drop(frame(1, 2.0), inbound=True) for _ in range(64)]
+    assert 10 < sum(copies) < 54  # repeats in one step are not one draw
+    seeded = [Faults(FaultConfig(loss=0.5, seed=s)) for s in (7, 8)]
+    for f in seeded:
+        f.use_steps(lambda: 0)
+    draws = [[f.drop(frame(0, float(k)), inbound=True) for k in range(64)] for f in seeded]
+    assert draws[0] != draws[1]  # the seed picks the pattern
