@@ -12,8 +12,8 @@ closing speed now c0 = (V_i - V_j) . n_ij and commanded closing speed c = (v_i -
 n_ij, the pair's closing speed is modelled along n_ij as the autopilots fly it: c0 for the
 reaction time t_r, then slewed towards c for one planner tick T (at a_up, the worst
 case, if c closes faster; at a if slower), then (the next tick's setpoint, which may
-brake) slewed down at a until the pair stops closing. :func:`distance_lost` is the largest distance the pair closes over that
-profile; the guard requires
+brake) slewed down at a until the pair stops closing. :func:`distance_lost` is the
+largest distance the pair closes over that profile; the guard requires
 
     distance_lost(c0, c) <= d - d_safe   and   distance_lost(c, c) <= d - d_safe
 
