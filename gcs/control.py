@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from planner.braking import brake_guard
+from planner.braking import warm_up as warm_braking
 from planner.config import FlockConfig
 from planner.dynamics import speed_and_yaw
 from planner.runner import guidance
@@ -131,6 +132,8 @@ class FlockController(SetpointSending, Prediction, Pacing, OperatorHold):
             warm_up(self.flock)  # compile the predictor now, not at the first tick
         single_blas_thread()  # the network's products: one thread, not two waiting (issue 17)
         warm_sparse(self.flock)  # the plan's compiled kernels, before the first tick
+        if cfg.braking is not None:
+            warm_braking()
         self.guidance: tuple[float, float] | None = None
         """An operator's (heading rad, speed m/s) in force (gcs.bus set_velocity), or None."""
         self.tick_vehicles: list[Vehicle] = []

@@ -42,8 +42,13 @@ import numpy as np
 
 from .errors import ConfigError
 
-__all__ = ["BrakingConfig", "distance_lost", "closing_limit", "brake_guard",
-           "brake_guard_reference"]
+__all__ = ["BrakingConfig", "distance_lost", "closing_limit", "closing_limits_fast",
+           "brake_guard", "brake_guard_reference", "warm_up"]
+
+try:  # pragma: no cover - exercised by whichever branch the machine has
+    import numba
+except ImportError:  # pragma: no cover
+    numba = None
 
 
 @dataclass(frozen=True)
@@ -147,53 +152,152 @@ def closing_limit(d: np.ndarray, c0: np.ndarray, cfg: BrakingConfig) -> np.ndarr
     return np.where(free, np.inf, lo)
 
 
+def _segment(run: float, peak: float, start: float, m: float, dur: float
+             ) -> tuple[float, float]:  # pragma: no cover - compiled
+    """One linear stretch of the closing speed (from ``start``, slope ``m``, ``dur`` s):
+    the distance closed after it and the peak so far."""
+    end = run + start * dur + 0.5 * m * dur * dur
+    if start > 0.0 and m < 0.0 and start < -m * dur:
+        return end, max(peak, end, run + start * start / (-2.0 * m))
+    return end, max(peak, end)
+
+
+def _passes(c0: float, c: float, room: float, inside: bool, a_up: float, a: float,
+            t_r: float, big_t: float) -> bool:  # pragma: no cover - compiled
+    """:func:`closing_limit`'s test for one command ``c`` (both profiles)."""
+    for start in (c0, c):
+        rate = a_up if c > start else a
+        slope = a_up if c > start else (-a if c < start else 0.0)
+        tau = min(big_t, abs(c - start) / rate)
+        c1 = start + slope * tau
+        run = start * t_r
+        peak = max(0.0, run)
+        run, peak = _segment(run, peak, start, slope, tau)
+        run, peak = _segment(run, peak, c1, 0.0, big_t - tau)
+        run, peak = _segment(run, peak, c1, -a, max(c1, 0.0) / a)
+        if (run if inside else peak) > room:
+            return False
+    return True
+
+
+def _limits(d: np.ndarray, c0: np.ndarray, a_up: float, a: float, t_r: float, big_t: float,
+            d_safe: float, separate: float, v_max: float) -> np.ndarray:  # pragma: no cover
+    """:func:`closing_limit`, pair by pair (compiled when numba is there)."""
+    out = np.empty(len(d))
+    for p in range(len(d)):
+        inside = d[p] < d_safe
+        room = -separate * (d_safe - d[p]) if inside else d[p] - d_safe
+        lo, hi = -2.0 * v_max, 2.0 * v_max
+        if _passes(c0[p], hi, room, inside, a_up, a, t_r, big_t):
+            out[p] = np.inf
+            continue
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            if _passes(c0[p], mid, room, inside, a_up, a, t_r, big_t):
+                lo = mid
+            else:
+                hi = mid
+        out[p] = lo
+    return out
+
+
+if numba is not None:
+    _segment = numba.njit(cache=True, inline="always")(_segment)
+    _passes = numba.njit(cache=True)(_passes)
+    _limits = numba.njit(cache=True)(_limits)
+
+
+def closing_limits_fast(d: np.ndarray, c0: np.ndarray, cfg: BrakingConfig) -> np.ndarray:
+    """:func:`closing_limit` for 1-D arrays ``d``, ``c0`` (the numpy version is the test
+    oracle; this one is compiled: some 0.1 ms for the 150 pairs of paper-49 against 5-15 ms)."""
+    return _limits(np.ascontiguousarray(d, dtype=float), np.ascontiguousarray(c0, dtype=float),
+                   cfg.accel, cfg.decel, cfg.reaction, cfg.tick, cfg.d_safe, cfg.separate,
+                   cfg.v_max)
+
+
+def warm_up() -> None:
+    """Compile the kernels now (a first tick would otherwise wait for them)."""
+    brake_guard(np.array([[0.0, 0.0], [4.0, 0.0]]), np.zeros((2, 2)),
+                np.array([[5.0, 0.0], [-5.0, 0.0]]), BrakingConfig())
+
+
+def _guard(pos: np.ndarray, vel: np.ndarray, out: np.ndarray, reach: float, a_up: float,
+           a: float, t_r: float, big_t: float, d_safe: float, separate: float, v_max: float,
+           iterations: int) -> np.ndarray:  # pragma: no cover - compiled
+    """:func:`brake_guard`'s passes on ``out`` (N, 2), in place; returns ``changed``."""
+    n = len(pos)
+    changed = np.zeros(n, dtype=np.bool_)
+    pairs = 0
+    for p in range(n):
+        for q in range(p + 1, n):
+            d = math.hypot(pos[q, 0] - pos[p, 0], pos[q, 1] - pos[p, 1])
+            if 1e-9 < d < reach:
+                pairs += 1
+    ii = np.empty(pairs, dtype=np.int64)
+    jj = np.empty(pairs, dtype=np.int64)
+    ux = np.empty(pairs)
+    uy = np.empty(pairs)
+    dist = np.empty(pairs)
+    c0 = np.empty(pairs)
+    k = 0
+    for p in range(n):
+        for q in range(p + 1, n):
+            ox, oy = pos[q, 0] - pos[p, 0], pos[q, 1] - pos[p, 1]
+            d = math.hypot(ox, oy)
+            if 1e-9 < d < reach:
+                ii[k], jj[k], ux[k], uy[k], dist[k] = p, q, ox / d, oy / d, d
+                c0[k] = (vel[p, 0] - vel[q, 0]) * ux[k] + (vel[p, 1] - vel[q, 1]) * uy[k]
+                k += 1
+    limit = _limits(dist, c0, a_up, a, t_r, big_t, d_safe, separate, v_max)
+    delta = np.zeros((n, 2))
+    count = np.zeros(n, dtype=np.int64)
+    for _ in range(iterations):
+        delta[:] = 0.0
+        count[:] = 0
+        active = False
+        for k in range(pairs):
+            p, q = ii[k], jj[k]
+            excess = (out[p, 0] - out[q, 0]) * ux[k] + (out[p, 1] - out[q, 1]) * uy[k] \
+                - limit[k]
+            if excess > 1e-9:
+                active = True
+                delta[p, 0] -= 0.5 * excess * ux[k]
+                delta[p, 1] -= 0.5 * excess * uy[k]
+                delta[q, 0] += 0.5 * excess * ux[k]
+                delta[q, 1] += 0.5 * excess * uy[k]
+                count[p] += 1
+                count[q] += 1
+        if not active:
+            break
+        for p in range(n):
+            if count[p]:
+                out[p, 0] += delta[p, 0] / count[p] * min(count[p], 2)
+                out[p, 1] += delta[p, 1] / count[p] * min(count[p], 2)
+                changed[p] = True
+            speed = math.hypot(out[p, 0], out[p, 1])
+            if speed > v_max:
+                out[p, 0] *= v_max / speed
+                out[p, 1] *= v_max / speed
+    return changed
+
+
+if numba is not None:
+    _guard = numba.njit(cache=True)(_guard)
+
+
 def brake_guard(positions: np.ndarray, velocities: np.ndarray, v: np.ndarray,
                 cfg: BrakingConfig) -> tuple[np.ndarray, np.ndarray]:
     """Velocity targets ``v`` (N, 2) m/s with every pair's commanded closing speed brought
     within its :func:`closing_limit` (``positions`` (N, 2) m and ``velocities`` (N, 2) m/s:
-    the state when the targets act); returns (v (N, 2), changed (N,) bool). The pairs
-    within ``reach`` are found once (O(N^2) distances, then O(pairs) per pass)."""
-    pos = np.asarray(positions, dtype=float).reshape(-1, 2)
-    vel = np.asarray(velocities, dtype=float).reshape(-1, 2)
+    the state when the targets act); returns (v (N, 2), changed (N,) bool). Compiled
+    (:func:`brake_guard_reference` is the same pair by pair in Python, its test oracle):
+    some 0.05 ms for paper-49's 49 vehicles."""
+    pos = np.ascontiguousarray(np.asarray(positions, dtype=float).reshape(-1, 2))
+    vel = np.ascontiguousarray(np.asarray(velocities, dtype=float).reshape(-1, 2))
     out = np.array(v, dtype=float, copy=True).reshape(-1, 2)
-    n = len(pos)
-    changed = np.zeros(n, dtype=bool)
-    if n < 2:
-        return out, changed
-    i, j = np.triu_indices(n, 1)
-    off = pos[j] - pos[i]
-    d = np.hypot(off[:, 0], off[:, 1])
-    near = (d < cfg.reach) & (d > 1e-9)
-    i, j, off, d = i[near], j[near], off[near], d[near]
-    if not len(i):
-        return out, changed
-    unit = off / d[:, None]
-    limit = closing_limit(d, np.einsum("pk,pk->p", vel[i] - vel[j], unit), cfg)
-    for _ in range(cfg.iterations):
-        rel = out[i] - out[j]
-        excess = np.einsum("pk,pk->p", rel, unit) - limit
-        over = excess > 1e-9
-        if not over.any():
-            break
-        ii, jj = i[over], j[over]
-        push = 0.5 * excess[over, None] * unit[over]
-        count = np.bincount(ii, minlength=n) + np.bincount(jj, minlength=n)
-        delta = np.zeros((n, 2))
-        np.add.at(delta, ii, -push)
-        np.add.at(delta, jj, push)
-        moved = count > 0
-        out[moved] += delta[moved] / count[moved, None] * _relax(count[moved])[:, None]
-        changed |= moved
-        speed = np.hypot(out[:, 0], out[:, 1])
-        out *= np.minimum(1.0, cfg.v_max / np.maximum(speed, 1e-12))[:, None]
-    return out, changed
-
-
-def _relax(count: np.ndarray) -> np.ndarray:
-    """Over-relaxation of an averaged correction: a vehicle in one active pair takes its
-    whole share; in k pairs, the average times min(k, 2) (faster than plain averaging,
-    still stable for the handful of pairs a crowded vehicle has)."""
-    return np.minimum(count, 2).astype(float)
+    changed = _guard(pos, vel, out, cfg.reach, cfg.accel, cfg.decel, cfg.reaction, cfg.tick,
+                     cfg.d_safe, cfg.separate, cfg.v_max, cfg.iterations)
+    return out, np.asarray(changed, dtype=bool)
 
 
 def brake_guard_reference(positions: np.ndarray, velocities: np.ndarray, v: np.ndarray,

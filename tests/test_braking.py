@@ -15,6 +15,7 @@ from planner.braking import (
     brake_guard,
     brake_guard_reference,
     closing_limit,
+    closing_limits_fast,
     distance_lost,
 )
 from planner.errors import ConfigError
@@ -140,3 +141,14 @@ def test_a_lone_pair_ends_within_its_limit(pos, vel, v):
         closing = float((out[0] - out[1]) @ u)
         # within its limit; a pair that cannot stop in time opens at the speed cap
         assert closing <= limit + 1e-9 if not capped else closing < 0.0
+
+
+@settings(max_examples=60, deadline=None)
+@given(arrays(float, (40,), elements=st.floats(0.0, 25.0, allow_nan=False)),
+       arrays(float, (40,), elements=st.floats(-30.0, 30.0, allow_nan=False)))
+def test_the_compiled_limits_are_the_numpy_oracle(d, c0):
+    fast = closing_limits_fast(d, c0, CFG)
+    ref = closing_limit(d, c0, CFG)
+    assert np.array_equal(np.isinf(fast), np.isinf(ref))
+    finite = np.isfinite(ref)
+    np.testing.assert_allclose(fast[finite], ref[finite], atol=1e-9)

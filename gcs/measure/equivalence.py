@@ -6,10 +6,11 @@ mission t = 0 at its boot), runs ``flock-planner run`` of the same scenario and 
 offline (:func:`planner.runner.run`), and prints the largest position deviation of any
 UAV over the flight: max over ticks k and UAVs i of |P_bridge(k ts) - P_offline(k ts)|.
 
-The bridge flies with ``--shaped-lead 0``: its prior for an ArduPilot vehicle is the
-autopilot's shaped response, and a vehicle flying straight never shows otherwise, so the
-0.6 s lead meant for slow airframes would be applied to the ideal one (4.5-14.9 m of
-drift instead of under 1 m).
+The bridge flies with ``--shaped-lead 0`` and ``--no-braking``: its prior for an
+ArduPilot vehicle is the autopilot's shaped response, and a vehicle flying straight never
+shows otherwise, so the 0.6 s lead meant for slow airframes would be applied to the ideal
+one (4.5-14.9 m of drift instead of under 1 m), and so would the braking guard, which
+changes the law's targets (planner/braking.py) where the offline run does not.
 
 Positions on the bridge side are its tick snapshots (GLOBAL_POSITION_INT, 1e-7 deg, carried
 to the tick's instant). ``--no-snap`` also runs the offline loop without eq 2's snapping
@@ -72,7 +73,8 @@ def fly(scenario: str, planner: str, speedup: float, out: Path, duration: float 
     """Fly the bridge airborne against the simulator; returns its summary (JSON)."""
     cmd = [sys.executable, "-m", "gcs", "--sitl", "5", "--scenario", scenario, "--planner",
            planner, "--airborne", "--speedup", repr(speedup), "--quiet", "--no-record",
-           "--json", "--save-run", str(out), "--sim-arg=--airframe=ideal", "--shaped-lead=0"
+           "--json", "--save-run", str(out), "--sim-arg=--airframe=ideal", "--shaped-lead=0",
+           "--no-braking"
            ] + (["--duration", repr(duration)] if duration
                                               else []) + list(extra or [])
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
