@@ -2,7 +2,13 @@
 vehicles hold at their setpoint timeout, then follow the GCS failsafe (RTL here); a
 bridge started again with the same arguments finds them armed and airborne and resumes
 the flight without arming or taking off again; the killed bridge's recording is still
-readable. Processes on 127.0.0.1, speedup 10, a short scenario in tmp_path."""
+readable. Processes on 127.0.0.1, speedup 5, a short scenario in tmp_path.
+
+These flights run on the wall clock (a killed bridge cannot keep a lockstep), so their
+outcome depends on the machine: at speedup 10 beside two CPU-bound processes and the
+suite, the resumed flight once brought a pair to 0.78 m and once left a vehicle out of
+ticks (18 December 2026); at 5 a starved process's stalls cost half as much mission
+time."""
 
 from __future__ import annotations
 
@@ -19,10 +25,12 @@ import pytest
 from flight_files import HOME, short_scenario
 from pymavlink.dialects.v20 import ardupilotmega as M
 
+SPEEDUP = 5.0
+"""Simulated s per wall s of these flights."""
 MISSION = 80.0
 """Mission s of the scenario. Mission time runs on while the bridge is dead: the vehicles'
-hold (6 s) and the new bridge's start (1.5-2 wall s, ten times that in mission time at
-speedup 10, more on a loaded machine) must leave it a flight to resume."""
+hold (6 s) and the new bridge's start (1.5-2 wall s, SPEEDUP times that in mission time,
+more on a loaded machine) must leave it a flight to resume."""
 
 
 def free_port() -> int:
@@ -82,10 +90,12 @@ def _start(tmp_path: Path, sim_flags: list[str], gcs_flags: list[str]):
     env = dict(os.environ, FLOCKBRIDGE_STATE_DIR=str(tmp_path))
     sim = subprocess.Popen(
         [sys.executable, "-m", "sim", "--home=" + ",".join(map(str, HOME)), "--scenario",
-         str(scen), "--gcs", f"udp:127.0.0.1:{port}", "--speedup", "10", "--ekf-delay", "0.5",
+         str(scen), "--gcs", f"udp:127.0.0.1:{port}", "--speedup", f"{SPEEDUP:g}",
+         "--ekf-delay", "0.5",
          "--stats", *sim_flags], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     args = [sys.executable, "-m", "gcs", "--connect", f"udpin:127.0.0.1:{port}", "--expect",
-            "5", f"--origin={HOME[0]},{HOME[1]}", "--scenario", str(scen), "--speedup", "10",
+            "5", f"--origin={HOME[0]},{HOME[1]}", "--scenario", str(scen),
+            "--speedup", f"{SPEEDUP:g}",
             "--alt", "5", "--planner", "fixed", "--json", "--quiet", *gcs_flags]
     first = subprocess.Popen(args + ["--record", str(tmp_path / "first.rrd")], env=env,
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -123,14 +133,14 @@ def test_bridge_killed_mid_flight_vehicles_hold_and_a_new_bridge_resumes(tmp_pat
     stop = "Failsafe: offboard lost, holding" if px4 else "Guided: setpoint timeout, holding"
 
     def held(heard: list) -> bool:  # (a text sent before the listener bound is not heard:
-        speeds = _speeds(heard)      # PX4's 1 s timeout is 0.1 wall s at speedup 10)
+        speeds = _speeds(heard)      # PX4's 1 s timeout is 0.2 wall s at speedup 5)
         return len(speeds) == 5 and max(speeds.values()) < 1.0
 
     try:
-        time.sleep(1.0)                       # 10 s of flocking
+        time.sleep(10 / SPEEDUP)              # 10 s of flocking (or fewer)
         first.send_signal(signal.SIGKILL)     # the bridge dies: no landing, no goodbye
         first.wait(5)
-        heard = listen(port, 0.6, held)       # 6 vehicle seconds without a bridge (or more)
+        heard = listen(port, 6 / SPEEDUP, held)  # 6 vehicle s without a bridge (or more)
         second = subprocess.run(args + ["--record", str(tmp_path / "second.rrd")], env=env,
                                 capture_output=True, text=True, timeout=90)
     finally:
@@ -187,10 +197,10 @@ def test_bridge_killed_the_gcs_failsafe_takes_the_vehicles_home(tmp_path):
             any("ailsafe" in t for _, t in _texts(heard))
 
     try:
-        time.sleep(0.5)
+        time.sleep(5 / SPEEDUP)
         first.send_signal(signal.SIGKILL)
         first.wait(5)
-        heard = listen(port, 0.8, returning)  # 8 vehicle seconds (or more)
+        heard = listen(port, 8 / SPEEDUP, returning)  # 8 vehicle seconds (or more)
     finally:
         _stop(first, sim)
     texts = _texts(heard)
@@ -236,12 +246,12 @@ def test_a_restart_with_one_vehicle_landed_resumes_the_airborne_ones(tmp_path):
     resumes the four airborne ones without arming or takeoff and leaves 3 out, reported."""
     sim, first, args, env, port = _start(tmp_path, [], [])
     try:
-        time.sleep(1.0)
+        time.sleep(10 / SPEEDUP)
         first.send_signal(signal.SIGKILL)
         first.wait(5)
         # every vehicle brakes at its setpoint timeout; then a pilot lands vehicle 3 (before
         # the hold, it would brake in the path of the flock still flying its setpoints)
-        listen(port, 0.4, lambda heard: len(_speeds(heard)) == 5 and
+        listen(port, 4 / SPEEDUP, lambda heard: len(_speeds(heard)) == 5 and
                max(_speeds(heard).values()) < 1.0)
         heard = land_one(port, 3)
         second = subprocess.run(args + ["--no-record"], env=env, capture_output=True,
