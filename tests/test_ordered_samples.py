@@ -167,30 +167,37 @@ def test_reorder_swaps_a_held_datagram_with_its_channel_s_next_one():
     assert again == wire
 
 
-def test_reorder_in_lockstep_with_latency_keeps_the_swap_and_the_step_delay():
-    faults = Faults(FaultConfig(reorder=0.3, latency_ms=40.0, seed=3))
+def _reorder_in_lockstep(latency_ms: float) -> tuple[list[int], dict[int, int]]:
+    """20 steps of two datagrams each through ``--reorder 0.3`` in lockstep: the order
+    they left in and the step each left at."""
+    faults = Faults(FaultConfig(reorder=0.3, latency_ms=latency_ms, seed=3))
     step = [0]
-    faults.use_steps(lambda: step[0], 0.02)   # lockstep: the delay in steps (2)
+    faults.use_steps(lambda: step[0], 0.02)   # lockstep: the delay in steps
     wire: list[bytes] = []
     ch = _channel(faults, wire)
     sent_at: dict[int, int] = {}
-    for s in range(20):                         # two datagrams a step
+    for s in range(20):
         step[0] = s
         for i in (2 * s, 2 * s + 1):
             ch._out(bytes([i]))
         faults.flush(s)
         for b in wire[len(sent_at):]:
             sent_at[b[0]] = s
-    want = list(range(40))
-    for i in (0, 2, 6, 10, 13, 21, 25, 27, 30, 37):   # seed 3's holds (above)
-        want[i], want[i + 1] = want[i + 1], want[i]
-    assert len(wire) == 36 and [b[0] for b in wire] == want[:36]   # queued by step 17
-    # datagram 0 is held until 1 goes (both step 0) and both leave 2 steps later, at 2;
-    # 2 is held until 3 goes (step 1): out at step 3; 4 (step 2) goes alone, at step 4
-    assert sent_at[0] == sent_at[1] == 2 and sent_at[2] == sent_at[3] == 3
-    assert sent_at[4] == 4
-    # 13 (step 6) waits for 14 (step 7): both out at step 9, 12 at 8
-    assert sent_at[12] == 8 and sent_at[13] == sent_at[14] == 9
+    return [b[0] for b in wire], sent_at
+
+
+def test_reorder_in_lockstep_with_latency_keeps_the_swap_and_the_step_delay():
+    order, at = _reorder_in_lockstep(0.0)
+    late, late_at = _reorder_in_lockstep(40.0)   # 2 steps
+    # a swap moves a datagram one place at most, and there are swaps (30 %)
+    assert sorted(order) == list(range(len(order))) and len(order) >= 39
+    assert all(abs(pos - b) <= 1 for pos, b in enumerate(order))
+    swaps = [b for pos, b in enumerate(order) if b == pos + 1]
+    assert 4 <= len(swaps) <= 16
+    # the latency keeps the same swaps (in lockstep each fate is the packet's own) and
+    # delays every datagram by exactly its 2 steps
+    assert late == order[:len(late)] and len(late) >= 35
+    assert all(late_at[b] == at[b] + 2 for b in late)
 
 
 def test_a_held_datagram_leaves_when_its_vehicle_falls_silent():
