@@ -225,7 +225,7 @@ def test_the_simulator_waits_for_grants_and_a_setpoint_acts_from_the_next_step()
 # ---------------------------------------------------------------------- whole flights
 
 
-def _fly(tmp_path, name: str, hogs: int = 0) -> tuple[dict, dict]:
+def _fly(tmp_path, name: str, hogs: int = 0, extra: tuple[str, ...] = ()) -> tuple[dict, dict]:
     run = tmp_path / f"{name}.npz"
     procs = [subprocess.Popen([sys.executable, "-c", "import time\nend = time.time() + 120\n"
                                "while time.time() < end: pass"]) for _ in range(hogs)]
@@ -233,8 +233,7 @@ def _fly(tmp_path, name: str, hogs: int = 0) -> tuple[dict, dict]:
         out = subprocess.run(
             [sys.executable, "-m", "gcs", "--sitl", "3", "--speedup", "10", "--duration",
              "15", "--alt", "5", "--json", "--quiet", "--no-record", "--save-run", str(run),
-             "--sim-arg=--loss=0.2"],
-            capture_output=True, text=True, timeout=300)
+             *extra], capture_output=True, text=True, timeout=300)
     finally:
         for p in procs:
             p.kill()
@@ -245,17 +244,32 @@ def _fly(tmp_path, name: str, hogs: int = 0) -> tuple[dict, dict]:
         return summary, {k: z[k] for k in ("positions", "velocities", "v_target")}
 
 
-def test_a_flight_in_lockstep_is_the_same_on_a_busy_machine(tmp_path):
-    """On a 20 % lossy link (each way): the packets lost are the same too (sim/faults.py)."""
-    quiet, a = _fly(tmp_path, "quiet")
-    busy, b = _fly(tmp_path, "busy", hogs=2)
+def _same_flight(quiet: dict, a: dict, busy: dict, b: dict) -> None:
     assert quiet["lockstep"]["gave_up"] is None and busy["lockstep"]["gave_up"] is None
     assert quiet["lockstep"]["grants"] > 100
     for key in a:  # bit for bit: the same samples, the same setpoints
         np.testing.assert_array_equal(a[key], b[key])
     assert quiet["sim"]["min_distance_m"] == busy["sim"]["min_distance_m"]
-    assert quiet["sim"]["setpoints"] == busy["sim"]["setpoints"] < quiet["setpoints_sent"]
     assert quiet["missed_ticks"] == busy["missed_ticks"] == 0
+
+
+def test_a_flight_in_lockstep_is_the_same_on_a_busy_machine(tmp_path):
+    """From the ground: arming, takeoff and the flock phase."""
+    quiet, a = _fly(tmp_path, "quiet")
+    busy, b = _fly(tmp_path, "busy", hogs=2)
+    _same_flight(quiet, a, busy, b)
+
+
+def test_a_lossy_flight_in_lockstep_is_the_same_on_a_busy_machine(tmp_path):
+    """On a 20 % lossy link (each way) the packets lost are the same too (sim/faults.py).
+    Airborne: the flock phase runs on the lockstep clock, while a ground start's commands
+    wait for their ACKs on the wall clock (gcs/commands.py), so there a lost ACK's
+    retry can fall in another step."""
+    lossy = ("--airborne", "--sim-arg=--loss=0.2")
+    quiet, a = _fly(tmp_path, "quiet", extra=lossy)
+    busy, b = _fly(tmp_path, "busy", hogs=2, extra=lossy)
+    _same_flight(quiet, a, busy, b)
+    assert quiet["sim"]["setpoints"] == busy["sim"]["setpoints"] < quiet["setpoints_sent"]
 
 
 def test_a_bridge_that_dies_releases_the_simulator(tmp_path):
