@@ -76,8 +76,10 @@ class BrakingConfig:
     own separation and collision terms push it out; from rest a profile opens at most
     a T^2 / 2 = 0.31 m)."""
     reach: float = 20.0
-    """m: pairs farther apart than this are not checked (D_c: at 15 m/s each, 30 m/s
-    closing needs 21 m at the defaults)."""
+    """m: pairs farther apart than this are not checked: the law's neighbour radius D_c.
+    At the defaults a pair 20 m apart may be commanded to close at 7.4 m/s (flown
+    steadily); one closing faster from farther out is limited once within reach, or sent
+    apart at V_max if it cannot stop by then."""
     v_max: float = 15.0
     """Speed cap, m/s, applied after each pass (V_max)."""
     iterations: int = 10
