@@ -210,8 +210,8 @@ if numba is not None:
 
 
 def closing_limits_fast(d: np.ndarray, c0: np.ndarray, cfg: BrakingConfig) -> np.ndarray:
-    """:func:`closing_limit` for 1-D arrays ``d``, ``c0`` (the numpy version is the test
-    oracle; this one is compiled: some 0.1 ms for the 150 pairs of paper-49 against 5-15 ms)."""
+    """:func:`closing_limit` for 1-D arrays ``d``, ``c0``, compiled (the numpy version is
+    its test oracle; :func:`brake_guard` calls the same kernel)."""
     return _limits(np.ascontiguousarray(d, dtype=float), np.ascontiguousarray(c0, dtype=float),
                    cfg.accel, cfg.decel, cfg.reaction, cfg.tick, cfg.d_safe, cfg.separate,
                    cfg.v_max)
@@ -293,7 +293,8 @@ def brake_guard(positions: np.ndarray, velocities: np.ndarray, v: np.ndarray,
     within its :func:`closing_limit` (``positions`` (N, 2) m and ``velocities`` (N, 2) m/s:
     the state when the targets act); returns (v (N, 2), changed (N,) bool). Compiled
     (:func:`brake_guard_reference` is the same pair by pair in Python, its test oracle):
-    some 0.05 ms for paper-49's 49 vehicles."""
+    0.42 ms for paper-49's 49 vehicles with noisy targets, on a machine at load 4-6 (the
+    numpy version of the passes took 15.6 ms there)."""
     pos = np.ascontiguousarray(np.asarray(positions, dtype=float).reshape(-1, 2))
     vel = np.ascontiguousarray(np.asarray(velocities, dtype=float).reshape(-1, 2))
     out = np.array(v, dtype=float, copy=True).reshape(-1, 2)

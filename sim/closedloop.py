@@ -35,17 +35,15 @@ __all__ = ["fly", "main"]
 def fly(airframe: str, scenario: str = "paper-49", planner: str = "nn",
         model: str | None = None, accel: float | None = None, jerk: float | None = None,
         seed: int = 0, lead: float = 0.0, hover: bool = False,
-        braking: BrakingConfig | None = None, skip: float = 0.0,
-        noise: float = 0.0) -> dict[str, float]:
+        braking: BrakingConfig | None = None) -> dict[str, float]:
     """Fly ``scenario`` closed loop on ``airframe``; returns min_pair_m (the closest two
     vehicles, m, 2-D), min_pair_at_s and min_clearance_m (to an obstacle's surface, m).
 
     ``lead`` s: plan from positions carried that far along the velocity (the bridge's
     ``ControlConfig.shaped_lead``); ``hover``: start from the scenario's positions at rest
     (as after a takeoff) instead of its initial velocity; ``braking``: the braking guard
-    (:mod:`planner.braking`) on each tick's targets, planned from the lead positions;
-    ``skip``: the probability that a vehicle keeps its previous setpoint for a tick (a
-    lost setpoint); ``noise``: standard deviation, m, of the plan's position inputs."""
+    (:mod:`planner.braking`) on each tick's targets, from the true positions and
+    velocities (the lead is the plan's only)."""
     sc = load_scenario(scenario)
     cfg = FlockConfig().replace(ts=sc.ts)
     pos0, vel0 = sc.initial_state(np.random.default_rng(seed))
@@ -66,21 +64,16 @@ def fly(airframe: str, scenario: str = "paper-49", planner: str = "nn",
     obs = np.asarray(sc.obstacles, dtype=float).reshape(-1, 3)
     per = round(sc.ts / f.airframe.dt)
     obstacle, best, best_t, clear = -1, np.inf, 0.0, np.inf
-    faults = np.random.default_rng(seed + 1)
     for k in range(sc.steps):
         vel = f.velocity
-        ahead = f.pos + vel * lead
-        if noise:
-            ahead = ahead + faults.normal(0.0, noise, ahead.shape)
-        tick = plan_tick(sc, k * sc.ts, ahead, vel, obstacle, weights, cfg, rng)
+        tick = plan_tick(sc, k * sc.ts, f.pos + vel * lead, vel, obstacle, weights, cfg, rng)
         obstacle = tick.obstacle
         v = tick.v_target
         s = np.hypot(v[:, 0], v[:, 1])
         v = v * np.minimum(1.0, cfg.v_max / np.maximum(s, 1e-9))[:, None]
         if braking is not None:  # as the bridge has it: V_max, one tick of ts
             v, _ = brake_guard(f.pos, vel, v, replace(braking, v_max=cfg.v_max, tick=sc.ts))
-        keep = faults.random(len(v)) < skip if skip else np.zeros(len(v), dtype=bool)
-        f.v_cmd[~keep] = v[~keep]
+        f.v_cmd[:] = v
         f.motion[:] = VEL
         for _ in range(per):
             f.step()
@@ -109,19 +102,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--hover", action="store_true", help="start at rest")
     ap.add_argument("--no-braking", action="store_true",
                     help="without the bridge's braking guard (planner/braking.py)")
-    ap.add_argument("--decel", type=float, default=BrakingConfig.decel)
-    ap.add_argument("--reaction", type=float, default=BrakingConfig.reaction)
-    ap.add_argument("--d-safe", type=float, default=BrakingConfig.d_safe)
-    ap.add_argument("--skip", type=float, default=0.0,
-                    help="probability a vehicle keeps last tick's setpoint")
-    ap.add_argument("--noise", type=float, default=0.0, help="plan input noise, m")
-    ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
-    braking = BrakingConfig(decel=args.decel, reaction=args.reaction,
-                            d_safe=args.d_safe) if not args.no_braking else None
     r = fly(args.airframe, args.scenario, args.planner, args.model, args.accel, args.jerk,
-            seed=args.seed, lead=args.lead, hover=args.hover, braking=braking,
-            skip=args.skip, noise=args.noise)
+            lead=args.lead, hover=args.hover,
+            braking=None if args.no_braking else BrakingConfig())
     print(f"{args.airframe} {args.scenario} accel={args.accel} jerk={args.jerk} "
           f"lead={args.lead:g}{' from rest' if args.hover else ''}: closest pair "
           f"{r['min_pair_m']:.2f} m at {r['min_pair_at_s']:.1f} s, min obstacle clearance "
