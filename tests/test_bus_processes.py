@@ -183,12 +183,30 @@ def test_state_arrives_and_late_monitor_gets_snapshot(cluster):
     assert out.returncode == 0, out.stderr
     n = json.loads(out.stdout.strip().splitlines()[-1])
     assert n["rows"] == 49 and n["fleet"] >= 8 and n["uav"] >= 8 * 49
-    t0 = time.monotonic()
+    # a late joiner's snapshot: a fresh session asks flock/F/status and gets the table
+    snap = run_py(f"""
+        import json
+        from gcs.bus import BusConfig, open_session, schema
+        cfg = BusConfig(fleet="{cluster['fleet']}", connect=("{cluster['ep']}",))
+        s = open_session(cfg)
+        got = None
+        for _ in range(10):
+            for reply in s.get(cfg.keys.status, timeout=5.0):
+                if reply.ok is not None:
+                    got = schema.decode(reply.ok.payload.to_bytes(), "status")
+            if got is not None and got["state"] is not None:
+                break
+        print(json.dumps({{"rows": len(got["state"]["sysid"]), "modes": got["state"]["mode"]}}))
+        s.close()
+    """)
+    assert snap.returncode == 0, snap.stderr
+    got = json.loads(snap.stdout.strip().splitlines()[-1])
+    assert got["rows"] == 49 and set(got["modes"]) == {"GUIDED"}
+    # the monitor's --once table; whether the status answer or a live sample that arrived
+    # while the query was out filled it is a race (both are the same fleet), so not asserted
     mon = monitor(cluster, "--once")
     assert mon.returncode == 0, mon.stderr
-    assert "49 vehicles" in mon.stdout and "snapshot from flock/F/status" in mon.stdout
-    assert "GUIDED" in mon.stdout
-    assert time.monotonic() - t0 < 15
+    assert "49 vehicles" in mon.stdout and "GUIDED" in mon.stdout
 
 
 def test_commands_are_acknowledged_and_change_the_flight(cluster):

@@ -290,3 +290,25 @@ def test_wait_weights_wakes_on_a_plan():
         timer.join()
         assert time.monotonic() - t0 < 10.0  # woken by the plan, not the timeout
         assert list(rows) == [1] and rows[1][1] == 7 and rows[1][0].tolist() == [1.0, 0.5]
+
+
+def test_monitor_table_names_its_source():
+    """The monitor's table says when it came from the ``flock/F/status`` snapshot (no live
+    sample yet) and not when a live ``fleet_state`` filled it."""
+    from rich.console import Console
+
+    from gcs.bus.monitor import render
+
+    state = {"t": 3.5, "sysid": [2, 1], "mode": ["GUIDED", "GUIDED"], "armed": [True, False],
+             "pos": [[1.0, 2.0], None], "vel": [[3.0, 4.0], None], "yaw": [0.0, None],
+             "link_age": [0.1, 0.2], "guidance": None}
+    view = {"state": state, "state_age": 0.4, "setpoints": {}, "events": [], "acks": [],
+            "remote": None, "refused": 0, "from_status": True, "fleet": "F"}
+    console = Console(width=150, record=True)
+    for from_status in (True, False):
+        console.print(render({**view, "from_status": from_status}))
+        out = console.export_text()
+        assert "2 vehicles" in out and "GUIDED" in out and "5.0" in out  # |(3, 4)| m/s
+        assert ("snapshot from flock/F/status" in out) is from_status
+    console.print(render({**view, "state": None}))
+    assert "waiting for the bridge" in console.export_text()
