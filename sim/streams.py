@@ -56,7 +56,7 @@ SERVO_OUTPUT_RAW at 50 Hz, EVENTs now and then)."""
 
 def default_rates(autopilot: str) -> dict[int, float]:
     """The default stream rates of ``autopilot`` (``ardupilot`` or ``px4``), Hz by id."""
-    return PX4_RATES if autopilot == "px4" else ARDUPILOT_RATES
+    return PX4_RATES if autopilot == "px4" else ARDUCOPTER_PORT_RATES
 
 STREAM_GROUPS: dict[int, tuple[int, ...]] = {
     M.MAV_DATA_STREAM_EXTENDED_STATUS: (MSG["SYS_STATUS"], MSG["GPS_RAW_INT"],
