@@ -4,7 +4,10 @@
 simulator's address from the first datagram); ``MavClient.udp_connect(port)`` talks to a
 vehicle's own UDP port; ``MavClient.tcp(port)`` to its TCP port. Only 127.0.0.1 by default.
 Messages are parsed with pymavlink (MAVLink 2, ardupilotmega dialect), one parser per
-socket, whole datagrams at a time.
+socket, whole datagrams at a time. Like MAVProxy at connect, the client asks each vehicle
+it hears for all its streams (REQUEST_DATA_STREAM, MAV_DATA_STREAM_ALL) at ``stream_rate``
+Hz: an ArduCopter port streams only its HEARTBEAT until asked (SRx_ defaults 0); None
+asks nothing.
 """
 
 from __future__ import annotations
@@ -29,7 +32,11 @@ class MavClient:
     """Blocking client: ``send``, ``recv``, ``wait`` and command helpers."""
 
     def __init__(self, sock: socket.socket, dest: Any = None, sysid: int = 255,
-                 compid: int = 190, stream: bool = False) -> None:
+                 compid: int = 190, stream: bool = False,
+                 stream_rate: float | None = 10.0) -> None:
+        self.stream_rate = stream_rate
+        """Hz each vehicle heard is asked to stream everything at (None: nothing asked)."""
+        self._asked: set[int] = set()
         self.sock = sock
         self.dest = dest
         self.stream = stream
@@ -107,9 +114,21 @@ class MavClient:
         except (TimeoutError, BlockingIOError):
             return []
         msgs = [m for m in (self.parser.parse_buffer(data) or ()) if m.get_type() != "BAD_DATA"]
+        if self.stream_rate is not None:
+            self._ask_streams(msgs)
         self.count += len(msgs)
         self.history.extend(msgs)
         return msgs
+
+    def _ask_streams(self, msgs: list[Any]) -> None:
+        """REQUEST_DATA_STREAM(ALL) to each vehicle heard for the first time (as MAVProxy)."""
+        for m in msgs:
+            src = m.get_srcSystem()
+            if m.get_type() == "HEARTBEAT" and src not in self._asked:
+                self._asked.add(src)
+                self.send(self.mav.request_data_stream_encode(
+                    src, m.get_srcComponent(), M.MAV_DATA_STREAM_ALL,
+                    max(1, round(self.stream_rate)), 1))
 
     def wait(self, predicate: Callable[[Any], bool] | str, timeout: float = 5.0,
              sysid: int | None = None) -> Any:

@@ -1,7 +1,7 @@
 """Stream rates: what each vehicle streams on each channel, and how often.
 
-The default rates of each autopilot profile (:func:`default_rates`: :data:`ARDUPILOT_RATES`,
-:data:`PX4_RATES`; ArduCopter's own SRx_ defaults in :data:`ARDUCOPTER_PORT_RATES`), the
+The default rates of each autopilot profile (:func:`default_rates`: ArduCopter's SRx_
+defaults, :data:`ARDUCOPTER_PORT_RATES`, and :data:`PX4_RATES`), the
 REQUEST_DATA_STREAM groups (:data:`STREAM_GROUPS`) and :class:`StreamTable`, the message
 intervals of one vehicle on one channel (MAV_CMD_SET_MESSAGE_INTERVAL,
 REQUEST_DATA_STREAM) and when each message is next due. The messages themselves are
@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from .telemetry import EVENT_ID, MODES_MONITOR_ID, MSG
 
-__all__ = ["DEFAULT_RATES", "PX4_RATES", "ARDUPILOT_RATES", "ARDUCOPTER_SR_DEFAULTS",
+__all__ = ["DEFAULT_RATES", "PX4_RATES", "ARDUCOPTER_SR_DEFAULTS",
            "ARDUCOPTER_PORT_RATES", "STREAM_GROUPS", "StreamTable", "default_rates"]
 
 M = mavlink2
@@ -34,10 +34,9 @@ DEFAULT_RATES: dict[int, float] = {
     MSG["EXTENDED_SYS_STATE"]: 1.0,
     MSG["POSITION_TARGET_LOCAL_NED"]: 4.0,
 }
-"""What the simulator streams of itself (SYSTEM_TIME: on request only): every message a
-ground station can ask for by MAV_CMD_SET_MESSAGE_INTERVAL 0 (the default) on any
-profile, and the rates of the ``--autopilot ardupilot`` profile before issue 14's
-:data:`ARDUPILOT_RATES` (a stream table made without ``defaults``)."""
+"""The simulator's own set (SYSTEM_TIME: on request only): what a stream table made without
+``defaults`` streams, and the ``--autopilot ardupilot`` profile's rates before it took
+ArduCopter's SRx_ defaults (:data:`ARDUCOPTER_PORT_RATES`, 18 December 2026)."""
 
 PX4_RATES: dict[int, float] = {
     **DEFAULT_RATES,
@@ -90,17 +89,13 @@ ARDUCOPTER_PORT_RATES: dict[int, float] = {
     **{m: hz for g, hz in ARDUCOPTER_SR_DEFAULTS.items() if hz > 0 for m in _SR_GROUPS.get(g, ())},
     MODES_MONITOR_ID: 1.0,
 }
-"""What an ArduCopter port streams by its SRx_ defaults: the HEARTBEAT (1 Hz on every port)
-and nothing of :data:`ARDUCOPTER_SR_DEFAULTS`; with AVAILABLE_MODES_MONITOR once a second
-(the rate is the simulator's, not read from ArduPilot). Not the profile's default: 10 tests
-of the simulator's link, faults and signing expect telemetry unasked (docs/sim.md); a bridge
-flight on it was measured (it asks for what it uses)."""
-
-ARDUPILOT_RATES: dict[int, float] = {**DEFAULT_RATES, MODES_MONITOR_ID: 1.0}
-"""The ArduPilot profile's defaults: :data:`DEFAULT_RATES` (about 43 messages/s, the
-simulator's own set, not ArduCopter's zero SRx_ defaults: see :data:`ARDUCOPTER_PORT_RATES`)
-and AVAILABLE_MODES_MONITOR (id 437) once a second: a message id the bridge's dialect
-lacks, so its unknown-id counting and stream turn-off are exercised on ArduPilot too."""
+"""What an ArduCopter port streams by its SRx_ defaults, the ``--autopilot ardupilot``
+profile's: the HEARTBEAT (1 Hz on every port) and nothing of :data:`ARDUCOPTER_SR_DEFAULTS`;
+with AVAILABLE_MODES_MONITOR once a second (the rate is the simulator's, not read from
+ArduPilot: a message id the bridge's dialect lacks, so its unknown-id counting and stream
+turn-off are exercised on ArduPilot too). A ground station asks for the rest
+(:class:`sim.client.MavClient` as MAVProxy does, REQUEST_DATA_STREAM; the bridge by
+SET_MESSAGE_INTERVAL for what it uses)."""
 
 
 class StreamTable:

@@ -287,6 +287,9 @@ def test_a_bridge_that_dies_releases_the_simulator(tmp_path):
             data, addr = sock.recvfrom(65536)
             if sls.unpack(data):
                 break
+        ask = M.MAVLink(None, srcSystem=255, srcComponent=190)  # streams (SRx_ 0 by default)
+        sock.sendto(ask.request_data_stream_encode(1, 1, M.MAV_DATA_STREAM_ALL, 10, 1)
+                    .pack(ask), addr)
         sock.sendto(sls.pack(sls.GRANT, 1.0), addr)
         deadline = time.monotonic() + 60
         free = False

@@ -22,7 +22,6 @@ from sim.simulator import SimConfig, Simulator
 from sim.streams import (
     ARDUCOPTER_PORT_RATES,
     ARDUCOPTER_SR_DEFAULTS,
-    ARDUPILOT_RATES,
     PX4_RATES,
     default_rates,
 )
@@ -188,15 +187,14 @@ def test_bridge_turns_off_px4_streams_and_reassembles_its_refusal():
 # ---------------------------------------------------------------------- ArduPilot
 def test_arducopter_streams_nothing_by_its_sr_defaults():
     """GCS_MAVLink_Parameters.cpp: every SRx_ default is 0 for a Copter build, so a port
-    streams its HEARTBEAT and nothing else until asked; the profile's default table is the
-    simulator's own set (about 43 messages/s) with AVAILABLE_MODES_MONITOR once a second."""
+    streams its HEARTBEAT and nothing else until asked, and so does the ardupilot profile
+    (with AVAILABLE_MODES_MONITOR once a second)."""
     assert set(ARDUCOPTER_SR_DEFAULTS) == {"RAW_SENS", "EXT_STAT", "RC_CHAN", "RAW_CTRL",
                                            "POSITION", "EXTRA1", "EXTRA2", "EXTRA3",
                                            "PARAMS", "ADSB"}
     assert not any(ARDUCOPTER_SR_DEFAULTS.values())
     assert ARDUCOPTER_PORT_RATES == {M.MAVLINK_MSG_ID_HEARTBEAT: 1.0, MODES_MONITOR_ID: 1.0}
-    assert default_rates("ardupilot") is ARDUPILOT_RATES
-    assert ARDUPILOT_RATES[MODES_MONITOR_ID] == 1.0
+    assert default_rates("ardupilot") is ARDUCOPTER_PORT_RATES
     assert MODES_MONITOR_ID not in M.mavlink_map  # newer than the bridge's dialect
 
 

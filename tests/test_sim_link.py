@@ -369,6 +369,10 @@ def test_mavutil_connection_over_tcp(start):
         hb = conn.wait_heartbeat(timeout=5)
         assert hb is not None and conn.target_system == 2
         assert conn.flightmode == "STABILIZE"
+        # an ArduCopter port streams only its HEARTBEAT until asked (SRx_ 0): ask, as
+        # MAVProxy does at connect
+        conn.mav.request_data_stream_send(conn.target_system, conn.target_component,
+                                          M.MAV_DATA_STREAM_ALL, 10, 1)
         conn.set_mode("GUIDED")
         ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=5)
         assert ack.result == M.MAV_RESULT_ACCEPTED
@@ -401,7 +405,7 @@ def test_message_interval_is_per_link(start):
         msgs = c.collect(1.0, ["GLOBAL_POSITION_INT"])
         return (len(msgs) - 1) / ((msgs[-1].time_boot_ms - msgs[0].time_boot_ms) / 1000.0)
 
-    with MavClient.tcp(tcp) as c:
+    with MavClient.tcp(tcp, stream_rate=None) as c:  # this link asks for positions only
         assert c.command(1, M.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, 250_000).result == 0
         ack = c.command(1, M.MAV_CMD_GET_MESSAGE_INTERVAL, gpi)
         assert ack.result == 0 and c.wait("MESSAGE_INTERVAL", 3).interval_us == 250_000
