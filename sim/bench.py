@@ -31,6 +31,7 @@ from dataclasses import asdict, dataclass
 import psutil
 
 from .client import MavClient
+from .streams import DEFAULT_RATES
 
 __all__ = ["Measurement", "measure", "main"]
 
@@ -64,7 +65,8 @@ def measure(count: int, speedup: float = 1.0, seconds: float = 10.0, warmup: flo
             extra: Sequence[str] = ()) -> Measurement:
     """One run of ``count`` vehicles at ``speedup`` for ``seconds`` wall s (after warm-up)."""
     port = _free_udp_port()
-    client = MavClient.udp_listen(port)
+    # every vehicle asked for the simulator's own set (ArduCopter streams nothing unasked)
+    client = MavClient.udp_listen(port, rates=DEFAULT_RATES)
     cmd = [sys.executable, "-m", "sim", "--count", str(count), "--gcs",
            f"udp:127.0.0.1:{port}", "--speedup", str(speedup), "--ekf-delay", "0", "--stats",
            *extra]

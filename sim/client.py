@@ -33,9 +33,13 @@ class MavClient:
 
     def __init__(self, sock: socket.socket, dest: Any = None, sysid: int = 255,
                  compid: int = 190, stream: bool = False,
-                 stream_rate: float | None = 10.0) -> None:
+                 stream_rate: float | None = 10.0,
+                 rates: dict[int, float] | None = None) -> None:
         self.stream_rate = stream_rate
         """Hz each vehicle heard is asked to stream everything at (None: nothing asked)."""
+        self.rates = rates
+        """If given, each vehicle heard is asked for these messages (id -> Hz) by
+        MAV_CMD_SET_MESSAGE_INTERVAL instead (not waiting for the ACKs)."""
         self._asked: set[int] = set()
         self.sock = sock
         self.dest = dest
@@ -114,7 +118,7 @@ class MavClient:
         except (TimeoutError, BlockingIOError):
             return []
         msgs = [m for m in (self.parser.parse_buffer(data) or ()) if m.get_type() != "BAD_DATA"]
-        if self.stream_rate is not None:
+        if self.stream_rate is not None or self.rates is not None:
             self._ask_streams(msgs)
         self.count += len(msgs)
         self.history.extend(msgs)
@@ -124,11 +128,18 @@ class MavClient:
         """REQUEST_DATA_STREAM(ALL) to each vehicle heard for the first time (as MAVProxy)."""
         for m in msgs:
             src = m.get_srcSystem()
-            if m.get_type() == "HEARTBEAT" and src not in self._asked:
-                self._asked.add(src)
+            if m.get_type() != "HEARTBEAT" or src in self._asked:
+                continue
+            self._asked.add(src)
+            comp = m.get_srcComponent()
+            if self.rates is not None:
+                for msgid, hz in self.rates.items():
+                    self.send(self.mav.command_long_encode(
+                        src, comp, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msgid, 1e6 / hz,
+                        0, 0, 0, 0, 0))
+            elif self.stream_rate is not None:
                 self.send(self.mav.request_data_stream_encode(
-                    src, m.get_srcComponent(), M.MAV_DATA_STREAM_ALL,
-                    max(1, round(self.stream_rate)), 1))
+                    src, comp, M.MAV_DATA_STREAM_ALL, max(1, round(self.stream_rate)), 1))
 
     def wait(self, predicate: Callable[[Any], bool] | str, timeout: float = 5.0,
              sysid: int | None = None) -> Any:

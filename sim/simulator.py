@@ -130,7 +130,7 @@ class Simulator:
     def _new_channel(self, vehicle: Vehicle, name: str, write: Any) -> Channel:
         phase = (vehicle.index * _GOLDEN) % 1.0
         streams = StreamTable(phase, self.telemetry.supported, self._clock,
-                              default_rates(self.cfg.autopilot))
+                              default_rates(self.cfg.autopilot, self.cfg.airborne))
         ch = Channel(vehicle, name, write, self.faults, streams)
         if self.cfg.signing_key is not None:
             sig = ch.mav.signing

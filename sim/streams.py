@@ -53,9 +53,14 @@ vehicle, LOCAL_POSITION_NED, POSITION_TARGET_LOCAL_NED, ATTITUDE_TARGET and
 SERVO_OUTPUT_RAW at 50 Hz, EVENTs now and then)."""
 
 
-def default_rates(autopilot: str) -> dict[int, float]:
-    """The default stream rates of ``autopilot`` (``ardupilot`` or ``px4``), Hz by id."""
-    return PX4_RATES if autopilot == "px4" else ARDUCOPTER_PORT_RATES
+def default_rates(autopilot: str, airborne: bool = False) -> dict[int, float]:
+    """The default stream rates of ``autopilot`` (``ardupilot`` or ``px4``), Hz by id.
+    ``airborne``: an ArduPilot fleet already flying at the simulator's boot (``--airborne``)
+    has had a ground station all along, which asked for its streams: the simulator's own
+    set (:data:`DEFAULT_RATES`), so its positions are there at mission t = 0."""
+    if autopilot == "px4":
+        return PX4_RATES
+    return {**DEFAULT_RATES, MODES_MONITOR_ID: 1.0} if airborne else ARDUCOPTER_PORT_RATES
 
 STREAM_GROUPS: dict[int, tuple[int, ...]] = {
     M.MAV_DATA_STREAM_EXTENDED_STATUS: (MSG["SYS_STATUS"], MSG["GPS_RAW_INT"],
