@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -198,7 +198,7 @@ class Fleet:
         self._asked: dict[tuple[str, int, int], float] = {}
         self.position_rate = 10.0
         """Hz a vehicle heard without positions is asked to stream GLOBAL_POSITION_INT at
-        (:meth:`_ask_positions`; the bridge sets its ``position_rate``)."""
+        (:meth:`ask_positions`; the bridge sets its ``position_rate``)."""
         self._asked_positions: dict[int, float] = {}
 
     # ------------------------------------------------------------------ events
@@ -284,23 +284,28 @@ class Fleet:
         self.event("discovered", v.sysid, f"vehicle {v.sysid} ({v.autopilot}) on {link.name}")
         return v
 
-    def _ask_positions(self, v: Vehicle, now: float) -> None:
-        """A vehicle without positions: ask it for GLOBAL_POSITION_INT (SET_MESSAGE_INTERVAL,
-        not waiting for the ACK), at most once a second until they come. An ArduCopter port
-        streams nothing but its HEARTBEAT until asked (SRx_ defaults 0), as MAVProxy asks at
-        connect; the streams step sets every rate with its ACK later."""
-        if now - self._asked_positions.get(v.slot, -math.inf) < 1.0:
-            return
-        self._asked_positions[v.slot] = now
-        v.send(M.MAVLink_command_long_message(
-            v.sysid, v.compid, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-            float(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT), 1e6 / self.position_rate,
-            0, 0, 0, 0, 0))
+    def ask_positions(self, vehicles: Iterable[Vehicle], now: float) -> int:
+        """Ask each of ``vehicles`` that has no position yet for GLOBAL_POSITION_INT at
+        ``position_rate`` (SET_MESSAGE_INTERVAL, not waiting for the ACK), at most once a
+        second each; returns how many were asked. An ArduCopter port streams nothing but
+        its HEARTBEAT until asked (SRx_ defaults 0), so MAVProxy asks at connect; the
+        streams step sets every rate with its ACK later. Called from the discover step's
+        loop, never from a message handler: in lockstep a send from a task woken by the
+        simulator's report acts at a reproducible step, one from a handler does not."""
+        asked = 0
+        for v in vehicles:
+            if v.has_position or now - self._asked_positions.get(v.slot, -math.inf) < 1.0:
+                continue
+            self._asked_positions[v.slot] = now
+            v.send(M.MAVLink_command_long_message(
+                v.sysid, v.compid, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                float(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT), 1e6 / self.position_rate,
+                0, 0, 0, 0, 0))
+            asked += 1
+        return asked
 
     def _heartbeat(self, v: Vehicle, msg: Any) -> None:
         now = self.clock.now()
-        if not v.has_position:
-            self._ask_positions(v, now)
         self.t_seen[v.slot] = now
         if v.lost:
             v.lost = False

@@ -4,7 +4,9 @@
 asyncio loop. :meth:`Bridge.fly` runs the sequence:
 
 1. **discover** - wait until ``expect`` vehicles have sent a HEARTBEAT and a position
-   (:class:`VehiclesMissingError` naming the missing sysids after ``expect_timeout``);
+   (:class:`VehiclesMissingError` naming the missing sysids after ``expect_timeout``),
+   asking each one heard for GLOBAL_POSITION_INT once a second until it comes (an
+   ArduCopter port streams nothing unasked: :meth:`Fleet.ask_positions`);
 2. **streams** - MAV_CMD_SET_MESSAGE_INTERVAL on each vehicle's own link
    (GLOBAL_POSITION_INT at ``position_rate``, the rest slow, unused ones off), falling
    back to REQUEST_DATA_STREAM when the command is unsupported or unanswered;
@@ -328,9 +330,11 @@ class Bridge(VehicleSteps):
                 wanted = mc.expect_sysids or tuple(range(1, mc.expect + 1))
                 missing = [s for s in wanted if s not in seen]
                 raise VehiclesMissingError(mc.expect, seen, missing, mc.expect_timeout)
+            self.fleet.ask_positions(ready, self.clock.now())
             await self.clock.poll()
         wait_until = self.clock.now() + mc.position_wait
         while not all(v.has_position for v in ready) and self.clock.now() < wait_until:
+            self.fleet.ask_positions(ready, self.clock.now())
             await self.clock.poll()
         silent = [v.sysid for v in ready if not v.has_position]
         if silent:  # one line for all (a fleet still warming up sends none)

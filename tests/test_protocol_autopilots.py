@@ -250,10 +250,11 @@ def test_bridge_turns_off_ardupilot_s_unknown_stream():
 
 
 def test_the_bridge_asks_a_vehicle_without_positions_for_them_once_a_second():
-    """An ArduCopter port streams only its HEARTBEAT until asked (SRx_ 0): on each
-    HEARTBEAT of a vehicle without positions the fleet sends SET_MESSAGE_INTERVAL for
-    GLOBAL_POSITION_INT at its position_rate, at most once a second, and stops once
-    positions come (as MAVProxy asks for streams at connect)."""
+    """An ArduCopter port streams only its HEARTBEAT until asked (SRx_ 0): the discover
+    step asks each vehicle without positions for GLOBAL_POSITION_INT at the fleet's
+    position_rate (SET_MESSAGE_INTERVAL), at most once a second, and stops once positions
+    come (as MAVProxy asks for streams at connect). A HEARTBEAT itself sends nothing (a
+    send from a message handler would land at an irreproducible step in lockstep)."""
     from types import SimpleNamespace
 
     clock = FakeClock()
@@ -263,19 +264,20 @@ def test_the_bridge_asks_a_vehicle_without_positions_for_them_once_a_second():
     link = SimpleNamespace(name="l", send=lambda msg, addr=None: sent.append(msg))
     beat = M.MAVLink_heartbeat_message(2, M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 3, 3)
     beat._header = M.MAVLink_header(0, srcSystem=1, srcComponent=1)
+    fleet.handle(link, ("h", 1), beat)
+    assert sent == []
+    v = fleet.by_slot[0]
+    asked = []
     for t in (0.0, 0.5, 1.0, 1.2, 2.1):
         clock.t = t
-        fleet.handle(link, ("h", 1), beat)
-    asks = [m for m in sent if m.get_type() == "COMMAND_LONG"
-            and m.command == M.MAV_CMD_SET_MESSAGE_INTERVAL]
-    assert len(asks) == 3  # at 0, 1.0 and 2.1 s
-    assert {(m.param1, m.param2, m.target_system) for m in asks} == {
-        (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 200_000, 1)}
+        asked.append(fleet.ask_positions([v], t))
+    assert asked == [1, 0, 1, 0, 1]  # at 0, 1.0 and 2.1 s
+    assert {(m.get_type(), m.command, m.param1, m.param2, m.target_system) for m in sent} == {
+        ("COMMAND_LONG", M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+         200_000, 1)}
     gpi = M.MAVLink_global_position_int_message(3000, -353632610, 1491652300, 600000, 20000,
                                                 0, 0, 0, 0)
     gpi._header = M.MAVLink_header(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, srcSystem=1,
                                    srcComponent=1)
     fleet.handle(link, ("h", 1), gpi)
-    clock.t = 5.0
-    fleet.handle(link, ("h", 1), beat)
-    assert len([m for m in sent if m.get_type() == "COMMAND_LONG"]) == 3  # no more
+    assert fleet.ask_positions([v], 5.0) == 0 and len(sent) == 3  # it has positions now
