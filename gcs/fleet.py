@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -196,6 +196,10 @@ class Fleet:
         self.ignored = 0
         """Messages from unknown vehicles (before their first HEARTBEAT)."""
         self._asked: dict[tuple[str, int, int], float] = {}
+        self.position_rate = 10.0
+        """Hz a vehicle heard without positions is asked to stream GLOBAL_POSITION_INT at
+        (:meth:`ask_positions`; the bridge sets its ``position_rate``)."""
+        self._asked_positions: dict[int, float] = {}
 
     # ------------------------------------------------------------------ events
     def event(self, kind: str, sysid: int, text: str, level: str = "info") -> Event:
@@ -279,6 +283,26 @@ class Fleet:
         self.by_slot.append(v)
         self.event("discovered", v.sysid, f"vehicle {v.sysid} ({v.autopilot}) on {link.name}")
         return v
+
+    def ask_positions(self, vehicles: Iterable[Vehicle], now: float) -> int:
+        """Ask each of ``vehicles`` that has no position yet for GLOBAL_POSITION_INT at
+        ``position_rate`` (SET_MESSAGE_INTERVAL, not waiting for the ACK), at most once a
+        second each; returns how many were asked. An ArduCopter port streams nothing but
+        its HEARTBEAT until asked (SRx_ defaults 0), so MAVProxy asks at connect; the
+        streams step sets every rate with its ACK later. Called from the discover step's
+        loop, never from a message handler: in lockstep a send from a task woken by the
+        simulator's report acts at a reproducible step, one from a handler does not."""
+        asked = 0
+        for v in vehicles:
+            if v.has_position or now - self._asked_positions.get(v.slot, -math.inf) < 1.0:
+                continue
+            self._asked_positions[v.slot] = now
+            v.send(M.MAVLink_command_long_message(
+                v.sysid, v.compid, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                float(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT), 1e6 / self.position_rate,
+                0, 0, 0, 0, 0))
+            asked += 1
+        return asked
 
     def _heartbeat(self, v: Vehicle, msg: Any) -> None:
         now = self.clock.now()

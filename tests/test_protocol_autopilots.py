@@ -22,7 +22,6 @@ from sim.simulator import SimConfig, Simulator
 from sim.streams import (
     ARDUCOPTER_PORT_RATES,
     ARDUCOPTER_SR_DEFAULTS,
-    ARDUPILOT_RATES,
     PX4_RATES,
     default_rates,
 )
@@ -188,15 +187,14 @@ def test_bridge_turns_off_px4_streams_and_reassembles_its_refusal():
 # ---------------------------------------------------------------------- ArduPilot
 def test_arducopter_streams_nothing_by_its_sr_defaults():
     """GCS_MAVLink_Parameters.cpp: every SRx_ default is 0 for a Copter build, so a port
-    streams its HEARTBEAT and nothing else until asked; the profile's default table is the
-    simulator's own set (about 43 messages/s) with AVAILABLE_MODES_MONITOR once a second."""
+    streams its HEARTBEAT and nothing else until asked, and so does the ardupilot profile
+    (with AVAILABLE_MODES_MONITOR once a second)."""
     assert set(ARDUCOPTER_SR_DEFAULTS) == {"RAW_SENS", "EXT_STAT", "RC_CHAN", "RAW_CTRL",
                                            "POSITION", "EXTRA1", "EXTRA2", "EXTRA3",
                                            "PARAMS", "ADSB"}
     assert not any(ARDUCOPTER_SR_DEFAULTS.values())
     assert ARDUCOPTER_PORT_RATES == {M.MAVLINK_MSG_ID_HEARTBEAT: 1.0, MODES_MONITOR_ID: 1.0}
-    assert default_rates("ardupilot") is ARDUPILOT_RATES
-    assert ARDUPILOT_RATES[MODES_MONITOR_ID] == 1.0
+    assert default_rates("ardupilot") is ARDUCOPTER_PORT_RATES
     assert MODES_MONITOR_ID not in M.mavlink_map  # newer than the bridge's dialect
 
 
@@ -249,3 +247,37 @@ def test_bridge_turns_off_ardupilot_s_unknown_stream():
     assert stats["unknown"] > 0 and stats["bad"] == 0
     # once off it stays off: at most two rounds' worth (1 Hz, 1 s windows) per vehicle
     assert stats["unknown"] <= 5 * 4
+
+
+def test_the_bridge_asks_a_vehicle_without_positions_for_them_once_a_second():
+    """An ArduCopter port streams only its HEARTBEAT until asked (SRx_ 0): the discover
+    step asks each vehicle without positions for GLOBAL_POSITION_INT at the fleet's
+    position_rate (SET_MESSAGE_INTERVAL), at most once a second, and stops once positions
+    come (as MAVProxy asks for streams at connect). A HEARTBEAT itself sends nothing (a
+    send from a message handler would land at an irreproducible step in lockstep)."""
+    from types import SimpleNamespace
+
+    clock = FakeClock()
+    fleet = Fleet(clock, origin=(-35.363261, 149.165230))
+    fleet.position_rate = 5.0
+    sent = []
+    link = SimpleNamespace(name="l", send=lambda msg, addr=None: sent.append(msg))
+    beat = M.MAVLink_heartbeat_message(2, M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 3, 3)
+    beat._header = M.MAVLink_header(0, srcSystem=1, srcComponent=1)
+    fleet.handle(link, ("h", 1), beat)
+    assert sent == []
+    v = fleet.by_slot[0]
+    asked = []
+    for t in (0.0, 0.5, 1.0, 1.2, 2.1):
+        clock.t = t
+        asked.append(fleet.ask_positions([v], t))
+    assert asked == [1, 0, 1, 0, 1]  # at 0, 1.0 and 2.1 s
+    assert {(m.get_type(), m.command, m.param1, m.param2, m.target_system) for m in sent} == {
+        ("COMMAND_LONG", M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+         200_000, 1)}
+    gpi = M.MAVLink_global_position_int_message(3000, -353632610, 1491652300, 600000, 20000,
+                                                0, 0, 0, 0)
+    gpi._header = M.MAVLink_header(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, srcSystem=1,
+                                   srcComponent=1)
+    fleet.handle(link, ("h", 1), gpi)
+    assert fleet.ask_positions([v], 5.0) == 0 and len(sent) == 3  # it has positions now
