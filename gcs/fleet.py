@@ -197,7 +197,7 @@ class Fleet:
         """Messages from unknown vehicles (before their first HEARTBEAT)."""
         self._asked: dict[tuple[str, int, int], float] = {}
         self.position_rate = 10.0
-        """Hz a vehicle heard without positions is asked to stream GLOBAL_POSITION_INT at
+        """Hz a vehicle heard without positions is asked to stream its positions at
         (:meth:`ask_positions`; the bridge sets its ``position_rate``)."""
         self._asked_positions: dict[int, float] = {}
 
@@ -285,22 +285,27 @@ class Fleet:
         return v
 
     def ask_positions(self, vehicles: Iterable[Vehicle], now: float) -> int:
-        """Ask each of ``vehicles`` that has no position yet for GLOBAL_POSITION_INT at
-        ``position_rate`` (SET_MESSAGE_INTERVAL, not waiting for the ACK), at most once a
-        second each; returns how many were asked. An ArduCopter port streams nothing but
-        its HEARTBEAT until asked (SRx_ defaults 0), so MAVProxy asks at connect; the
-        streams step sets every rate with its ACK later. Called from the discover step's
-        loop, never from a message handler: in lockstep a send from a task woken by the
-        simulator's report acts at a reproducible step, one from a handler does not."""
+        """Ask each of ``vehicles`` that has sent no GLOBAL_POSITION_INT yet (one that sends
+        it without a fix, its estimate still settling, is streaming) for its position stream at
+        ``position_rate`` (REQUEST_DATA_STREAM, MAV_DATA_STREAM_POSITION: GLOBAL_POSITION_INT
+        and LOCAL_POSITION_NED), at most once a second each; returns how many were asked.
+        An ArduCopter port streams nothing but its HEARTBEAT until asked (SRx_ defaults 0),
+        so MAVProxy asks at connect; the streams step then sets each message's rate by
+        SET_MESSAGE_INTERVAL with its ACK (LOCAL_POSITION_NED off). REQUEST_DATA_STREAM has
+        no ACK, so no answer to this can be taken for the streams step's own (a COMMAND_ACK
+        names only the command: a second SET_MESSAGE_INTERVAL in flight would make one
+        ACK ambiguous). Called from the discover step's loop, never from a message handler:
+        in lockstep a send from a task woken by the simulator's report acts at a
+        reproducible step, one from a handler does not."""
         asked = 0
         for v in vehicles:
-            if v.has_position or now - self._asked_positions.get(v.slot, -math.inf) < 1.0:
+            if M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT in v.msg_ids \
+                    or now - self._asked_positions.get(v.slot, -math.inf) < 1.0:
                 continue
             self._asked_positions[v.slot] = now
-            v.send(M.MAVLink_command_long_message(
-                v.sysid, v.compid, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                float(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT), 1e6 / self.position_rate,
-                0, 0, 0, 0, 0))
+            v.send(M.MAVLink_request_data_stream_message(
+                v.sysid, v.compid, M.MAV_DATA_STREAM_POSITION,
+                max(1, round(self.position_rate)), 1))
             asked += 1
         return asked
 

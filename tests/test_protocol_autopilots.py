@@ -251,10 +251,11 @@ def test_bridge_turns_off_ardupilot_s_unknown_stream():
 
 def test_the_bridge_asks_a_vehicle_without_positions_for_them_once_a_second():
     """An ArduCopter port streams only its HEARTBEAT until asked (SRx_ 0): the discover
-    step asks each vehicle without positions for GLOBAL_POSITION_INT at the fleet's
-    position_rate (SET_MESSAGE_INTERVAL), at most once a second, and stops once positions
-    come (as MAVProxy asks for streams at connect). A HEARTBEAT itself sends nothing (a
-    send from a message handler would land at an irreproducible step in lockstep)."""
+    step asks each vehicle without positions for its position stream at the fleet's
+    position_rate (REQUEST_DATA_STREAM, which has no ACK to confuse with the streams step's
+    SET_MESSAGE_INTERVAL ones), at most once a second, and stops once positions come (as
+    MAVProxy asks for streams at connect). A HEARTBEAT itself sends nothing (a send from a
+    message handler would land at an irreproducible step in lockstep)."""
     from types import SimpleNamespace
 
     clock = FakeClock()
@@ -272,9 +273,9 @@ def test_the_bridge_asks_a_vehicle_without_positions_for_them_once_a_second():
         clock.t = t
         asked.append(fleet.ask_positions([v], t))
     assert asked == [1, 0, 1, 0, 1]  # at 0, 1.0 and 2.1 s
-    assert {(m.get_type(), m.command, m.param1, m.param2, m.target_system) for m in sent} == {
-        ("COMMAND_LONG", M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-         200_000, 1)}
+    assert {(m.get_type(), m.req_stream_id, m.req_message_rate, m.start_stop,
+             m.target_system) for m in sent} == {
+        ("REQUEST_DATA_STREAM", M.MAV_DATA_STREAM_POSITION, 5, 1, 1)}
     gpi = M.MAVLink_global_position_int_message(3000, -353632610, 1491652300, 600000, 20000,
                                                 0, 0, 0, 0)
     gpi._header = M.MAVLink_header(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, srcSystem=1,
