@@ -285,8 +285,10 @@ class Fleet:
         return v
 
     def ask_positions(self, vehicles: Iterable[Vehicle], now: float) -> int:
-        """Ask each of ``vehicles`` that has sent no GLOBAL_POSITION_INT yet (one that sends
-        it without a fix, its estimate still settling, is streaming) for its position stream at
+        """Ask each of ``vehicles`` that has sent neither a GLOBAL_POSITION_INT nor a
+        COMMAND_ACK yet (one that answers commands gets its rates from the streams step,
+        with retries; one whose estimate is still settling sends no position for seconds,
+        and asking again would turn LOCAL_POSITION_NED back on) for its position stream at
         ``position_rate`` (REQUEST_DATA_STREAM, MAV_DATA_STREAM_POSITION: GLOBAL_POSITION_INT
         and LOCAL_POSITION_NED), at most once a second each; returns how many were asked.
         An ArduCopter port streams nothing but its HEARTBEAT until asked (SRx_ defaults 0),
@@ -300,6 +302,7 @@ class Fleet:
         asked = 0
         for v in vehicles:
             if M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT in v.msg_ids \
+                    or M.MAVLINK_MSG_ID_COMMAND_ACK in v.msg_ids \
                     or now - self._asked_positions.get(v.slot, -math.inf) < 1.0:
                 continue
             self._asked_positions[v.slot] = now

@@ -150,11 +150,19 @@ class StreamTable:
         if iv is None:
             self.intervals.pop(msgid, None)
             self.next_due.pop(msgid, None)
-        else:
+        elif self.intervals.get(msgid) != iv:  # the same interval keeps its schedule
             self.intervals[msgid] = iv
-            self.next_due[msgid] = self.clock() + self.phase * min(iv, 1.0)
+            self.next_due[msgid] = self._grid(self.clock(), iv)
         self._recompute()
         return True
+
+    def _grid(self, now: float, iv: float) -> float:
+        """The first time at or after ``now`` on this table's grid for interval ``iv``
+        (``phase * min(iv, 1)`` past a multiple of ``iv``): when a stream starts does not
+        depend on the moment it was asked for, only on the simulated clock (ArduPilot
+        sends each interval's messages together, from its scheduler's own timers)."""
+        off = self.phase * min(iv, 1.0)
+        return off + math.ceil((now - off) / iv - 1e-9) * iv
 
     def set_group(self, stream_id: int, rate_hz: float, start: bool) -> bool:
         """REQUEST_DATA_STREAM: set (or stop) every message of a group."""

@@ -281,4 +281,14 @@ def test_the_bridge_asks_a_vehicle_without_positions_for_them_once_a_second():
     gpi._header = M.MAVLink_header(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, srcSystem=1,
                                    srcComponent=1)
     fleet.handle(link, ("h", 1), gpi)
-    assert fleet.ask_positions([v], 5.0) == 0 and len(sent) == 3  # it has positions now
+    assert fleet.ask_positions([v], 5.0) == 0 and len(sent) == 3  # it streams positions now
+    # a second vehicle that answers a command (the streams step reached it) is not asked
+    # again, though its estimate may take seconds to give a position
+    beat._header = M.MAVLink_header(0, srcSystem=2, srcComponent=1)
+    fleet.handle(link, ("h", 2), beat)
+    w = fleet.by_slot[1]
+    assert fleet.ask_positions([w], 6.0) == 1
+    ack = M.MAVLink_command_ack_message(M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 0, 0, 255, 190)
+    ack._header = M.MAVLink_header(M.MAVLINK_MSG_ID_COMMAND_ACK, srcSystem=2, srcComponent=1)
+    fleet.handle(link, ("h", 2), ack)
+    assert fleet.ask_positions([w], 8.0) == 0 and len(sent) == 4

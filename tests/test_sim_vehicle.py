@@ -404,6 +404,32 @@ def test_stream_table_due_times():
     assert st_.interval_us(gpi) == 500000
 
 
+def test_a_stream_s_schedule_does_not_depend_on_when_it_was_asked_for():
+    """A rate set at any moment between two of its grid times (phase past a multiple of
+    the interval: simulated clock only) starts at the same one, and setting the interval it already
+    has keeps its schedule (lockstep flights stay bit for bit whichever step a
+    SET_MESSAGE_INTERVAL lands in)."""
+    gpi = M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+    firsts = []
+    for asked in (0.34, 0.38, 0.42):  # three steps between two grid times
+        t = [asked]
+        st_ = StreamTable(0.25, None, lambda t=t: t[0], defaults={})
+        assert st_.set_interval(gpi, 100_000)
+        while gpi not in st_.due(t[0]):
+            t[0] = round(t[0] + 0.02, 9)
+        firsts.append(t[0])
+    assert firsts == [pytest.approx(0.44)] * 3  # due 0.425 (below), sent at step 0.44
+    # ... the grid by hand: phase 0.25 of 0.1 s = 0.025 s past each tenth
+    st_ = StreamTable(0.25, None, lambda: 0.33, defaults={})
+    st_.set_interval(gpi, 100_000)
+    assert st_.next_due[gpi] == pytest.approx(0.425)
+    st_.clock = lambda: 0.5
+    st_.set_interval(gpi, 100_000)  # the same interval: unchanged
+    assert st_.next_due[gpi] == pytest.approx(0.425)
+    st_.set_interval(gpi, 500_000)  # a new one: 0.125 past a multiple of 0.5 s
+    assert st_.next_due[gpi] == pytest.approx(0.625)
+
+
 def _stamped(msg):
     _stamp(msg)
     return msg
