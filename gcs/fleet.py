@@ -291,6 +291,8 @@ class Fleet:
         and asking again would turn LOCAL_POSITION_NED back on) for its position stream at
         ``position_rate`` (REQUEST_DATA_STREAM, MAV_DATA_STREAM_POSITION: GLOBAL_POSITION_INT
         and LOCAL_POSITION_NED), at most once a second each; returns how many were asked.
+        Not a PX4 vehicle: PX4 streams its positions unasked (and its REQUEST_DATA_STREAM
+        support is not ArduPilot's).
         An ArduCopter port streams nothing but its HEARTBEAT until asked (SRx_ defaults 0),
         so MAVProxy asks at connect; the streams step then sets each message's rate by
         SET_MESSAGE_INTERVAL with its ACK (LOCAL_POSITION_NED off). REQUEST_DATA_STREAM has
@@ -301,7 +303,7 @@ class Fleet:
         reproducible step, one from a handler does not."""
         asked = 0
         for v in vehicles:
-            if M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT in v.msg_ids \
+            if v.autopilot == "px4" or M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT in v.msg_ids \
                     or M.MAVLINK_MSG_ID_COMMAND_ACK in v.msg_ids \
                     or now - self._asked_positions.get(v.slot, -math.inf) < 1.0:
                 continue

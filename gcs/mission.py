@@ -5,8 +5,10 @@ asyncio loop. :meth:`Bridge.fly` runs the sequence:
 
 1. **discover** - wait until ``expect`` vehicles have sent a HEARTBEAT and a position
    (:class:`VehiclesMissingError` naming the missing sysids after ``expect_timeout``),
-   asking each one heard for its position stream once a second until it comes (an
-   ArduCopter port streams nothing unasked: :meth:`Fleet.ask_positions`);
+   and while it waits asking each ArduPilot vehicle heard that neither streams positions
+   nor has answered a command yet for its position stream, at most once a second (an
+   ArduCopter port streams nothing unasked; the streams step, started on each vehicle's
+   discovery, sets the rates: :meth:`Fleet.ask_positions`);
 2. **streams** - MAV_CMD_SET_MESSAGE_INTERVAL on each vehicle's own link
    (GLOBAL_POSITION_INT at ``position_rate``, the rest slow, unused ones off), falling
    back to REQUEST_DATA_STREAM when the command is unsupported or unanswered;

@@ -6,8 +6,9 @@ vehicle's own UDP port; ``MavClient.tcp(port)`` to its TCP port. Only 127.0.0.1 
 Messages are parsed with pymavlink (MAVLink 2, ardupilotmega dialect), one parser per
 socket, whole datagrams at a time. Like MAVProxy at connect, the client asks each vehicle
 it hears for all its streams (REQUEST_DATA_STREAM, MAV_DATA_STREAM_ALL) at ``stream_rate``
-Hz: an ArduCopter port streams only its HEARTBEAT until asked (SRx_ defaults 0); None
-asks nothing.
+Hz (every grouped message at that rate), again on its HEARTBEATs at most once a second
+until a stream arrives: an ArduCopter port streams only its HEARTBEAT until asked (SRx_
+defaults 0); None asks nothing.
 """
 
 from __future__ import annotations
@@ -27,6 +28,10 @@ __all__ = ["MavClient", "VELOCITY_MASK"]
 
 M = mavlink2
 
+_REPLIES = frozenset({"COMMAND_ACK", "STATUSTEXT", "TIMESYNC", "PARAM_VALUE", "MESSAGE_INTERVAL",
+                      "AUTOPILOT_VERSION"})
+"""Answers, not streams: they show a vehicle hears the client, not that it streams."""
+
 
 class MavClient:
     """Blocking client: ``send``, ``recv``, ``wait`` and command helpers."""
@@ -38,9 +43,11 @@ class MavClient:
         self.stream_rate = stream_rate
         """Hz each vehicle heard is asked to stream everything at (None: nothing asked)."""
         self.rates = rates
-        """If given, each vehicle heard is asked for these messages (id -> Hz) by
-        MAV_CMD_SET_MESSAGE_INTERVAL instead (not waiting for the ACKs)."""
-        self._asked: set[int] = set()
+        """If given, each vehicle heard is asked for these messages (id -> Hz; 0 or less:
+        off) by MAV_CMD_SET_MESSAGE_INTERVAL instead (not waiting for the ACKs)."""
+        self._asked: dict[int, float] = {}
+        """sysid -> monotonic s of the last ask, until its streams arrive."""
+        self._streaming: set[int] = set()
         self.sock = sock
         self.dest = dest
         self.stream = stream
@@ -125,18 +132,27 @@ class MavClient:
         return msgs
 
     def _ask_streams(self, msgs: list[Any]) -> None:
-        """REQUEST_DATA_STREAM(ALL) to each vehicle heard for the first time (as MAVProxy)."""
+        """Ask each vehicle heard for its streams (REQUEST_DATA_STREAM ALL, as MAVProxy, or
+        :attr:`rates`) on its HEARTBEATs, at most once a wall second, until a stream of it
+        arrives (a message other than a HEARTBEAT, a reply or an id outside the dialect): on
+        a lossy link the first ask can be lost."""
         for m in msgs:
             src = m.get_srcSystem()
-            if m.get_type() != "HEARTBEAT" or src in self._asked:
+            kind = m.get_type()
+            if kind != "HEARTBEAT":
+                if m.get_msgId() >= 0 and kind not in _REPLIES:
+                    self._streaming.add(src)
                 continue
-            self._asked.add(src)
+            now = time.monotonic()
+            if src in self._streaming or now - self._asked.get(src, -math.inf) < 1.0:
+                continue
+            self._asked[src] = now
             comp = m.get_srcComponent()
             if self.rates is not None:
                 for msgid, hz in self.rates.items():
                     self.send(self.mav.command_long_encode(
-                        src, comp, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msgid, 1e6 / hz,
-                        0, 0, 0, 0, 0))
+                        src, comp, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msgid,
+                        1e6 / hz if hz > 0 else -1.0, 0, 0, 0, 0, 0))
             elif self.stream_rate is not None:
                 self.send(self.mav.request_data_stream_encode(
                     src, comp, M.MAV_DATA_STREAM_ALL, max(1, round(self.stream_rate)), 1))

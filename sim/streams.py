@@ -103,6 +103,12 @@ turn-off are exercised on ArduPilot too). A ground station asks for the rest
 SET_MESSAGE_INTERVAL for what it uses)."""
 
 
+def _us(interval: float) -> int:
+    """An interval in whole microseconds (1/10 s from a rate and 100000 us from a command's
+    float32 parameter are the same interval)."""
+    return round(interval * 1e6)
+
+
 class StreamTable:
     """Message intervals of one vehicle on one channel, and when each is next due.
 
@@ -123,7 +129,7 @@ class StreamTable:
         now = self.clock()
         self.intervals: dict[int, float] = {k: 1.0 / v for k, v in self.defaults.items()
                                             if k in self.supported}
-        self.next_due: dict[int, float] = {k: now + self.phase * iv
+        self.next_due: dict[int, float] = {k: self._grid(now, iv)
                                            for k, iv in self.intervals.items()}
         self.earliest = min(self.next_due.values(), default=math.inf)
 
@@ -150,7 +156,8 @@ class StreamTable:
         if iv is None:
             self.intervals.pop(msgid, None)
             self.next_due.pop(msgid, None)
-        elif self.intervals.get(msgid) != iv:  # the same interval keeps its schedule
+        elif msgid not in self.intervals or _us(self.intervals[msgid]) != _us(iv):
+            # (the same interval, in whole us as the command carries it, keeps its schedule)
             self.intervals[msgid] = iv
             self.next_due[msgid] = self._grid(self.clock(), iv)
         self._recompute()

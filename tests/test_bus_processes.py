@@ -196,6 +196,7 @@ def test_state_arrives_and_late_monitor_gets_snapshot(cluster):
                     got = schema.decode(reply.ok.payload.to_bytes(), "status")
             if got is not None and got["state"] is not None:
                 break
+        assert got is not None and got["state"] is not None, "no status answer in 10 asks"
         print(json.dumps({{"rows": len(got["state"]["sysid"]), "modes": got["state"]["mode"]}}))
         s.close()
     """)

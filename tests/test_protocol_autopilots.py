@@ -292,3 +292,9 @@ def test_the_bridge_asks_a_vehicle_without_positions_for_them_once_a_second():
     ack._header = M.MAVLink_header(M.MAVLINK_MSG_ID_COMMAND_ACK, srcSystem=2, srcComponent=1)
     fleet.handle(link, ("h", 2), ack)
     assert fleet.ask_positions([w], 8.0) == 0 and len(sent) == 4
+    # PX4 streams its positions unasked: never asked
+    px4 = M.MAVLink_heartbeat_message(2, M.MAV_AUTOPILOT_PX4, 0, 0, 3, 3)
+    px4._header = M.MAVLink_header(0, srcSystem=3, srcComponent=1)
+    fleet.handle(link, ("h", 3), px4)
+    assert fleet.by_slot[2].autopilot == "px4"
+    assert fleet.ask_positions([fleet.by_slot[2]], 9.0) == 0 and len(sent) == 4

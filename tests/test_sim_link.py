@@ -430,3 +430,55 @@ def test_two_ground_stations_each_get_their_own_shared_link(start):
         assert other.arm(2).result == M.MAV_RESULT_ACCEPTED  # ACKed on the asking link
     finally:
         other.close()
+
+
+def test_the_client_asks_again_until_a_stream_arrives(monkeypatch):
+    """MavClient asks a vehicle for its streams on its HEARTBEATs, at most once a second,
+    until a stream of it arrives (the first ask can be lost on a lossy link); replies and
+    ids outside the dialect do not count as streams."""
+    import types
+
+    import sim.client as client_mod
+
+    clock = [100.0]
+    monkeypatch.setattr(client_mod, "time", types.SimpleNamespace(monotonic=lambda: clock[0]))
+    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    vehicle.bind((HOST, 0))
+    vehicle.settimeout(0.5)
+    port = _free_udp_port()
+    c = MavClient.udp_listen(port)
+    mav = M.MAVLink(None, srcSystem=7, srcComponent=1)
+
+    def hear(msg) -> list:
+        """The vehicle sends ``msg``; what the client then asked for (REQUEST_DATA_STREAM)."""
+        vehicle.sendto(msg.pack(mav), (HOST, port))
+        assert c.recv(2.0)
+        vehicle.setblocking(False)
+        asks = []
+        try:
+            while True:
+                parsed = M.MAVLink(None).parse_buffer(vehicle.recv(65536)) or []
+                asks += [m for m in parsed if m.get_type() == "REQUEST_DATA_STREAM"]
+        except BlockingIOError:
+            pass
+        vehicle.settimeout(0.5)
+        return asks
+
+    beat = M.MAVLink_heartbeat_message(2, M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 3, 3)
+    try:
+        first = hear(beat)
+        assert [(m.target_system, m.req_stream_id, m.req_message_rate, m.start_stop)
+                for m in first] == [(7, M.MAV_DATA_STREAM_ALL, 10, 1)]
+        clock[0] += 0.5
+        assert hear(beat) == []  # within the second
+        ack = M.MAVLink_command_ack_message(M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 0, 0, 255, 190)
+        assert hear(ack) == []  # a reply: not a stream
+        clock[0] += 0.6
+        assert len(hear(beat)) == 1  # the first ask was lost: asked again
+        gpi = M.MAVLink_global_position_int_message(1000, 0, 0, 0, 0, 0, 0, 0, 0)
+        hear(gpi)
+        clock[0] += 5.0
+        assert hear(beat) == []  # it streams now
+    finally:
+        c.close()
+        vehicle.close()

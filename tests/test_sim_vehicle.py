@@ -428,6 +428,13 @@ def test_a_stream_s_schedule_does_not_depend_on_when_it_was_asked_for():
     assert st_.next_due[gpi] == pytest.approx(0.425)
     st_.set_interval(gpi, 500_000)  # a new one: 0.125 past a multiple of 0.5 s
     assert st_.next_due[gpi] == pytest.approx(0.625)
+    # the default 10 Hz (1/10 s) and a command's float32 100000 us are the same interval
+    t = [0.0]
+    st_ = StreamTable(0.25, None, lambda: t[0], defaults={gpi: 10.0})
+    assert st_.next_due[gpi] == pytest.approx(0.025)
+    t[0] = 0.5
+    st_.set_interval(gpi, float(np.float32(100_000)))
+    assert st_.next_due[gpi] == pytest.approx(0.025)
 
 
 def _stamped(msg):
