@@ -50,13 +50,18 @@ class Lockstep:
     """
 
     def __init__(self, clock: Clock, quantum: float = 0.1, timeout: float = 10.0,
-                 first_timeout: float = 60.0) -> None:
+                 first_timeout: float = 60.0, peers: int = 1) -> None:
         if not clock.lockstep:
             raise ValueError("the clock must be a lockstep clock")
+        if peers < 1:
+            raise ValueError(f"peers must be at least 1 ({peers} given)")
         self.clock = clock
         self.quantum = quantum
         self.timeout = timeout
         self.first_timeout = first_timeout
+        self.peers = peers
+        """Simulators to wait for (one per link with ``gcs --sitl`` above 250 vehicles):
+        the clock moves only once every one has reported, to the earliest time reached."""
         self.reports = 0
         """Reports received (repeats included)."""
         self.grants = 0
@@ -64,6 +69,8 @@ class Lockstep:
         self.gave_up: str | None = None
         """Why lockstep ended, if it did."""
         self._peer: tuple[Any, Any] | None = None
+        self._reached: dict[tuple[int, Any], tuple[Any, Any, float, float]] = {}
+        """(id(link), addr) -> (link, addr, simulated s reached, monotonic s of its report)."""
         self._sim_t = 0.0
         self._pending = False
         self._last_report = time.monotonic()
@@ -85,9 +92,16 @@ class Lockstep:
         if kind != _REPORT or not self.clock.lockstep:
             return kind == _GRANT  # a grant (our own echo?) is never MAVLink either
         self.reports += 1
-        self._last_report = time.monotonic()
+        now = time.monotonic()
+        key = (id(link), addr)
+        before = self._reached.get(key)
+        reached = us / 1e6 if before is None else max(before[2], us / 1e6)
+        self._reached[key] = (link, addr, reached, now)
         self._peer = (link, addr)
-        self._sim_t = max(self._sim_t, us / 1e6)
+        if len(self._reached) < self.peers:
+            return True  # the clock waits for every simulator's first report
+        self._last_report = min(r[3] for r in self._reached.values())
+        self._sim_t = max(self._sim_t, min(r[2] for r in self._reached.values()))
         self.clock.advance(self._sim_t)
         if not self._pending:
             self._pending = True
@@ -111,9 +125,10 @@ class Lockstep:
         nxt = self.clock.next_deadline()
         until = now + self.quantum if nxt is None else min(nxt + origin, now + self.quantum)
         until = max(until, now + 1e-6)  # the simulator rounds up to its next step
-        link, addr = self._peer
         us = math.ceil(until * 1e6 - 1e-3)  # whole microseconds, never short of ``until``
-        link.send_bytes(MAGIC + _FORMAT.pack(_GRANT, us), addr)
+        grant = MAGIC + _FORMAT.pack(_GRANT, us)
+        for link, addr, _, _ in self._reached.values():  # absolute: a repeat is harmless
+            link.send_bytes(grant, addr)
         self.grants += 1
 
     async def _watchdog(self) -> None:
@@ -121,12 +136,25 @@ class Lockstep:
             while self.clock.lockstep:
                 await asyncio.sleep(0.5)
                 limit = self.timeout if self.reports else self.first_timeout
+                if len(self._reached) < self.peers:  # still waiting for a first report
+                    limit = self.first_timeout
                 if time.monotonic() - self._last_report > limit:
-                    who = "sent no report" if not self.reports else "stopped reporting"
-                    self.gave_up = (f"lockstep: the simulator {who} for {limit:g} wall s; "
+                    self.gave_up = (f"lockstep: {self._silent()} for {limit:g} wall s; "
                                     "the bridge runs on the wall clock from here")
                     log.error("%s", self.gave_up)
                     self.clock.leave_lockstep()
+
+    def _silent(self) -> str:
+        """Who stopped the clock: the simulator(s) without a report, or the stalest one."""
+        if not self.reports:
+            return "the simulator sent no report"
+        if len(self._reached) < self.peers:
+            return (f"{self.peers - len(self._reached)} of {self.peers} simulators sent no "
+                    "report")
+        if self.peers == 1:
+            return "the simulator stopped reporting"
+        _, addr, _, _ = min(self._reached.values(), key=lambda r: r[3])
+        return f"the simulator at {addr} stopped reporting"
 
     def stats(self) -> dict:
         """Counters for the bridge's summary."""

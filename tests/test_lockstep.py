@@ -167,6 +167,49 @@ def test_the_bridge_grants_up_to_its_next_deadline_once_idle():
     asyncio.run(main())
 
 
+def test_with_several_simulators_the_clock_waits_for_the_slowest():
+    """``peers=2`` (two simulators, one per link): the clock stands still until both have
+    reported, then follows the earlier of their times; every grant goes to both."""
+    async def main():
+        clock = Clock(lockstep=True)
+        ls = gls.Lockstep(clock, quantum=0.05, peers=2)
+        a, b = FakeLink(), FakeLink()
+        pa, pb = ("127.0.0.1", 9), ("127.0.0.1", 10)
+
+        async def idle() -> None:  # a timer: nothing runnable, so the bridge grants
+            await asyncio.sleep(0.02)
+        assert ls.on_datagram(a, sls.pack(sls.REPORT, 0.0), pa)
+        await idle()
+        assert a.sent == [] and clock.origin is None  # b has not reported yet
+        ls.on_datagram(b, sls.pack(sls.REPORT, 0.0), pb)
+        await idle()
+        assert clock.origin == 0.0 and ls.grants == 1
+        assert [gls._FORMAT.unpack_from(x[0][0], 4) for x in (a.sent, b.sent)] == [
+            (2, 50_000)] * 2 and a.sent[0][1] == pa and b.sent[0][1] == pb
+        ls.on_datagram(a, sls.pack(sls.REPORT, 0.05), pa)  # a is there, b still stepping
+        await idle()
+        assert clock.now() == 0.0
+        ls.on_datagram(b, sls.pack(sls.REPORT, 0.04), pb)
+        await idle()
+        assert clock.now() == pytest.approx(0.04)  # the earlier of the two
+        assert gls._FORMAT.unpack_from(b.sent[-1][0], 4) == (2, 90_000)  # 0.04 + quantum
+        ls.on_datagram(b, sls.pack(sls.REPORT, 0.06), pb)
+        await idle()
+        assert clock.now() == pytest.approx(0.05)
+        # the watchdog names the simulator that went silent
+        ls._reached[(id(a), pa)] = (a, pa, 0.05, 0.0)
+        ls._last_report = 0.0
+        ls.timeout = 0.01
+        ls.start()
+        await asyncio.sleep(0.7)
+        assert ls.gave_up is not None and "('127.0.0.1', 9) stopped reporting" in ls.gave_up
+        assert not clock.lockstep
+        ls.close()
+    asyncio.run(main())
+    with pytest.raises(ValueError, match="peers"):
+        gls.Lockstep(Clock(lockstep=True), peers=0)
+
+
 # ---------------------------------------------------------------------- the simulator
 
 
