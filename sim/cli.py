@@ -43,6 +43,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--scenario", help="planner scenario (paper-5, paper-49, paper-N for "
                    "N = 2..1000, train, or a TOML path): homes at its initial "
                    "positions, its obstacles")
+    g.add_argument("--slice", metavar="START:STOP", default=None,
+                   help="with --scenario: only its vehicles START..STOP-1 (sysids from 1; "
+                        "one simulator per link when a fleet needs more than 250 sysids)")
     g.add_argument("--sysid-offset", type=int, default=0,
                    help="vehicle i has sysid OFFSET + i + 1 (default 0)")
     g.add_argument("--home", default="-35.363261,149.165230,584",
@@ -116,6 +119,20 @@ def _floats(text: str, n: int, flag: str) -> tuple[float, ...]:
     return values
 
 
+def _parse_slice(text: str, n: int) -> tuple[int, int]:
+    """``START:STOP`` of ``n`` vehicles: 0 <= START < STOP <= n, at most 250 (sysids)."""
+    from .errors import SimConfigError
+    lo_s, sep, hi_s = text.partition(":")
+    try:
+        lo, hi = int(lo_s), int(hi_s)
+    except ValueError:
+        lo, hi = -1, -1
+    if not sep or not 0 <= lo < hi <= n or hi - lo > 250:
+        raise SimConfigError("--slice", text,
+                             f"START:STOP with 0 <= START < STOP <= {n}, at most 250 vehicles")
+    return lo, hi
+
+
 def config_from_args(args: argparse.Namespace) -> SimConfig:
     """A validated :class:`SimConfig` from parsed flags (raises SimError or ScenarioError)."""
     from .errors import SimConfigError
@@ -141,10 +158,15 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         if args.count is not None and args.count != len(pos):
             raise SimConfigError("--count", args.count,
                                  f"{len(pos)} (scenario {sc.name}) or no --count")
+        if args.slice is not None:
+            lo, hi = _parse_slice(args.slice, len(pos))
+            pos, vel = pos[lo:hi], vel[lo:hi]
         positions = tuple(map(tuple, pos.tolist()))
         velocities = tuple(map(tuple, vel.tolist()))
         obstacles = tuple(map(tuple, np.asarray(sc.obstacles).tolist()))
         count = len(pos)
+    elif args.slice is not None:
+        raise SimConfigError("--slice", args.slice, "a --scenario to take the slice of")
     if not (args.body_radius > 0):
         raise SimConfigError("--body-radius", args.body_radius, "a number > 0 m")
     try:

@@ -534,3 +534,31 @@ def test_set_position_target_global_int_position_and_velocity():
     _stamp(msg)
     rig.vehicles[1].handle(msg, rig.ch)
     assert rig.fleet.motion[1] == VEL and rig.fleet.v_cmd[1] == pytest.approx([0.0, 8.0])
+
+
+def test_a_simulator_can_host_a_slice_of_a_scenario():
+    """``--slice START:STOP`` (one simulator per link for fleets above 250 sysids): the
+    scenario's vehicles START..STOP-1 at their own homes, sysids from 1; a bad slice is
+    one line naming the flag."""
+    import numpy as np
+
+    from planner.scenario import load_scenario
+    from sim.cli import build_parser, config_from_args
+    from sim.errors import SimConfigError
+
+    def cfg(*argv):
+        return config_from_args(build_parser().parse_args([*argv, "--gcs", "none"]))
+
+    whole = load_scenario("paper-49").initial_state(np.random.default_rng(0))[0]
+    part = cfg("--scenario", "paper-49", "--slice", "10:20")
+    assert part.count == 10
+    np.testing.assert_array_equal(np.array(part.positions), whole[10:20])
+    for bad in ("20:10", "0:50", "a:b", "5", "-1:3"):
+        with pytest.raises(SimConfigError, match="--slice"):
+            cfg("--scenario", "paper-49", f"--slice={bad}")
+    with pytest.raises(SimConfigError, match="a --scenario"):
+        cfg("--count", "5", "--slice", "0:3")
+    big = cfg("--scenario", "paper-500", "--slice", "250:500")
+    assert big.count == 250
+    with pytest.raises(SimConfigError, match="at most 250"):
+        cfg("--scenario", "paper-500", "--slice", "0:251")
