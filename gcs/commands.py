@@ -127,7 +127,7 @@ async def command(vehicle: Vehicle, clock, cmd: int, params: tuple[float, ...] =
         for confirmation in range(retries + 1):
             attempts += 1
             vehicle.send(M.MAVLink_command_long_message(
-                vehicle.sysid, vehicle.compid, cmd, min(confirmation, 255), *p))
+                vehicle.target, vehicle.compid, cmd, min(confirmation, 255), *p))
             # wall s, or in lockstep the simulator's (a stalled machine times nothing out)
             deadline = clock.wall_now() + timeout
             while True:

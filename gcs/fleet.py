@@ -1,6 +1,7 @@
 """The fleet: vehicles discovered by HEARTBEAT, and their state in one local frame.
 
-A vehicle is keyed by (link name, sysid, compid). It is discovered by its first
+A vehicle is keyed by (link name, MAVLink sysid, compid) and named fleet-wide by its sysid
+plus its link's ``id_offset`` (:attr:`Vehicle.sysid`; several links above 250 vehicles). It is discovered by its first
 HEARTBEAT (ground stations and components without an autopilot are ignored) and marked
 lost after ``lost_after`` vehicle seconds without any message from it (3 s default); a
 later HEARTBEAT brings it back. Positions come from GLOBAL_POSITION_INT and are converted to metres
@@ -143,8 +144,19 @@ class Vehicle:
     timesync: TimeSync = field(default_factory=TimeSync)
     """Its TIMESYNC replies: the clock offset plus downlink delay (:mod:`gcs.predict`)."""
 
+    id_offset: int = 0
+    """Added to its MAVLink sysid to name it fleet-wide (its link's ``id_offset``: with one
+    simulator per link above 250 vehicles, link k's vehicles are 250 k + 1 ... 250 k + 250)."""
+
     @property
     def sysid(self) -> int:
+        """Its fleet-wide id: the MAVLink sysid plus its link's ``id_offset`` (the same
+        number on one link), as events, reports, the summary and the bus name it."""
+        return self.key[1] + self.id_offset
+
+    @property
+    def target(self) -> int:
+        """The MAVLink sysid it answers to (``target_system`` of what is sent to it)."""
         return self.key[1]
 
     @property
@@ -278,7 +290,8 @@ class Fleet:
         if slot >= len(self.t_seen):
             self._grow()
         v = Vehicle(key=key, link=link, addr=addr, slot=slot,
-                    autopilot=autopilot_name(msg.autopilot), mav_type=msg.type)
+                    autopilot=autopilot_name(msg.autopilot), mav_type=msg.type,
+                    id_offset=getattr(link, "id_offset", 0))
         self.vehicles[key] = v
         self.by_slot.append(v)
         self.event("discovered", v.sysid, f"vehicle {v.sysid} ({v.autopilot}) on {link.name}")
@@ -309,7 +322,7 @@ class Fleet:
                 continue
             self._asked_positions[v.slot] = now
             v.send(M.MAVLink_request_data_stream_message(
-                v.sysid, v.compid, M.MAV_DATA_STREAM_POSITION,
+                v.target, v.compid, M.MAV_DATA_STREAM_POSITION,
                 max(1, round(self.position_rate)), 1))
             asked += 1
         return asked

@@ -161,6 +161,10 @@ class Link:
         self.closed = False
         self._reconnect: asyncio.Task | None = None
         self._batch: dict[Any, list[bytes]] | None = None
+        self.id_offset = 0
+        """Added to the sysids heard on this link to name its vehicles fleet-wide
+        (:attr:`gcs.fleet.Vehicle.sysid`): a MAVLink sysid is 8 bits, so a fleet above 250
+        needs several links, link k at 250 k with ``gcs --sitl``."""
         self.on_raw: Callable[[Link, bytes, Any], bool] | None = None
         """Sees every datagram before the parser; True: it was not MAVLink and is handled
         (the lockstep reports, :mod:`gcs.lockstep`)."""
@@ -394,6 +398,12 @@ class LinkManager:
     def __init__(self, urls: list[str], sysid: int, on_message: OnMessage) -> None:
         self.endpoints = [parse_url(u) for u in urls]
         self.links = [Link(ep, sysid, on_message) for ep in self.endpoints]
+        seen: dict[str, int] = {}
+        for link in self.links:  # two links of one URL (several simulators) get #1, #2, ...
+            k = seen.get(link.name, 0)
+            seen[link.name] = k + 1
+            if k:
+                link.name = f"{link.name}#{k}"
         self.signature_check: Any = None
         """The incoming frames' signature check (:func:`gcs.signing.enable_signing`), or
         None when the links do not verify signatures."""

@@ -310,7 +310,7 @@ class Bridge(VehicleSteps):
                                      (M.MAV_DATA_STREAM_EXTENDED_STATUS, 1.0),
                                      (M.MAV_DATA_STREAM_EXTRA3, 1.0)):
                     v.send(M.MAVLink_request_data_stream_message(
-                        v.sysid, v.compid, stream, int(round(rate)), 1))
+                        v.target, v.compid, stream, int(round(rate)), 1))
                 return
             first = False
         await silence_unused(v, self._command, self.clock.sleep, self.clock.now)

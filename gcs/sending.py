@@ -31,10 +31,10 @@ class SetpointSending:
         now = self.clock.now() if now is None else now
         link = v.link
         if isinstance(link, Link):
-            link.send_velocity(v.addr, v.sysid, v.compid, float(sp[0]), float(sp[1]),
+            link.send_velocity(v.addr, v.target, v.compid, float(sp[0]), float(sp[1]),
                                int(now * 1000))
         else:
-            v.send(velocity_message(v.sysid, v.compid, float(sp[0]), float(sp[1]),
+            v.send(velocity_message(v.target, v.compid, float(sp[0]), float(sp[1]),
                                     int(now * 1000)))
         v.setpoint_t = now
         self.sent += 1

@@ -136,7 +136,7 @@ class SpeedLimits:
         """Raise parameter ``name`` of ``v`` to ``goal`` (SI) if below."""
         pid = name.encode()
         before = await self._exchange(v, name, lambda: v.send(
-            M.MAVLink_param_request_read_message(v.sysid, v.compid, pid, -1)))
+            M.MAVLink_param_request_read_message(v.target, v.compid, pid, -1)))
         change = LimitChange(v.sysid, name, before, None, scale)
         self.changes[(v.sysid, name)] = change
         if before is None or before * scale >= goal - 1e-6:
@@ -144,7 +144,7 @@ class SpeedLimits:
             return change
         target = float(goal / scale)
         got = await self._exchange(v, name, lambda: v.send(M.MAVLink_param_set_message(
-            v.sysid, v.compid, pid, target, M.MAV_PARAM_TYPE_REAL32)), want=target)
+            v.target, v.compid, pid, target, M.MAV_PARAM_TYPE_REAL32)), want=target)
         change.after = got if got is not None and math.isclose(got, target, rel_tol=1e-6) \
             else None
         return change
@@ -175,7 +175,7 @@ class SpeedLimits:
         async def one(v: Any, c: LimitChange) -> int | None:
             before = float(c.before)  # type: ignore[arg-type]
             got = await self._exchange(v, c.name, lambda: v.send(M.MAVLink_param_set_message(
-                v.sysid, v.compid, c.name.encode(), before, M.MAV_PARAM_TYPE_REAL32)),
+                v.target, v.compid, c.name.encode(), before, M.MAV_PARAM_TYPE_REAL32)),
                 want=before)
             if got is not None and math.isclose(got, before, rel_tol=1e-6):
                 c.restored = True

@@ -298,3 +298,39 @@ def test_the_bridge_asks_a_vehicle_without_positions_for_them_once_a_second():
     fleet.handle(link, ("h", 3), px4)
     assert fleet.by_slot[2].autopilot == "px4"
     assert fleet.ask_positions([fleet.by_slot[2]], 9.0) == 0 and len(sent) == 4
+
+
+def test_two_links_with_the_same_sysids_are_two_vehicles_each():
+    """Above 250 vehicles a fleet needs several links (a MAVLink sysid is 8 bits): sysid 1
+    on a link at ``id_offset`` 250 is vehicle 251 fleet-wide, while everything sent to it
+    still targets sysid 1; two links of one URL get distinct names."""
+    from types import SimpleNamespace
+
+    from gcs.commands import command
+    from gcs.link import LinkManager
+
+    mgr = LinkManager(["udpin:127.0.0.1:0", "udpin:127.0.0.1:0"], 255, lambda *a: None)
+    assert [ln.name for ln in mgr.links] == ["udpin:127.0.0.1:0", "udpin:127.0.0.1:0#1"]
+    clock = FakeClock()
+    fleet = Fleet(clock, origin=(-35.363261, 149.165230))
+    sent: dict[str, list] = {"a": [], "b": []}
+    a = SimpleNamespace(name="a", id_offset=0, send=lambda m, addr=None: sent["a"].append(m))
+    b = SimpleNamespace(name="b", id_offset=250, send=lambda m, addr=None: sent["b"].append(m))
+    beat = M.MAVLink_heartbeat_message(2, M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 3, 3)
+    beat._header = M.MAVLink_header(0, srcSystem=1, srcComponent=1)
+    va = fleet.handle(a, ("h", 1), beat)
+    vb = fleet.handle(b, ("h", 2), beat)
+    assert va is not vb and (va.sysid, vb.sysid) == (1, 251) and va.target == vb.target == 1
+    assert fleet.sysids() == [1, 251]
+
+    import asyncio
+
+    from gcs.clock import Clock
+
+    async def ask():  # unanswered: the wall clock times it out
+        return await command(vb, Clock(), M.MAV_CMD_DO_SET_MODE, (1, 4), timeout=0.01,
+                             retries=0)
+    out = asyncio.run(ask())
+    assert out.result is None and sent["a"] == []  # no ACK: nothing on the other link
+    [msg] = sent["b"]
+    assert msg.target_system == 1 and msg.command == M.MAV_CMD_DO_SET_MODE
