@@ -1,12 +1,13 @@
 """The fleet: vehicles discovered by HEARTBEAT, and their state in one local frame.
 
 A vehicle is keyed by (link name, MAVLink sysid, compid) and named fleet-wide by its sysid
-plus its link's ``id_offset`` (:attr:`Vehicle.sysid`; several links above 250 vehicles). It is discovered by its first
-HEARTBEAT (ground stations and components without an autopilot are ignored) and marked
-lost after ``lost_after`` vehicle seconds without any message from it (3 s default); a
-later HEARTBEAT brings it back. Positions come from GLOBAL_POSITION_INT and are converted to metres
-North/East of one *fleet origin* with a flat-earth approximation (each autopilot's
-LOCAL_POSITION_NED has its own origin, so it cannot be mixed across vehicles).
+plus its link's ``id_offset`` (:attr:`Vehicle.sysid`; several links above 250 vehicles).
+It is discovered by its first HEARTBEAT (ground stations and components without an
+autopilot are ignored) and marked lost after ``lost_after`` vehicle seconds without any
+message from it (3 s default); a later HEARTBEAT brings it back. Positions come from
+GLOBAL_POSITION_INT and are converted to metres North/East of one *fleet origin* with a
+flat-earth approximation (each autopilot's LOCAL_POSITION_NED has its own origin, so it
+cannot be mixed across vehicles).
 
 State arrays, one row per vehicle slot (slot = discovery order):
 

@@ -30,18 +30,19 @@ from .control_config import CONTROL_LIMITS
 from .errors import GcsConfigError, PlannerLoadError
 from .mission import MISSION_LIMITS, Bridge, FlightResult, MissionConfig
 from .report import summary
-from .sitl import DEFAULT_HOME, Sitl
+from .sitl import DEFAULT_HOME, SitlGroup, links_for
 
 __all__ = ["FlightOptions", "FlightReport", "fly", "fly_async", "LIMITS", "default_scenario"]
 
 log = logging.getLogger("gcs")
 
 OWN_LIMITS: dict[str, tuple[float, float]] = {
-    "sitl": (1, 250), "sysid": (1, 255), "speedup": (0.01, 1000),
+    "sitl": (1, 1000), "sitl_per_link": (1, 250), "sysid": (1, 255), "speedup": (0.01, 1000),
     "lockstep_timeout": (0.1, 3600), "remote_age": (0.05, 60), "remote_wait": (0.0, 1.0),
 }
 """The ranges of the options only a flight has (a MAVLink system id is 8 bits, so one
-link carries at most 250 vehicles)."""
+link carries at most 250 vehicles: ``sitl`` above ``sitl_per_link`` starts one simulator
+per link)."""
 
 _MISSION = {"expect": "expect", "expect_timeout": "expect_timeout", "alt": "altitude",
             "alt_step": "altitude_step", "arm_timeout": "arm_timeout",
@@ -64,6 +65,9 @@ class FlightOptions:
 
     sitl: int | None = None
     """Start the built-in simulator with this many vehicles on 127.0.0.1."""
+    sitl_per_link: int = 250
+    """``sitl``: vehicles per simulator process and bridge link (above it, one simulator
+    per link, link k's vehicles named 250 k + sysid: :class:`gcs.sitl.SitlGroup`)."""
     connect: tuple[str, ...] = ()
     """Link URLs: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, serial:DEVICE[:BAUD]."""
     expect: int | None = None
@@ -259,18 +263,24 @@ async def fly_async(options: FlightOptions) -> FlightReport:
             and scenario.n != n:
         raise GcsConfigError("scenario", o.scenario,
                              f"a scenario of {n} vehicles for sitl {n} ({scenario.n} given)")
-    urls = (["udpin:127.0.0.1:0"] if n is not None else []) + list(o.connect)
+    sims = links_for(n, o.sitl_per_link) if n is not None else 0
+    if sims > 1 and (scenario.initial_positions is None or scenario.n != n):
+        raise GcsConfigError("scenario", o.scenario or scenario.name,
+                             f"a fixed start of {n} vehicles to share over {sims} simulators")
+    urls = ["udpin:127.0.0.1:0"] * sims + list(o.connect)
     signing = None
     if o.signing_key:
         from .signing import load_key
         signing = load_key(o.signing_key)
     async with contextlib.AsyncExitStack() as stack:
         recorder, rec_name = _recorder(o)
-        bridge = _bridge(o, urls, scenario, planner, recorder)
+        bridge = _bridge(o, urls, scenario, planner, recorder, peers=max(1, sims))
+        for k, link in enumerate(bridge.links.links[:sims]):
+            link.id_offset = k * o.sitl_per_link
         if signing is not None:
             from .signing import enable_signing
             enable_signing(bridge.links, signing, allow_unsigned=o.allow_unsigned)
-        sitl: list[Sitl] = []
+        sitl: list[SitlGroup] = []
         stats: dict = {}
 
         def stop_sitl() -> None:
@@ -286,9 +296,10 @@ async def fly_async(options: FlightOptions) -> FlightReport:
                               max_age=o.remote_age, wait=o.remote_wait)
             stack.callback(task.cancel)
         if n is not None:
-            sitl.append(Sitl(n, bridge.links.links[0].local_port, scenario,
-                             speedup=o.speedup, autopilot=o.autopilot, seed=o.seed,
-                             airborne=o.airborne, altitude=o.alt, sim_args=_sim_args(o)))
+            sitl.append(SitlGroup(n, [ln.local_port for ln in bridge.links.links[:sims]],
+                                  scenario, o.sitl_per_link, speedup=o.speedup,
+                                  autopilot=o.autopilot, seed=o.seed, airborne=o.airborne,
+                                  altitude=o.alt, sim_args=_sim_args(o)))
         result = await _fly_interruptible(bridge, sitl[0] if sitl else None, o, stack)
         if recorder is not None:
             recorder.close(result.log)
@@ -384,7 +395,7 @@ def _recorder(o: FlightOptions) -> tuple[Any, str | None]:
 
 
 def _bridge(o: FlightOptions, urls: list[str], scenario: Any, planner: Any,
-            recorder: Any) -> Bridge:
+            recorder: Any, peers: int = 1) -> Bridge:
     from planner.config import FlockConfig
     mission, control = o.mission_config(), o.control_config()
     table = None
@@ -398,7 +409,8 @@ def _bridge(o: FlightOptions, urls: list[str], scenario: Any, planner: Any,
                   speedup=o.speedup, origin=origin, seed=o.seed, recorder=recorder,
                   table=table, follow_clock=o.sitl is not None and not o.wall_clock,
                   flock=FlockConfig() if o.separation else FlockConfig(c_s=0.0),
-                  lockstep=o.lockstepped, lockstep_timeout=o.lockstep_timeout)
+                  lockstep=o.lockstepped, lockstep_timeout=o.lockstep_timeout,
+                  lockstep_peers=peers)
 
 
 def _open_bus(o: FlightOptions, bridge: Bridge, stack: contextlib.AsyncExitStack) -> Any:
@@ -412,7 +424,7 @@ def _open_bus(o: FlightOptions, bridge: Bridge, stack: contextlib.AsyncExitStack
     return bus
 
 
-async def _fly_interruptible(bridge: Bridge, sitl: Sitl | None, o: FlightOptions,
+async def _fly_interruptible(bridge: Bridge, sitl: SitlGroup | None, o: FlightOptions,
                              stack: contextlib.AsyncExitStack) -> FlightResult:
     """:meth:`Bridge.fly` with Ctrl-C handled: the first press lands the flock
     (``on_exit``), the second cancels; the live table around it."""
@@ -441,7 +453,7 @@ async def _fly_interruptible(bridge: Bridge, sitl: Sitl | None, o: FlightOptions
     return await task
 
 
-async def _guarded(bridge: Bridge, sitl: Sitl | None) -> FlightResult:
+async def _guarded(bridge: Bridge, sitl: SitlGroup | None) -> FlightResult:
     """Fly, failing fast if the simulator dies during discovery."""
     fly = asyncio.ensure_future(bridge.fly())
     try:

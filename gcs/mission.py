@@ -168,10 +168,12 @@ class Bridge(VehicleSteps):
                  speedup: float = 1.0, origin: tuple[float, float] | None = None,
                  seed: int = 0, flock: FlockConfig | None = None, recorder: Any = None,
                  table: Any = None, follow_clock: bool = False,
-                 lockstep: bool = False, lockstep_timeout: float = 10.0) -> None:
+                 lockstep: bool = False, lockstep_timeout: float = 10.0,
+                 lockstep_peers: int = 1) -> None:
         self.clock = Clock(speedup, follow=follow_clock and not lockstep, lockstep=lockstep)
         self.lockstep = Lockstep(self.clock, timeout=lockstep_timeout,
-                                 first_timeout=6 * lockstep_timeout) if lockstep else None
+                                 first_timeout=6 * lockstep_timeout,
+                                 peers=lockstep_peers) if lockstep else None
         """Lockstep with the simulator (:mod:`gcs.lockstep`), or None."""
         self.scenario = scenario
         self.mission = mission

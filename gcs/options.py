@@ -54,7 +54,11 @@ def build_parser() -> argparse.ArgumentParser:
                 "FILE.rrd, gcs bench.")
     src = p.add_argument_group("vehicles")
     src.add_argument("--sitl", **_opt("sitl", int), metavar="N",
-                     help="start the built-in simulator with N vehicles")
+                     help="start the built-in simulator with N vehicles (above "
+                     "--sitl-per-link, one simulator per link)")
+    src.add_argument("--sitl-per-link", **_opt("sitl_per_link", int), metavar="K",
+                     help="vehicles per simulator process and link (default 250, the most "
+                     "8-bit sysids give)")
     src.add_argument("--connect", action="append", default=[], metavar="URL",
                      help="link URL (repeatable): udpin:HOST:PORT, udpout:HOST:PORT, "
                      "tcp:HOST:PORT, serial:DEVICE[:BAUD]")
@@ -191,7 +195,8 @@ def options_from_args(args: argparse.Namespace) -> FlightOptions:
         from .bus import DEFAULT_ENDPOINT, bus_config_from_args
         bus = bus_config_from_args(args, default_listen=(DEFAULT_ENDPOINT,))
     return FlightOptions(
-        sitl=args.sitl, connect=tuple(args.connect), expect=args.expect,
+        sitl=args.sitl, sitl_per_link=args.sitl_per_link, connect=tuple(args.connect),
+        expect=args.expect,
         expect_timeout=args.expect_timeout, sysid=args.sysid, origin=_origin(args.origin),
         autopilot=args.autopilot, sim_args=tuple(args.sim_arg), signing_key=args.signing_key,
         allow_unsigned=args.allow_unsigned, scenario=args.scenario, planner=args.planner,

@@ -19,10 +19,13 @@ from typing import Any
 
 from .errors import SitlError
 
-__all__ = ["Sitl", "DEFAULT_HOME", "SIM_PRIORITY"]
+__all__ = ["Sitl", "SitlGroup", "DEFAULT_HOME", "SIM_PRIORITY", "PER_LINK", "merge_stats"]
 
 DEFAULT_HOME = (-35.363261, 149.165230, 584.0)
 """Fleet origin of ``--sitl`` (the simulator's default home, ArduPilot's CMAC)."""
+
+PER_LINK = 250
+"""Vehicles one simulator (one link) carries at most: a MAVLink sysid is 8 bits."""
 
 SIM_PRIORITY = 10
 """Nice levels the built-in simulator runs above the bridge, where the system allows
@@ -40,15 +43,23 @@ class Sitl:
 
     def __init__(self, n: int, gcs_port: int, scenario: Any, *, speedup: float = 1.0,
                  autopilot: str = "ardupilot", seed: int = 0, airborne: bool = False,
-                 altitude: float = 20.0, sim_args: Sequence[str] = ()) -> None:
+                 altitude: float = 20.0, sim_args: Sequence[str] = (),
+                 part: tuple[int, int] | None = None) -> None:
         """Start ``n`` vehicles sending to the bridge's UDP port ``gcs_port`` at
         ``speedup``: the scenario's own start where it has one for ``n`` (its fixed
         positions, or its random start drawn from ``seed``), else a grid; ``airborne`` at
-        ``altitude`` m; ``sim_args``: more flock-sim arguments. Raises SitlError."""
+        ``altitude`` m; ``sim_args``: more flock-sim arguments; ``part`` (start, stop):
+        only those of the scenario's fixed start (``--slice``, sysids from 1). Raises
+        SitlError."""
         cmd = [sys.executable, "-m", "sim", "--gcs", f"udp:127.0.0.1:{gcs_port}",
                "--speedup", repr(speedup), "--autopilot", autopilot,
                "--home=" + ",".join(map(repr, DEFAULT_HOME))]
-        if scenario.initial_positions is not None and scenario.n == n:
+        if part is not None:
+            if scenario.initial_positions is None or scenario.n != n:
+                raise SitlError(f"a part of {n} vehicles needs a scenario with a fixed start "
+                                f"of {n} ({scenario.name})")
+            cmd += ["--scenario", scenario.source, f"--slice={part[0]}:{part[1]}"]
+        elif scenario.initial_positions is not None and scenario.n == n:
             cmd += ["--scenario", scenario.source]
         elif scenario.random_start is not None and scenario.n == n:
             # a random start (the train scenario's eq 16) drawn from --seed, as
@@ -96,3 +107,84 @@ class Sitl:
                 break
         self.log.close()
         return self.stats
+
+
+_SUMMED = ("vehicles", "sent", "dropped_by_faults", "reordered_by_faults",
+           "nonfinite_physics_steps", "collisions", "setpoints", "setpoints_ignored",
+           "setpoints_nonfinite", "lag_events", "cpu_percent")
+
+
+def merge_stats(parts: list[dict]) -> dict:
+    """The ``--stats`` of several simulators as one: counts and CPU summed, the speedup the
+    slowest reached, the closest pair the closest within any one simulator (pairs across
+    two simulators are not in any simulator's truth: ``min_distance_scope``)."""
+    if len(parts) == 1:
+        return dict(parts[0])
+    out: dict = {"simulators": len(parts), "min_distance_scope": "within each simulator"}
+    for key in {k for p in parts for k in p}:
+        vals = [p[key] for p in parts if key in p]
+        nums = [v for v in vals if isinstance(v, (int, float)) and not isinstance(v, bool)]
+        if key == "min_distance_m":
+            finite = [v for v in vals if v is not None]
+            out[key] = min(finite) if finite else None
+        elif key == "min_distance_at_s":
+            best = min((p for p in parts if p.get("min_distance_m") is not None),
+                       key=lambda p: p["min_distance_m"], default=None)
+            out[key] = None if best is None else best.get(key)
+        elif key == "achieved_speedup" and nums:
+            out[key] = min(nums)
+        elif key in _SUMMED and len(nums) == len(vals):
+            out[key] = round(sum(nums), 3)
+        elif nums and len(nums) == len(vals):
+            out[key] = max(nums)
+        else:
+            out[key] = next((v for v in vals if v is not None), None)
+    return out
+
+
+class SitlGroup:
+    """``n`` vehicles over ``ceil(n / per_link)`` simulators, one per bridge link (UDP
+    ports ``ports``); simulator k hosts vehicles ``k per_link + 1 ...`` of the scenario's
+    start as its sysids 1, 2, ... (the bridge names them back by the link's
+    ``id_offset``). One simulator for ``n <= per_link``: exactly :class:`Sitl`."""
+
+    def __init__(self, n: int, ports: Sequence[int], scenario: Any,
+                 per_link: int = PER_LINK, **kw: Any) -> None:
+        if len(ports) != links_for(n, per_link):
+            raise SitlError(f"{links_for(n, per_link)} links for {n} vehicles, "
+                            f"{len(ports)} given")
+        self.members: list[Sitl] = []
+        self.stats: dict | None = None
+        try:
+            if len(ports) == 1:
+                self.members.append(Sitl(n, ports[0], scenario, **kw))
+                return
+            for k, port in enumerate(ports):
+                lo, hi = k * per_link, min(n, (k + 1) * per_link)
+                self.members.append(Sitl(n, port, scenario, part=(lo, hi), **kw))
+        except BaseException:
+            self.stop()
+            raise
+
+    def check(self) -> None:
+        """Raise SitlError if a simulator has exited (naming which, from 1)."""
+        for k, m in enumerate(self.members):
+            try:
+                m.check()
+            except SitlError as exc:
+                if len(self.members) == 1:
+                    raise
+                raise SitlError(f"simulator {k + 1} of {len(self.members)}: "
+                                f"{exc.reason}") from None
+
+    def stop(self) -> dict | None:
+        """Stop every simulator; their merged ``--stats`` (:func:`merge_stats`)."""
+        parts = [m.stop() for m in self.members]
+        got = [p for p in parts if p]
+        self.stats = merge_stats(got) if got else None
+        return self.stats
+
+
+def links_for(n: int, per_link: int = PER_LINK) -> int:
+    """Links (simulators) ``n`` vehicles need at ``per_link`` each."""
+    return max(1, -(-n // per_link))

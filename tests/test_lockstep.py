@@ -315,6 +315,39 @@ def test_a_lossy_flight_in_lockstep_is_the_same_on_a_busy_machine(tmp_path):
     assert quiet["sim"]["setpoints"] == busy["sim"]["setpoints"] < quiet["setpoints_sent"]
 
 
+def test_a_fleet_over_two_simulators_flies_in_lockstep_and_the_same_when_busy(tmp_path):
+    """``--sitl 6 --sitl-per-link 3``: two simulators on two links (each hosts 3 of
+    paper-6's vehicles as its sysids 1-3; the bridge names link 2's 4-6), one lockstep
+    clock waiting for both; the flight is the same beside two CPU hogs."""
+    two = ("--scenario", "paper-6", "--sitl-per-link", "3")
+    args = ("--sitl", "6", "--speedup", "10", "--duration", "10", "--alt", "5", "--json",
+            "--quiet", "--no-record")
+
+    def fly(name: str, hogs: int) -> tuple[dict, dict]:
+        run = tmp_path / f"{name}.npz"
+        procs = [subprocess.Popen([sys.executable, "-c", "import time\nend = time.time() + "
+                                   "120\nwhile time.time() < end: pass"]) for _ in range(hogs)]
+        try:
+            out = subprocess.run([sys.executable, "-m", "gcs", *args, *two, "--save-run",
+                                  str(run)], capture_output=True, text=True, timeout=300)
+        finally:
+            for p in procs:
+                p.kill()
+                p.wait()
+        assert out.returncode == 0, out.stderr[-2000:]
+        s = json.loads([ln for ln in out.stdout.splitlines() if ln.startswith("{")][-1])
+        with np.load(run) as z:
+            return s, {k: z[k] for k in ("positions", "velocities", "v_target")}
+    quiet, a = fly("quiet", 0)
+    assert quiet["flew"] == quiet["landed"] == [1, 2, 3, 4, 5, 6]
+    assert quiet["sim"]["simulators"] == 2 and quiet["sim"]["vehicles"] == 6
+    assert quiet["sim"]["min_distance_scope"] == "within each simulator"
+    assert quiet["sim"]["collisions"] == 0 and quiet["min_distance_m"] > 2.0
+    assert len(quiet["links"]) == 2  # udpin:127.0.0.1:0 and udpin:127.0.0.1:0#1
+    busy, b = fly("busy", 2)
+    _same_flight(quiet, a, busy, b)
+
+
 def test_a_bridge_that_dies_releases_the_simulator(tmp_path):
     """The simulator leaves lockstep within --lockstep-timeout and runs free."""
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

@@ -55,6 +55,7 @@ SIM_TEXT = {
     "--kill": ["abc", "3@x", "3@5:2", "300@1"],
     "--signing-key": ["{key}", "{short_key}", "{missing}"],
     "--airframe": ["bogus", "px4"],  # px4: not an airframe of the default ardupilot
+    "--slice": ["3:1", "x"],  # without --scenario: one line naming it either way
 }
 PLANNER_TEXT = {
     "--scenario": ["nope", "{bad_toml}", "{wrong_toml}"],
