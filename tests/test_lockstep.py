@@ -268,15 +268,16 @@ def test_the_simulator_waits_for_grants_and_a_setpoint_acts_from_the_next_step()
 # ---------------------------------------------------------------------- whole flights
 
 
-def _fly(tmp_path, name: str, hogs: int = 0, extra: tuple[str, ...] = ()) -> tuple[dict, dict]:
+def _fly(tmp_path, name: str, hogs: int = 0, extra: tuple[str, ...] = (), count: int = 3,
+         duration: float = 15) -> tuple[dict, dict]:
     run = tmp_path / f"{name}.npz"
     procs = [subprocess.Popen([sys.executable, "-c", "import time\nend = time.time() + 120\n"
                                "while time.time() < end: pass"]) for _ in range(hogs)]
     try:
         out = subprocess.run(
-            [sys.executable, "-m", "gcs", "--sitl", "3", "--speedup", "10", "--duration",
-             "15", "--alt", "5", "--json", "--quiet", "--no-record", "--save-run", str(run),
-             *extra], capture_output=True, text=True, timeout=300)
+            [sys.executable, "-m", "gcs", "--sitl", str(count), "--speedup", "10",
+             "--duration", str(duration), "--alt", "5", "--json", "--quiet", "--no-record",
+             "--save-run", str(run), *extra], capture_output=True, text=True, timeout=300)
     finally:
         for p in procs:
             p.kill()
@@ -320,31 +321,13 @@ def test_a_fleet_over_two_simulators_flies_in_lockstep_and_the_same_when_busy(tm
     paper-6's vehicles as its sysids 1-3; the bridge names link 2's 4-6), one lockstep
     clock waiting for both; the flight is the same beside two CPU hogs."""
     two = ("--scenario", "paper-6", "--sitl-per-link", "3")
-    args = ("--sitl", "6", "--speedup", "10", "--duration", "10", "--alt", "5", "--json",
-            "--quiet", "--no-record")
-
-    def fly(name: str, hogs: int) -> tuple[dict, dict]:
-        run = tmp_path / f"{name}.npz"
-        procs = [subprocess.Popen([sys.executable, "-c", "import time\nend = time.time() + "
-                                   "120\nwhile time.time() < end: pass"]) for _ in range(hogs)]
-        try:
-            out = subprocess.run([sys.executable, "-m", "gcs", *args, *two, "--save-run",
-                                  str(run)], capture_output=True, text=True, timeout=300)
-        finally:
-            for p in procs:
-                p.kill()
-                p.wait()
-        assert out.returncode == 0, out.stderr[-2000:]
-        s = json.loads([ln for ln in out.stdout.splitlines() if ln.startswith("{")][-1])
-        with np.load(run) as z:
-            return s, {k: z[k] for k in ("positions", "velocities", "v_target")}
-    quiet, a = fly("quiet", 0)
+    quiet, a = _fly(tmp_path, "quiet", extra=two, count=6, duration=10)
     assert quiet["flew"] == quiet["landed"] == [1, 2, 3, 4, 5, 6]
     assert quiet["sim"]["simulators"] == 2 and quiet["sim"]["vehicles"] == 6
     assert quiet["sim"]["min_distance_scope"] == "within each simulator"
     assert quiet["sim"]["collisions"] == 0 and quiet["min_distance_m"] > 2.0
     assert len(quiet["links"]) == 2  # udpin:127.0.0.1:0 and udpin:127.0.0.1:0#1
-    busy, b = fly("busy", 2)
+    busy, b = _fly(tmp_path, "busy", hogs=2, extra=two, count=6, duration=10)
     _same_flight(quiet, a, busy, b)
 
 
