@@ -174,7 +174,8 @@ class Fleet:
 
     def __init__(self, clock: Clock, origin: tuple[float, float] | None = None,
                  lost_after: float = 3.0, mode_name: Callable[[str, int], str] | None = None,
-                 on_event: Callable[[Event], None] | None = None) -> None:
+                 on_event: Callable[[Event], None] | None = None,
+                 position_rate: float = 10.0) -> None:
         self.clock = clock
         self.origin = FlatEarth(*origin) if origin is not None else None
         """Fleet origin; None: the first position heard becomes the origin."""
@@ -196,9 +197,9 @@ class Fleet:
         self.ignored = 0
         """Messages from unknown vehicles (before their first HEARTBEAT)."""
         self._asked: dict[tuple[str, int, int], float] = {}
-        self.position_rate = 10.0
+        self.position_rate = position_rate
         """Hz a vehicle heard without positions is asked to stream its positions at
-        (:meth:`ask_positions`; the bridge sets its ``position_rate``)."""
+        (:meth:`ask_positions`; the bridge's ``position_rate``)."""
         self._asked_positions: dict[int, float] = {}
 
     # ------------------------------------------------------------------ events

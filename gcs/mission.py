@@ -178,8 +178,7 @@ class Bridge(VehicleSteps):
         self.recorder = recorder
         self.table = table
         self.fleet = Fleet(self.clock, origin, lost_after=3.0, mode_name=mode_name,
-                           on_event=self._on_event)
-        self.fleet.position_rate = mission.position_rate
+                           on_event=self._on_event, position_rate=mission.position_rate)
         self.links = LinkManager(urls, sysid, self._on_message)
         if self.lockstep is not None:
             for link in self.links.links:

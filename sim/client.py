@@ -138,13 +138,15 @@ class MavClient:
         a lossy link the first ask can be lost."""
         for m in msgs:
             src = m.get_srcSystem()
+            if src in self._streaming:  # asked and answered: nothing more per message
+                continue
             kind = m.get_type()
             if kind != "HEARTBEAT":
                 if m.get_msgId() >= 0 and kind not in _REPLIES:
                     self._streaming.add(src)
                 continue
             now = time.monotonic()
-            if src in self._streaming or now - self._asked.get(src, -math.inf) < 1.0:
+            if now - self._asked.get(src, -math.inf) < 1.0:
                 continue
             self._asked[src] = now
             comp = m.get_srcComponent()
