@@ -6,7 +6,11 @@ The wire (two 12-byte datagrams beside MAVLink on the same UDP socket, ``b"FLKS"
 
 * the simulator **reports** (kind 1) the simulated time it reached, after every frame
   due by then; the bridge's :class:`~gcs.clock.Clock` jumps to it (:meth:`Clock.advance`)
-  and the tasks whose time came run (the tick plans and sends its setpoints);
+  and the tasks whose time came run (the tick plans and sends its setpoints). With
+  several simulators the clock jumps once all have reported, to the earliest time
+  reached; a report that does not move it (a simulator ahead of another, or a repeat)
+  wakes nothing, so no task acts at a clock time that depends on which simulator's
+  report came first (a repeat is answered with the last grant again);
 * once nothing is left to run, the bridge **grants** (kind 2) the next stretch: up to
   the earliest time one of its tasks waits for (:meth:`Clock.next_deadline`), at most
   ``quantum`` s on. A setpoint sent at t therefore acts from the simulator's step after
@@ -72,6 +76,9 @@ class Lockstep:
         self._reached: dict[tuple[int, Any], tuple[Any, Any, float, float]] = {}
         """(id(link), addr) -> (link, addr, simulated s reached, monotonic s of its report)."""
         self._sim_t = 0.0
+        self._started = False
+        """Every simulator has reported once (the clock has started)."""
+        self._last_grant: bytes | None = None
         self._pending = False
         self._last_report = time.monotonic()
         self._watch: asyncio.Task | None = None
@@ -101,8 +108,17 @@ class Lockstep:
         if len(self._reached) < self.peers:
             return True  # the clock waits for every simulator's first report
         self._last_report = min(r[3] for r in self._reached.values())
-        self._sim_t = max(self._sim_t, min(r[2] for r in self._reached.values()))
-        self.clock.advance(self._sim_t)
+        t = max(self._sim_t, min(r[2] for r in self._reached.values()))
+        if self._started and t <= self._sim_t:
+            # the clock does not move: one simulator ahead of another, or a repeat (its
+            # grant may be lost: send it again). Nothing runs, so no task can act at a
+            # clock time that depends on which report came first.
+            if reached <= self._sim_t and self._last_grant is not None and not self._pending:
+                link.send_bytes(self._last_grant, addr)
+            return True
+        self._started = True
+        self._sim_t = t
+        self.clock.advance(t)
         if not self._pending:
             self._pending = True
             asyncio.ensure_future(self._grant_when_idle())
@@ -126,7 +142,7 @@ class Lockstep:
         until = now + self.quantum if nxt is None else min(nxt + origin, now + self.quantum)
         until = max(until, now + 1e-6)  # the simulator rounds up to its next step
         us = math.ceil(until * 1e6 - 1e-3)  # whole microseconds, never short of ``until``
-        grant = MAGIC + _FORMAT.pack(_GRANT, us)
+        grant = self._last_grant = MAGIC + _FORMAT.pack(_GRANT, us)
         for link, addr, _, _ in self._reached.values():  # absolute: a repeat is harmless
             link.send_bytes(grant, addr)
         self.grants += 1

@@ -78,7 +78,7 @@ landed state, and at 10x every message costs ten times). GLOBAL_POSITION_INT is 
 
 
 MISSION_LIMITS: dict[str, tuple[float, float]] = {
-    "expect": (1, 250), "expect_timeout": (0.1, 3600), "altitude": (1, 1000),
+    "expect": (1, 1000), "expect_timeout": (0.1, 3600), "altitude": (1, 1000),
     "altitude_step": (0, 100), "arm_timeout": (0, 3600), "arm_retry": (0.05, 60),
     "takeoff_timeout": (1, 3600), "land_timeout": (1, 3600), "position_rate": (1, 100),
     "command_timeout": (0.01, 60), "command_retries": (0, 20), "stop_resend": (0.01, 10),

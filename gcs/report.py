@@ -114,9 +114,11 @@ def summary(result: FlightResult, bridge: Bridge, sim_stats: dict | None = None)
 
 SIM_FIGURES = ("achieved_speedup", "cpu_percent", "sim_time_s", "collisions", "setpoints",
                "setpoints_ignored", "setpoints_nonfinite", "lag_events", "min_distance_m",
-               "min_distance_at_s", "vehicles", "simulators", "min_distance_scope")
+               "min_distance_at_s", "vehicles", "simulators", "min_distance_scope",
+               "cpu_percent_max")
 """The simulator's ``--stats`` kept in the summary (with its signing_ and lockstep_ ones;
-``simulators`` and ``min_distance_scope`` with several: :func:`gcs.sitl.merge_stats`)."""
+``simulators``, ``min_distance_scope`` and ``cpu_percent_max`` with several:
+:func:`gcs.sitl.merge_stats`)."""
 
 
 def _runtime_figures(bridge: Bridge, sim: dict | None) -> dict:

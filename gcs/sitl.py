@@ -115,12 +115,16 @@ _SUMMED = ("vehicles", "sent", "dropped_by_faults", "reordered_by_faults",
 
 
 def merge_stats(parts: list[dict]) -> dict:
-    """The ``--stats`` of several simulators as one: counts and CPU summed, the speedup the
-    slowest reached, the closest pair the closest within any one simulator (pairs across
-    two simulators are not in any simulator's truth: ``min_distance_scope``)."""
+    """The ``--stats`` of several simulators as one: counts and CPU summed (and the busiest
+    one's CPU, ``cpu_percent_max``), the speedup the slowest reached, the closest pair the
+    closest within any one simulator (pairs across two simulators are not in any
+    simulator's truth: ``min_distance_scope``)."""
     if len(parts) == 1:
         return dict(parts[0])
     out: dict = {"simulators": len(parts), "min_distance_scope": "within each simulator"}
+    cpus = [p["cpu_percent"] for p in parts if isinstance(p.get("cpu_percent"), (int, float))]
+    if cpus:
+        out["cpu_percent_max"] = max(cpus)  # the busiest simulator, % of one core
     for key in {k for p in parts for k in p}:
         vals = [p[key] for p in parts if key in p]
         nums = [v for v in vals if isinstance(v, (int, float)) and not isinstance(v, bool)]

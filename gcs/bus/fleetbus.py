@@ -26,6 +26,7 @@ import zenoh
 from ..fleet import sysid_ranges
 from .keys import DEFAULT_REMOTE_AGE, BusConfig, _close_at_exit, open_session
 from .schema import (
+    MAX_VEHICLE_ID,
     SCHEMA_VERSION,
     Command,
     SchemaError,
@@ -234,7 +235,8 @@ class FleetBus:
             level = "info"
         msg = {"v": SCHEMA_VERSION, "kind": "event",
                "t": float(self._t if t is None or not math.isfinite(t) else t),
-               "kind_of": str(kind)[:64], "sysid": int(sysid) if 0 <= int(sysid) <= 255 else 0,
+               "kind_of": str(kind)[:64],
+               "sysid": int(sysid) if 0 <= int(sysid) <= MAX_VEHICLE_ID else 0,
                "text": str(text)[:2000], "level": level}
         self._pub_events.put(encode(msg))
         with self._lock:

@@ -1,7 +1,8 @@
 """A distributed planner node: ``flock-planner node --fleet F --uavs 1-25``.
 
 The node subscribes to ``flock/F/state``. Every payload with a ``tick`` (the bridge's
-planner snapshot) is planned with :func:`planner.runner.plan_tick` from the WHOLE
+planner snapshot) is planned with :func:`planner.runner.plan_tick` (computed over
+neighbour pairs, :func:`planner.sparse.plan_tick_sparse`, linear in N) from the WHOLE
 snapshot (every row with a position and a velocity), exactly as the bridge would plan it
 in-process, and the rows of the node's own UAVs are put on ``flock/F/plan/<node>``. The
 nn planner gives each UAV weights from itself and its 4 nearest neighbours, so nodes
@@ -36,13 +37,13 @@ import numpy as np
 from planner.config import FlockConfig
 from planner.dynamics import speed_and_yaw
 from planner.errors import PlannerError
-from planner.runner import plan_tick
 from planner.scenario import apply_guidance, load_scenario
+from planner.sparse import plan_tick_sparse as plan_tick
 
 from ..errors import GcsError
 from .keys import DEFAULT_ENDPOINT, BusConfig, BusError, open_session
 from .options import add_bus_arguments, bus_config_from_args
-from .schema import SCHEMA_VERSION, SchemaError, decode, encode
+from .schema import MAX_VEHICLE_ID, SCHEMA_VERSION, SchemaError, decode, encode
 
 __all__ = ["NodeConfig", "PlannerNode", "parse_uavs", "snapshot_arrays",
            "main"]
@@ -51,7 +52,8 @@ log = logging.getLogger("gcs.node")
 
 
 def parse_uavs(text: str) -> tuple[int, ...]:
-    """Sysids of ``"1-25"``, ``"1,3,5-7"`` (each 1..255, ranges ascending); raises
+    """Vehicle ids of ``"1-25"``, ``"1,3,5-7"`` (each 1..:data:`MAX_VEHICLE_ID`, the
+    fleet-wide ids the bridge publishes; ranges ascending); raises
     :class:`BusError` naming the bad part."""
     out: set[int] = set()
     for part in str(text).split(","):
@@ -62,8 +64,9 @@ def parse_uavs(text: str) -> tuple[int, ...]:
             hi = int(hi_s) if sep else lo
         except ValueError:
             raise BusError(f"--uavs {text!r}: {part!r} is not N or N-M") from None
-        if not (1 <= lo <= hi <= 255):
-            raise BusError(f"--uavs {text!r}: {part!r} must be within 1..255, low to high")
+        if not (1 <= lo <= hi <= MAX_VEHICLE_ID):
+            raise BusError(f"--uavs {text!r}: {part!r} must be within 1..{MAX_VEHICLE_ID}, "
+                           "low to high")
         out.update(range(lo, hi + 1))
     return tuple(sorted(out))
 
@@ -89,7 +92,8 @@ class NodeConfig:
     """What one planner node plans."""
 
     uavs: tuple[int, ...]
-    """Sysids whose setpoints this node publishes (each 1..255)."""
+    """Fleet-wide vehicle ids whose setpoints this node publishes (each
+    1..:data:`~gcs.bus.schema.MAX_VEHICLE_ID`)."""
     planner: str = "nn"
     """Weight planner: "nn", "mopso" or "fixed"."""
     scenario: str = "paper-49"
@@ -103,8 +107,9 @@ class NodeConfig:
     """Seed of the planner's random generator (MOPSO)."""
 
     def __post_init__(self) -> None:
-        if not self.uavs or not all(isinstance(s, int) and 1 <= s <= 255 for s in self.uavs):
-            raise BusError(f"uavs {self.uavs!r}: expected sysids 1..255")
+        if not self.uavs or not all(isinstance(s, int) and 1 <= s <= MAX_VEHICLE_ID
+                                    for s in self.uavs):
+            raise BusError(f"uavs {self.uavs!r}: expected vehicle ids 1..{MAX_VEHICLE_ID}")
         if self.planner not in ("nn", "mopso", "fixed"):
             raise BusError(f"planner {self.planner!r}: expected nn, mopso or fixed")
         name = self.name or f"node-{os.getpid()}"
@@ -116,12 +121,13 @@ class NodeConfig:
 class PlannerNode:
     """Plans the node's UAVs from each ticked fleet snapshot (see the module docstring)."""
 
-    def __init__(self, cfg: NodeConfig, bus: BusConfig) -> None:
+    def __init__(self, cfg: NodeConfig, bus: BusConfig | None) -> None:
+        """``bus`` None: no session (:meth:`plan` only, as a test plans a snapshot)."""
         from planner.planners import make_planner
 
         self.cfg = cfg
         self.bus_cfg = bus
-        self.keys = bus.keys
+        self.keys = bus.keys if bus is not None else None
         self.scenario = load_scenario(cfg.scenario)
         self.flock = FlockConfig(ts=self.scenario.ts)
         self.planner = make_planner(cfg.planner, model=cfg.model)
@@ -138,6 +144,9 @@ class PlannerNode:
         self._ready = threading.Event()
         self._latest: dict | None = None
         self._warm()
+        self.session = None
+        if bus is None:
+            return
         self.session = open_session(bus)
         self._pub = self.session.declare_publisher(self.keys.plan(cfg.name), express=True)
         self._pub_events = self.session.declare_publisher(self.keys.events)
@@ -231,6 +240,8 @@ class PlannerNode:
 
     def close(self) -> None:
         """Leave the bus."""
+        if self.session is None:
+            return
         try:
             self._token.undeclare()
         finally:

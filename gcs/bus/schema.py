@@ -12,7 +12,8 @@ North/East of the fleet origin, velocities m/s North/East, angles rad from North
 East):
 
 * ``fleet_state``: t, seq (publisher's counter), tick (planner tick number or null:
-  telemetry only), sent (publisher's wall clock, s, for latency), sysid [int],
+  telemetry only), sent (publisher's wall clock, s, for latency), sysid [int: fleet-wide
+  vehicle ids, 1..:data:`MAX_VEHICLE_ID`],
   pos [[n, e] | null], vel [[vn, ve] | null], yaw [rad | null], mode [str], armed [bool],
   link_age [s | null], guidance (null or {heading rad, speed m/s}), scenario (str | null),
   optional want_weights (bool: planner nodes add their weight rows to their plans);
@@ -45,11 +46,16 @@ import numpy as np
 
 from ..errors import GcsError
 
-__all__ = ["SCHEMA_VERSION", "SchemaError", "COMMAND_NAMES", "SetVelocity", "Hold", "Resume",
-           "LandAll", "RTL", "Command", "encode", "decode", "command_payload",
+__all__ = ["SCHEMA_VERSION", "MAX_VEHICLE_ID", "SchemaError", "COMMAND_NAMES", "SetVelocity",
+           "Hold", "Resume", "LandAll", "RTL", "Command", "encode", "decode", "command_payload",
            "command_from_payload", "finite_or_none", "plan_weights"]
 
 SCHEMA_VERSION = 1
+
+MAX_VEHICLE_ID = 65535
+"""Largest vehicle id on the bus. A ``sysid`` field holds the vehicle's fleet-wide id:
+its MAVLink system id (1..250 on one link) plus its link's id offset, so a fleet over
+several links (``gcs --sitl 1000``: 250 a link) has ids past 255 (docs/bus.md)."""
 """The ``"v"`` of every payload this module writes and the only one it accepts."""
 
 COMMAND_NAMES = ("set_velocity", "hold", "resume", "land_all", "rtl")
@@ -251,7 +257,7 @@ def _short(value: object) -> str:
 
 
 def _sysid(x: object) -> bool:
-    return isinstance(x, int) and not isinstance(x, bool) and 1 <= x <= 255
+    return isinstance(x, int) and not isinstance(x, bool) and 1 <= x <= MAX_VEHICLE_ID
 
 
 def _vec2_or_none(x: object) -> bool:
@@ -286,7 +292,7 @@ def _fleet_state(msg: dict) -> None:
     _need(msg, "tick", lambda x: x is None or (isinstance(x, int) and not isinstance(x, bool)),
           "an int or null")
     _need(msg, "sent", _is_number, "wall s")
-    ids = _need(msg, "sysid", _list_of(_sysid), "a list of sysids 1..255")
+    ids = _need(msg, "sysid", _list_of(_sysid), f"a list of vehicle ids 1..{MAX_VEHICLE_ID}")
     if len(set(ids)) != len(ids):
         raise SchemaError("fleet_state.sysid has duplicates")
     n = len(ids)
@@ -313,7 +319,7 @@ def _fleet_state(msg: dict) -> None:
 
 def _uav_state(msg: dict) -> None:
     _need(msg, "t", _is_number, "mission time, s")
-    _need(msg, "sysid", _sysid, "a sysid 1..255")
+    _need(msg, "sysid", _sysid, f"a vehicle id 1..{MAX_VEHICLE_ID}")
     _need(msg, "pos", _vec2_or_none, "[north, east] m or null")
     _need(msg, "vel", _vec2_or_none, "[vn, ve] m/s or null")
     _need(msg, "yaw", _num_or_none, "rad or null")
@@ -324,7 +330,7 @@ def _uav_state(msg: dict) -> None:
 
 def _setpoint(msg: dict) -> None:
     _need(msg, "t", _is_number, "mission time, s")
-    _need(msg, "sysid", _sysid, "a sysid 1..255")
+    _need(msg, "sysid", _sysid, f"a vehicle id 1..{MAX_VEHICLE_ID}")
     _need(msg, "vel", _vec2, "[vn, ve] m/s")
     _need(msg, "source", _str, "a string")
 
@@ -337,7 +343,7 @@ def _plan(msg: dict) -> None:
     _need(msg, "sent", _is_number, "wall s")
     _need(msg, "node", _str, "the node's name")
     _need(msg, "planner", _str, "the planner's name")
-    ids = _need(msg, "sysid", _list_of(_sysid), "a list of sysids 1..255")
+    ids = _need(msg, "sysid", _list_of(_sysid), f"a list of vehicle ids 1..{MAX_VEHICLE_ID}")
     rows = _need(msg, "v_target", _list_of(_vec2), "a list of [vn, ve] m/s")
     if len(rows) != len(ids):
         raise SchemaError(f"plan.v_target has {len(rows)} rows: expected {len(ids)}")
@@ -391,7 +397,7 @@ def _event(msg: dict) -> None:
     _need(msg, "t", _is_number, "s")
     _need(msg, "kind_of", _str, "an event kind")
     _need(msg, "sysid", lambda x: isinstance(x, int) and not isinstance(x, bool)
-          and 0 <= x <= 255, "0..255")
+          and 0 <= x <= MAX_VEHICLE_ID, f"0..{MAX_VEHICLE_ID}")
     _need(msg, "text", lambda x: isinstance(x, str) and len(x) <= 2000, "a string")
     _need(msg, "level", lambda x: x in ("info", "warning", "error"), "info, warning or error")
 

@@ -23,26 +23,37 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 
-__all__ = ["main", "bench_one"]
+__all__ = ["main", "bench_one", "PlannerNodes"]
 
 
 def bench_one(count: int, speedup: float, duration: float, planner: str,
               scenario: str | None, extra: list[str] | None = None,
-              lockstep: bool = False) -> dict:
-    """One flight (``extra``: more gcs flags); returns its figures."""
-    from ..flight import fly
+              lockstep: bool = False, nodes: int = 0) -> dict:
+    """One flight (``extra``: more gcs flags; ``nodes``: that many ``flock-planner node``
+    processes plan the fleet, split in equal ranges, on a loopback Zenoh endpoint, and the
+    bridge flies ``--planner remote`` with ``planner`` as its fallback); returns its
+    figures."""
+    from ..flight import default_scenario, fly
     from ..options import build_parser, options_from_args
     record = any(a.startswith("--record") for a in extra or ())  # --gcs-arg=--record=F
     argv = ["--sitl", str(count), "--airborne", "--speedup", repr(speedup), "--duration",
-            repr(duration), "--planner", planner, "--quiet",
+            repr(duration), "--quiet",
             "--lockstep" if lockstep else "--no-lockstep",
             *([] if record else ["--no-record"]), *(extra or ())]
-    if scenario:
-        argv += ["--scenario", scenario]
-    report = fly(options_from_args(build_parser().parse_args(argv)))
+    scenario = scenario or default_scenario(count)
+    argv += ["--scenario", scenario]
+    with PlannerNodes(nodes, count, planner, scenario) as group:
+        if nodes:
+            argv += ["--planner", "remote", "--fallback-planner", planner,
+                     *group.bridge_args()]
+        else:
+            argv += ["--planner", planner]
+        report = fly(options_from_args(build_parser().parse_args(argv)))
+        node_cpu, router_cpu = group.cpu_percent(), group.router_cpu_percent()
     result, s, sim = report.result, report.summary, report.sim_stats or {}
     lat = result.log.latency if result.log is not None else None
     import numpy as np
@@ -72,11 +83,126 @@ def bench_one(count: int, speedup: float, duration: float, planner: str,
         "setpoints_sent": s.get("setpoints_sent"),
         "sim_achieved_speedup": achieved, "sim_lag_events": sim.get("lag_events"),
         "sim_cpu_percent": sim.get("cpu_percent"),
+        "simulators": sim.get("simulators", 1),
+        "sim_cpu_percent_max": sim.get("cpu_percent_max", sim.get("cpu_percent")),
+        "setpoint_hz": _setpoint_hz(s, count, wall),
+        "nodes": nodes, "node_cpu_percent": node_cpu, "router_cpu_percent": router_cpu,
+        "remote_ticks_exact": s.get("remote_ticks_exact"),
     }
     out["holds"] = bool(achieved is not None and achieved >= 0.95 * speedup
-                        and not sim.get("lag_events") and not s.get("missed_ticks"))
+                        and not sim.get("lag_events") and not s.get("missed_ticks")
+                        and (out["setpoint_hz"] or 0.0) >= 0.95 * SETPOINT_HZ * speedup)
     return out
 
+
+SETPOINT_HZ = 10.0
+"""Velocity setpoints a vehicle must get each vehicle second (issue 17: 10 Hz)."""
+
+
+def _setpoint_hz(summary: dict, count: int, wall: float) -> float | None:
+    """Setpoints sent a vehicle per wall s of the flock phase."""
+    sent = summary.get("setpoints_sent")
+    if not sent or not wall or not count:
+        return None
+    return round(sent / count / wall, 2)
+
+
+class PlannerNodes:
+    """``n`` ``flock-planner node`` processes planning vehicles 1..count in equal ranges,
+    as the deployment in docs/scaling.md has them: a Zenoh router (``python -m gcs.bus
+    --router``) on a loopback ``endpoint``, the nodes its clients under a fleet name of
+    their own (``fleet``), and the bridge another (:meth:`bridge_args`). Started on entry
+    (the router and each node have printed their ready lines, so the bridge's first
+    state finds them connected), stopped on exit. ``n = 0``: nothing."""
+
+    def __init__(self, n: int, count: int, planner: str, scenario: str) -> None:
+        self.n, self.count, self.planner, self.scenario = n, count, planner, scenario
+        self.procs: list[subprocess.Popen] = []
+        self.fleet = f"bench{os.getpid()}"
+        self.endpoint = f"tcp/127.0.0.1:{_free_port()}" if n else ""
+        self._t0 = 0.0
+
+    def ranges(self) -> list[str]:
+        """The ``--uavs`` of each node."""
+        cuts = [round(k * self.count / self.n) for k in range(self.n + 1)]
+        return [f"{lo + 1}-{hi}" for lo, hi in zip(cuts, cuts[1:], strict=False) if hi > lo]
+
+    def bridge_args(self) -> list[str]:
+        """The gcs flags that put the bridge on this bus (a client of the router)."""
+        return ["--fleet", self.fleet, "--zenoh-mode", "client", "--zenoh-connect",
+                self.endpoint]
+
+    def _start(self, argv: list[str], ready: str, what: str) -> None:
+        proc = subprocess.Popen([sys.executable, "-m", *argv], stdout=subprocess.PIPE,
+                                stderr=subprocess.DEVNULL, text=True)
+        self.procs.append(proc)
+        line = proc.stdout.readline() if proc.stdout else ""
+        if ready not in line:
+            raise RuntimeError(f"{what} did not start (exit {proc.poll()})")
+
+    def __enter__(self) -> PlannerNodes:
+        import time
+        try:
+            if self.n:
+                self._start(["gcs.bus", "--router", "--zenoh-listen", self.endpoint],
+                            "router listening", "the Zenoh router")
+            for k, uavs in enumerate(self.ranges() if self.n else []):
+                self._start(["gcs.planner_entry", "node", "--fleet", self.fleet, "--uavs", uavs,
+                             "--name", f"n{k + 1}", "--planner", self.planner, "--scenario",
+                             self.scenario, "--zenoh-mode", "client", "--zenoh-connect",
+                             self.endpoint], "ready", f"planner node {k + 1}")
+        except BaseException:
+            self.__exit__()
+            raise
+        self._t0 = time.monotonic()
+        self._cpu0 = [_cpu_s(p.pid) for p in self.procs]
+        return self
+
+    def cpu_percent(self) -> list[float] | None:
+        """Each node's CPU since it was ready, % of one core (None: no nodes)."""
+        return self._cpu()[1:] if self.procs else None
+
+    def router_cpu_percent(self) -> float | None:
+        """The router's CPU since the nodes were ready, % of one core."""
+        return self._cpu()[0] if self.procs else None
+
+    def _cpu(self) -> list[float]:
+        import time
+        wall = max(time.monotonic() - self._t0, 1e-9)
+        return [round(100.0 * (_cpu_s(p.pid) - c0) / wall, 1)
+                for p, c0 in zip(self.procs, self._cpu0, strict=True)]
+
+    def __exit__(self, *exc: object) -> None:
+        for proc in self.procs[::-1]:  # the nodes, then the router
+            if proc.poll() is None:
+                proc.terminate()
+        for proc in self.procs[::-1]:
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5)
+
+
+def _cpu_s(pid: int) -> float:
+    """CPU s (user + system) process ``pid`` has used (Linux /proc; nan elsewhere)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return float("nan")
+
+
+def _free_port() -> int:
+    import socket
+    with socket.socket() as sk:
+        sk.bind(("127.0.0.1", 0))
+        return sk.getsockname()[1]
+
+
+SITL_MAX = 1000
+"""The most vehicles ``gcs --sitl`` flies (250 a simulator and link)."""
 
 SITL_CORE_PER_COPTER = 0.04
 """Share of one core an ArduPilot SITL copter costs here (issue 17's comparison point)."""
@@ -86,13 +212,11 @@ def _goal_p99(n: int) -> float:
 
 
 def sweep_rows(counts: list[int], duration: float, planner: str, extra: list[str],
-               lockstep: bool = False) -> list[dict]:
+               lockstep: bool = False, nodes: int = 0) -> list[dict]:
     """One real-time flight per N (each in a fresh process), its figures (None: failed)."""
     rows = []
     for n in counts:
-        cmd = [sys.executable, "-m", "gcs.measure.bench", "--one", "--count", str(n), "--speedup",
-               "1", "--duration", repr(duration), "--planner", planner] \
-            + (["--lockstep"] if lockstep else []) + [f"--gcs-arg={a}" for a in extra]
+        cmd = _one_cmd(n, 1.0, duration, planner, None, lockstep, nodes, extra)
         res = subprocess.run(cmd, capture_output=True, text=True)
         lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
         if res.returncode != 0 or not lines:
@@ -107,6 +231,15 @@ def sweep_rows(counts: list[int], duration: float, planner: str, extra: list[str
     return rows
 
 
+def _one_cmd(n: int, speedup: float, duration: float, planner: str, scenario: str | None,
+             lockstep: bool, nodes: int, extra: list[str]) -> list[str]:
+    """The command flying one benchmark flight in a fresh process."""
+    return [sys.executable, "-m", "gcs.measure.bench", "--one", "--count", str(n),
+            "--speedup", repr(speedup), "--duration", repr(duration), "--planner", planner,
+            "--nodes", str(nodes)] + (["--scenario", scenario] if scenario else []) \
+        + (["--lockstep"] if lockstep else []) + [f"--gcs-arg={a}" for a in extra]
+
+
 def _load() -> float | None:
     try:
         import os
@@ -119,22 +252,27 @@ def sweep_table(rows: list[dict]) -> str:
     """The sweep as a markdown table, each figure beside its goal."""
     def f(x, spec=".1f"):
         return "-" if x is None else format(x, spec)
-    head = ("| N | tick median ms | tick p99 ms (goal) | tick CPU median / p99 ms | bridge CPU % "
-            "(goal < 50) | sim CPU % (goal < 50) | link rx / tx kB/s | missed | holds | "
-            "load | SITL cores for N |")
-    out = [head, "|" + "---|" * 11]
+    head = ("| N | simulators | tick median ms | tick p99 ms (goal) | tick CPU median / p99 ms "
+            "| bridge CPU % (goal < 50) | sim CPU %, all (each, goal < 50) | node CPU % | "
+            "setpoints Hz a vehicle (goal 10) | link rx / tx kB/s | missed | holds | load | "
+            "SITL cores for N |")
+    out = [head, "|" + "---|" * 14]
     for r in rows:
         n = r["count"]
         sitl = f"{n * SITL_CORE_PER_COPTER:.1f}"
         if r.get("failed"):
-            out.append(f"| {n} | failed | | | | | | | | | {sitl} |")
+            out.append(f"| {n} | | failed | | | | | | | | | | | {sitl} |")
             continue
         rx, tx = r.get("link_rx_bytes_per_s"), r.get("link_tx_bytes_per_s")
+        nodes = r.get("node_cpu_percent")
+        node_txt = "-" if not nodes else f"{sum(nodes):.1f} ({len(nodes)} nodes)"
         out.append(
-            f"| {n} | {f(r['latency_ms_median'])} | {f(r['latency_ms_p99'])} "
-            f"(< {_goal_p99(n):g}) | {f(r.get('tick_cpu_ms_median'))} / "
-            f"{f(r.get('tick_cpu_ms_p99'))} | {f(r['bridge_cpu_percent'])} | "
-            f"{f(r['sim_cpu_percent'])} | {f(rx and rx / 1e3)} / {f(tx and tx / 1e3)} | "
+            f"| {n} | {r.get('simulators', 1)} | {f(r['latency_ms_median'])} | "
+            f"{f(r['latency_ms_p99'])} (< {_goal_p99(n):g}) | "
+            f"{f(r.get('tick_cpu_ms_median'))} / {f(r.get('tick_cpu_ms_p99'))} | "
+            f"{f(r['bridge_cpu_percent'])} | {f(r['sim_cpu_percent'])} "
+            f"({f(r.get('sim_cpu_percent_max', r['sim_cpu_percent']))}) | {node_txt} | "
+            f"{f(r.get('setpoint_hz'))} | {f(rx and rx / 1e3)} / {f(tx and tx / 1e3)} | "
             f"{r['missed_ticks']} | {'yes' if r['holds'] else 'no'} | "
             f"{f(r.get('load_average'), '.2f')} | {sitl} |")
     return "\n".join(out)
@@ -264,8 +402,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--kernels", type=int, nargs="+", metavar="N",
                    help="issue 17: the tick's kernels' CPU at each N in this process (no "
                    "flight; any N up to 1000)")
+    p.add_argument("--nodes", type=int, default=0, metavar="K",
+                   help="plan on K flock-planner node processes (0-16; the bridge flies "
+                   "--planner remote, --planner its fallback)")
     p.add_argument("--one", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if not 0 <= args.nodes <= 16:
+        print(f"gcs bench: --nodes {args.nodes}: 0 to 16 planner nodes", file=sys.stderr)
+        return 2
     if args.kernels:
         if any(not 2 <= n <= 1000 for n in args.kernels):
             print("gcs bench: --kernels: 2 to 1000 vehicles (the paper-N scenarios)",
@@ -284,13 +428,14 @@ def main(argv: list[str] | None = None) -> int:
                 json.dump(rows, fh, indent=1)
         return 0
     if args.sweep:
-        bad = [n for n in args.sweep if not 1 <= n <= 250]
+        bad = [n for n in args.sweep if not 1 <= n <= SITL_MAX]
         if bad:
-            print(f"gcs bench: --sweep {bad[0]}: 1 to 250 vehicles (one link carries at most "
-                  "250 MAVLink system ids)", file=sys.stderr)
+            print(f"gcs bench: --sweep {bad[0]}: 1 to {SITL_MAX} vehicles (gcs --sitl's "
+                  "range; above 250 they fly over several simulators and links)",
+                  file=sys.stderr)
             return 2
         rows = sweep_rows(args.sweep, args.duration, args.planner, args.gcs_arg,
-                          args.lockstep)
+                          args.lockstep, args.nodes)
         print(sweep_table(rows), flush=True)
         if args.out:
             with open(args.out, "w") as fh:
@@ -300,15 +445,12 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if all(not r.get("failed") for r in rows) else 1
     if args.one:  # one flight in this process (each flight gets a fresh process)
         row = bench_one(args.count, args.speedup[0], args.duration, args.planner,
-                        args.scenario, args.gcs_arg, args.lockstep)
+                        args.scenario, args.gcs_arg, args.lockstep, args.nodes)
         print(json.dumps(row), flush=True)
         return 0
     for k in args.speedup:
-        cmd = [sys.executable, "-m", "gcs.measure.bench", "--one", "--count", str(args.count),
-               "--speedup", repr(k), "--duration", repr(args.duration), "--planner",
-               args.planner] + (["--scenario", args.scenario] if args.scenario else []) \
-            + (["--lockstep"] if args.lockstep else []) \
-            + [f"--gcs-arg={a}" for a in args.gcs_arg]
+        cmd = _one_cmd(args.count, k, args.duration, args.planner, args.scenario,
+                       args.lockstep, args.nodes, args.gcs_arg)
         res = subprocess.run(cmd, capture_output=True, text=True)
         lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
         if res.returncode != 0 or not lines:
