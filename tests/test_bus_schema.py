@@ -128,7 +128,7 @@ def test_endpoints_and_config():
 def test_parse_uavs_and_ranges():
     assert parse_uavs("1-3,7") == (1, 2, 3, 7)
     assert _ranges([1, 2, 3, 7, 9, 10]) == "1-3,7,9-10"
-    for bad in ("", "0-3", "5-2", "a", "1-300"):
+    for bad in ("", "0-3", "5-2", "a", "1-65536"):  # fleet-wide ids go past 255
         with pytest.raises(BusError):
             parse_uavs(bad)
 

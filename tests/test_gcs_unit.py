@@ -163,8 +163,8 @@ def test_setpoint_stream_widens_to_every_participant() -> None:
     def vehicle(slot: int):
         def send(msg) -> None:
             sent[msg.target_system] += 1
-        return SimpleNamespace(slot=slot, sysid=slot + 1, compid=1, send=send, setpoint_t=0.0,
-                               link=None)
+        return SimpleNamespace(slot=slot, sysid=slot + 1, target=slot + 1, compid=1, send=send,
+                               setpoint_t=0.0, link=None)
 
     px4, ardupilot = vehicle(0), vehicle(1)
     ctl = FlockController(None, Clock(), load_scenario("paper-5"), None, FlockConfig(),
@@ -206,8 +206,8 @@ def test_a_tick_s_new_setpoint_is_sent_in_a_burst_of_copies() -> None:
     def vehicle(slot: int):
         def send(msg) -> None:
             sent.append((clock.now(), msg.target_system, msg.vx))
-        return SimpleNamespace(slot=slot, sysid=slot + 1, compid=1, send=send, setpoint_t=0.0,
-                               link=None)
+        return SimpleNamespace(slot=slot, sysid=slot + 1, target=slot + 1, compid=1, send=send,
+                               setpoint_t=0.0, link=None)
 
     a, b = vehicle(0), vehicle(1)
     ctl = FlockController(None, clock, load_scenario("paper-5"), None, FlockConfig(),
@@ -244,7 +244,8 @@ class _DeafVehicle:
     autopilot, compid = "ardupilot", 1
 
     def __init__(self, lost: int) -> None:
-        self.sysid, self.lost, self.sent, self.acks = 7, lost, [], {}
+        self.sysid = self.target = 7  # fleet-wide id and MAVLink sysid: one link
+        self.lost, self.sent, self.acks = lost, [], {}
 
     def send(self, msg) -> None:
         import asyncio

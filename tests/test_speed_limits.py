@@ -25,7 +25,7 @@ class Bridged:
 
     def __init__(self, autopilot: str, clock) -> None:
         self.sim = Simulator(SimConfig(count=1, gcs=None, autopilot=autopilot, airborne=True))
-        self.autopilot, self.sysid, self.clock = autopilot, 1, clock
+        self.autopilot, self.sysid, self.target, self.clock = autopilot, 1, 1, clock
         self.params: dict = {}
         self.sim.vehicles[0]._emit = self._heard
 
@@ -108,7 +108,7 @@ def test_an_autopilot_already_fast_enough_is_left_alone():
 
 def test_a_vehicle_that_never_answers_is_reported():
     class Mute:
-        autopilot, sysid, compid = "ardupilot", 4, 1
+        autopilot, sysid, target, compid = "ardupilot", 4, 4, 1
         params: dict = {}
         sent: list = []
 
