@@ -38,6 +38,9 @@ def verdict(s: dict[str, Any]) -> dict[str, Any] | None:
     late = int(over.get("caution_ticks", 0) or 0) + int(over.get("hold_ticks", 0) or 0)
     if late:
         why.append(f"{late} ticks flown degraded (late)")
+    hz, want_hz = s.get("setpoint_hz"), s.get("setpoint_rate_hz")
+    if hz is not None and want_hz and hz < 0.95 * want_hz:
+        why.append(f"setpoints {hz:.1f} Hz a vehicle < {want_hz:g} Hz")
     p99 = s.get("latency_ms_p99")
     lockstep = bool(s.get("lockstep"))
     if p99 is not None and p99 > TICK_P99_BUDGET_S * 1e3 and not lockstep:

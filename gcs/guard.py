@@ -37,7 +37,7 @@ from .errors import GcsConfigError
 
 __all__ = ["GuardConfig", "GuardStats", "GuardedTick", "plan_guarded", "faulty_rows",
            "report_substitutions", "report_cleared", "predicted_holds", "keep_clear",
-           "SETPOINT_TIMEOUT",
+           "keep_clear_dense", "SETPOINT_TIMEOUT",
            "BRAKE_DECEL", "OverrunStats", "ON_TIME", "CAUTION", "HOLD", "sample_ages",
            "overrun_level", "held_vehicles", "degrade_setpoints", "flock_stalled",
            "guard_setpoints"]
@@ -279,14 +279,45 @@ def keep_clear(v: np.ndarray, pos: np.ndarray, others: np.ndarray, radius: float
     ``radius``), it is rotated, speed kept, to the cone's edge on the side away from the
     rest of the flock's centre (a velocity obstacle for a point that holds still; not
     into the neighbours); inside ``radius`` it points straight away.
-    Returns (v (N, 2), changed (N,) bool)."""
+    Returns (v (N, 2), changed (N,) bool).
+
+    The points within ``horizon`` of each vehicle come from a k-d tree, so a fleet of
+    1000 with many silent vehicles costs its close pairs, not N x K (issue 17: a loaded
+    1000-vehicle bridge saw dozens of vehicles fall silent at once, and the N x K loop
+    took a second a tick); :func:`keep_clear_dense` is the same over every pair, its
+    test oracle."""
+    others = np.asarray(others, dtype=float).reshape(-1, 2)
+    pos = np.asarray(pos, dtype=float).reshape(-1, 2)
+    if not len(others) or not len(pos):
+        return _keep_clear_pairs(v, pos, others, [], radius, horizon)
+    from scipy.spatial import cKDTree
+    near = cKDTree(others).query_ball_point(pos, horizon)
+    return _keep_clear_pairs(v, pos, others, [sorted(js) for js in near], radius, horizon)
+
+
+def keep_clear_dense(v: np.ndarray, pos: np.ndarray, others: np.ndarray,
+                     radius: float = 5.0, horizon: float = 20.0
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`keep_clear` over every (vehicle, point) pair: the straightforward version."""
+    others = np.asarray(others, dtype=float).reshape(-1, 2)
+    pos = np.asarray(pos, dtype=float).reshape(-1, 2)
+    return _keep_clear_pairs(v, pos, others, [range(len(others))] * len(pos), radius,
+                             horizon)
+
+
+def _keep_clear_pairs(v: np.ndarray, pos: np.ndarray, others: np.ndarray,
+                      near: list, radius: float, horizon: float
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`keep_clear` over the points ``near[i]`` (indices into ``others``, ascending)
+    of each vehicle i; a point beyond ``horizon`` is skipped as before."""
     v = np.array(v, dtype=float, copy=True).reshape(-1, 2)
     changed = np.zeros(len(v), dtype=bool)
     if not len(others) or not len(v):
         return v, changed
-    for i in range(len(v)):
-        for g in others:
-            r = g - pos[i]
+    total = pos.sum(axis=0)
+    for i, js in enumerate(near):
+        for j in js:
+            r = others[j] - pos[i]
             d = float(np.hypot(r[0], r[1]))
             speed = float(np.hypot(v[i, 0], v[i, 1]))
             if d >= horizon or speed < 1e-9:
@@ -301,7 +332,7 @@ def keep_clear(v: np.ndarray, pos: np.ndarray, others: np.ndarray, radius: float
             if cos_a <= math.cos(half):
                 continue  # passes clear (or moves away)
             # the cone edge that leads away from the rest of the flock (not into it)
-            away = pos[i] - (pos.sum(axis=0) - pos[i]) / max(len(pos) - 1, 1)
+            away = pos[i] - (total - pos[i]) / max(len(pos) - 1, 1)
             best = None
             for side in (1.0, -1.0):
                 c, s = math.cos(half * side), math.sin(half * side)

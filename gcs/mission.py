@@ -201,7 +201,7 @@ class Bridge(VehicleSteps):
         self.arming: set[int] = set()
         """Sysids retrying to arm now."""
         self.pairs = progress.PairWatch(self.flock.d_ii)
-        self.limits = SpeedLimits(self.clock.now, self.clock.sleep)
+        self.limits = SpeedLimits(self.clock.now, self.clock.sleep, notified=True)
         """Speed limit parameters raised for the flight and put back (gcs/speedlimit.py)."""
         self.progress: progress.FlightProgress | None = None
         self._streams_done = 0
@@ -209,6 +209,8 @@ class Bridge(VehicleSteps):
     # ------------------------------------------------------------------ plumbing
     def _on_message(self, link: Any, addr: Any, msg: Any) -> None:
         v = self.fleet.handle(link, addr, msg)
+        if v is not None and msg.get_msgId() == mavlink2.MAVLINK_MSG_ID_PARAM_VALUE:
+            self.limits.heard(v)  # its exchanges wait for this, not looking at a rate
         if v is not None and v.sysid not in self.reports:
             self.reports[v.sysid] = VehicleReport(v.sysid, v.autopilot)
             task = asyncio.ensure_future(self._setup_streams(v))

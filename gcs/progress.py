@@ -26,6 +26,7 @@ import numpy as np
 
 __all__ = ["PROGRESS", "PHASES", "enable", "reason_of", "RefusalLog", "wait_line", "arm_wait",
            "watch_tick", "poll_progress", "FlightProgress", "PairWatch", "pair_distances",
+           "closest_pairs",
            "log_event"]
 
 PROGRESS = logging.getLogger("gcs.progress")
@@ -93,6 +94,38 @@ def pair_distances(pos: np.ndarray) -> np.ndarray:
     return d
 
 
+def closest_pairs(pos: np.ndarray, d: float) -> tuple[float, list[tuple[int, int, float]]]:
+    """(the smallest distance between two rows of ``pos`` (N, 2) m, inf for fewer than
+    two; every pair (i < j, m) closer than ``d`` m, by (i, j)): what :func:`pair_distances`
+    gives, from a k-d tree (linear in N: at 1000 vehicles the (N, N) matrix was a sixth
+    of the tick). Distances are ``hypot`` as there; a non-finite row takes the matrix."""
+    pos = np.asarray(pos, dtype=float).reshape(-1, 2)
+    n = len(pos)
+    if n < 2:
+        return math.inf, []
+    if not np.isfinite(pos).all():
+        dist = pair_distances(pos)
+        i, j = np.nonzero(np.triu(dist < d, 1))
+        return float(dist.min()), [(a, b, float(dist[a, b]))
+                                   for a, b in zip(i.tolist(), j.tolist(), strict=True)]
+    from scipy.spatial import cKDTree
+    tree = cKDTree(pos)
+    _, nn = tree.query(pos, k=2)
+    other = np.where(nn[:, 0] == np.arange(n), nn[:, 1], nn[:, 0])  # coincident rows
+    gap = pos[other] - pos
+    closest = float(np.hypot(gap[:, 0], gap[:, 1]).min())
+    cand = tree.query_pairs(d * (1.0 + 1e-9) + 1e-9, output_type="ndarray")
+    out = []
+    if len(cand):
+        cand = cand[np.lexsort((cand[:, 1], cand[:, 0]))]
+        g = pos[cand[:, 1]] - pos[cand[:, 0]]
+        m = np.hypot(g[:, 0], g[:, 1])
+        keep = m < d
+        out = [(a, b, float(x)) for (a, b), x in zip(cand[keep].tolist(), m[keep].tolist(),
+                                                     strict=True)]
+    return closest, out
+
+
 class FlightProgress:
     """One line every ``every`` wall seconds of the flock phase: mission time, vehicles,
     the smallest distance between two of them and the tick latency since the last line."""
@@ -145,12 +178,19 @@ class PairWatch:
         """Sysid pairs (a < b) closer than ``d`` at the last update."""
 
     def update(self, sysids: list[int], dist: np.ndarray) -> list[tuple[int, int, float]]:
-        """The pairs that came closer than ``d`` since the last update: (a, b, m)."""
+        """The pairs that came closer than ``d`` since the last update: (a, b, m), from the
+        (N, N) distances ``dist`` (:func:`pair_distances`)."""
         i, j = np.nonzero(np.triu(dist < self.d, 1))
+        return self.update_pairs(sysids, [(a, b, float(dist[a, b])) for a, b
+                                          in zip(i.tolist(), j.tolist(), strict=True)])
+
+    def update_pairs(self, sysids: list[int], pairs: list[tuple[int, int, float]]
+                     ) -> list[tuple[int, int, float]]:
+        """:meth:`update` from the rows (i, j, m) closer than ``d`` (:func:`closest_pairs`)."""
         now = {}
-        for a, b in zip(i.tolist(), j.tolist(), strict=True):
+        for a, b, m in pairs:
             sa, sb = sorted((sysids[a], sysids[b]))
-            now[(sa, sb)] = float(dist[a, b])
+            now[(sa, sb)] = m
         new = [(a, b, m) for (a, b), m in sorted(now.items()) if (a, b) not in self.close]
         self.close = set(now)
         return new
@@ -222,10 +262,9 @@ def watch_tick(bridge: Any, k: int, t: float, data: Any) -> None:
     ``data.min_distance`` (the recording uses it) and the progress line when one is
     due."""
     pos = data.positions
-    dist = pair_distances(pos)
-    data.min_distance = float(dist.min()) if len(pos) > 1 else math.inf
+    data.min_distance, close = closest_pairs(pos, bridge.pairs.d)
     ids = data.sysids
-    for a, b, m in bridge.pairs.update(ids, dist):
+    for a, b, m in bridge.pairs.update_pairs(ids, close):
         bridge.fleet.event("collision", a, f"vehicles {a} and {b} {m:.2f} m apart at "
                            f"t = {t:.1f} s (closer than D_II = {bridge.pairs.d:g} m)", "error")
     if bridge.progress is not None and PROGRESS.isEnabledFor(logging.INFO):

@@ -71,6 +71,10 @@ def summary(result: FlightResult, bridge: Bridge, sim_stats: dict | None = None)
             "ticks": int(len(fl.t) - 1), "mission_s": float(fl.t[-1]),
             "first_tick_s": float(fl.t[fl.executed()][0]) if fl.executed().any() else None,
             "setpoints_sent": int(fl.setpoints_sent), "setpoints_guarded": int(fl.guarded),
+            # a vehicle's setpoints per vehicle second (each tick's burst and the resends)
+            "setpoint_hz": float(fl.setpoints_sent / len(fl.sysids) / fl.t[-1])
+            if len(fl.sysids) and fl.t[-1] > 0 else None,
+            "setpoint_rate_hz": float(bridge.controller.cfg.setpoint_rate),
             "planner_guard": {"fixed": bridge.controller.guard_stats.fixed,
                               "hold": bridge.controller.guard_stats.hold,
                               "raised": bridge.controller.guard_stats.raised,

@@ -88,9 +88,14 @@ class SpeedLimits:
     """
 
     def __init__(self, now: Callable[[], float], sleep: Callable[[float], Any],
-                 timeout: float = 3.0, retries: int = 8) -> None:
+                 timeout: float = 3.0, retries: int = 8, notified: bool = False) -> None:
         self.now, self.sleep = now, sleep
         self.timeout, self.retries = float(timeout), int(retries)
+        self.notified = bool(notified)
+        """The owner calls :meth:`heard` on each PARAM_VALUE: an exchange waits for that
+        (or its timeout) instead of looking every 0.05 s (at 1000 vehicles the looking
+        was 20,000 wake-ups a second in an airborne flight's first ticks, issue 17)."""
+        self._waiting: dict[int, list[asyncio.Future]] = {}
         self.changes: dict[tuple[int, str], LimitChange] = {}
         """(sysid, parameter) -> what was done (raised or not)."""
 
@@ -116,10 +121,31 @@ class SpeedLimits:
                     if want is None or math.isclose(value, want, rel_tol=1e-6):
                         return value
                     break  # answered with another value: refused (or a stale echo)
-                # 0.05 s, not 0.01: 250 exchanges polling at 100 Hz were a third of the
-                # bridge's CPU in the first seconds of an airborne flight (issue 17)
-                await self.sleep(0.05)
+                await self._wait(v, self.timeout - (self.now() - t0))
         return value
+
+    def heard(self, v: Any) -> None:
+        """A PARAM_VALUE of ``v`` was recorded (``v.params``): wake its exchanges."""
+        for fut in self._waiting.pop(id(v), ()):
+            if not fut.done():
+                fut.set_result(None)
+
+    async def _wait(self, v: Any, left: float) -> None:
+        """Until :meth:`heard` for ``v`` or ``left`` clock s; without notification, 0.05 s
+        (0.05, not 0.01: 250 exchanges looking at 100 Hz were a third of the bridge's
+        CPU in the first seconds of an airborne flight)."""
+        if not self.notified:
+            await self.sleep(0.05)
+            return
+        fut = asyncio.get_running_loop().create_future()
+        self._waiting.setdefault(id(v), []).append(fut)
+        timer = asyncio.ensure_future(self.sleep(max(left, 0.0)))
+        try:
+            await asyncio.wait({fut, timer}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            timer.cancel()
+            if not fut.done():
+                fut.cancel()
 
     async def raise_one(self, v: Any, v_max: float) -> LimitChange | None:
         """Raise ``v``'s limits (speed to ``v_max`` m/s, acceleration and jerk to

@@ -12,6 +12,7 @@ from gcs.capacity import verdict, verdict_line
 def _summary(**kw):
     s = {"ticks": 60, "missed_ticks": 0, "overrun": {"caution_ticks": 0, "hold_ticks": 0},
          "latency_ms_p99": 8.0, "speedup": 1.0, "clock_slip_s": 0.0,
+         "setpoint_hz": 16.1, "setpoint_rate_hz": 10.0,
          "sim": {"achieved_speedup": 1.0, "lag_events": 0}}
     s.update(kw)
     return s
@@ -25,12 +26,13 @@ def test_a_held_flight():
 
 def test_each_way_of_not_holding_is_named():
     v = verdict(_summary(missed_ticks=3, overrun={"caution_ticks": 2, "hold_ticks": 1},
-                         latency_ms_p99=45.0, clock_slip_s=2.5,
+                         latency_ms_p99=45.0, clock_slip_s=2.5, setpoint_hz=9.4,
                          sim={"achieved_speedup": 0.8, "lag_events": 4}))
     assert not v["held"]
     text = " ".join(v["reasons"])
     for part in ("3 ticks missed", "3 ticks flown degraded", "p99 45.0 ms",
-                 "simulator at 0.80x", "slipped 4 times", "2.5 s behind"):
+                 "simulator at 0.80x", "slipped 4 times", "2.5 s behind",
+                 "setpoints 9.4 Hz a vehicle < 10 Hz"):
         assert part in text, part
     line = verdict_line(v, 400)
     assert "did NOT hold 400" in line and "largest measured" in line

@@ -12,7 +12,7 @@ import subprocess
 import sys
 
 import numpy as np
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gcs.fleet import Event
@@ -21,6 +21,7 @@ from gcs.progress import (
     FlightProgress,
     PairWatch,
     RefusalLog,
+    closest_pairs,
     log_event,
     pair_distances,
     reason_of,
@@ -190,3 +191,28 @@ def test_setpoint_turned_away_is_one_warning_per_vehicle() -> None:
                                                      ("planner-guard", 5, "warning")]
     assert events[0][2] == ("vehicle 4: setpoint turned away from a silent vehicle's "
                             "predicted stop at t = 12.0 s")
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(0, 80), st.floats(1.0, 200.0),
+       st.booleans())
+def test_closest_pairs_from_a_tree_are_the_distance_matrix_s(seed, n, spread, twins):
+    """The tick's collision watch (k-d tree) against the (N, N) matrix it replaced: the
+    same closest distance and the same pairs under D_II, coincident vehicles included."""
+    rng = np.random.default_rng(seed)
+    pos = rng.uniform(0.0, spread, (n, 2))
+    if twins and n > 3:
+        pos[3] = pos[1]                      # two vehicles on one point
+        pos[2] = pos[0] + [2.0, 0.0]         # a pair exactly D_II apart: not closer
+    closest, close = closest_pairs(pos, 2.0)
+    if n < 2:
+        assert closest == math.inf and close == []
+        return
+    dist = pair_distances(pos)
+    assert closest == dist.min()
+    i, j = np.nonzero(np.triu(dist < 2.0, 1))
+    assert close == [(a, b, float(dist[a, b]))
+                     for a, b in zip(i.tolist(), j.tolist(), strict=True)]
+    watch, oracle = PairWatch(2.0), PairWatch(2.0)
+    ids = list(range(101, 101 + n))
+    assert watch.update_pairs(ids, close) == oracle.update(ids, dist)

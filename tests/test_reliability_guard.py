@@ -11,6 +11,8 @@ import sys
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from gcs.control import ControlConfig
 from gcs.guard import GuardStats, faulty_rows, plan_guarded
@@ -175,6 +177,28 @@ def test_keep_clear_turns_a_setpoint_away_from_a_held_vehicle():
     assert not none.any() and (same == v).all()
     inside, _ = keep_clear(v[:1], pos[:1], np.array([[1.0, 0.0]]))
     assert inside[0, 0] < 0                  # inside the radius: straight away
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 60), st.integers(0, 12),
+       st.floats(2.0, 80.0))
+def test_keep_clear_over_near_pairs_is_the_every_pair_loop(seed, n, k, spread):
+    """The k-d tree's candidates give exactly the N x K loop's setpoints (its oracle),
+    with points on the horizon, inside the radius and on top of a vehicle."""
+    from gcs.guard import keep_clear, keep_clear_dense
+    rng = np.random.default_rng(seed)
+    pos = rng.uniform(-spread, spread, (n, 2))
+    v = rng.normal(0.0, 6.0, (n, 2))
+    v[rng.random(n) < 0.1] = 0.0
+    others = rng.uniform(-spread, spread, (k, 2))
+    if k and n:
+        others[0] = pos[0] + [20.0, 0.0]           # exactly on the horizon
+        if k > 1:
+            others[1] = pos[-1]                     # on top of a vehicle
+    out, changed = keep_clear(v, pos, others)
+    want, want_changed = keep_clear_dense(v, pos, others)
+    np.testing.assert_array_equal(out, want)
+    np.testing.assert_array_equal(changed, want_changed)
 
 
 def test_predicted_hold_of_a_silent_vehicle():

@@ -141,3 +141,46 @@ def test_a_flight_raises_and_restores(autopilot):
     assert out["flew"] == [1, 2]
     assert out["speed_limits_ms"] == {"1": 15.0, "2": 15.0}
     assert out["speed_limits_restored"] is True
+
+
+def test_notified_exchanges_wait_for_the_answer_not_a_rate():
+    """With ``notified`` (the bridge calls ``heard`` on each PARAM_VALUE) an exchange
+    sleeps once per try, for what is left of its timeout, and an answer wakes it at once:
+    no 20 Hz looking per vehicle (issue 17: 1000 vehicles' exchanges were 20,000 wake-ups
+    a second)."""
+    t = [0.0]
+    sleeps: list[float] = []
+
+    async def sleep(dt: float) -> None:
+        sleeps.append(dt)
+        await asyncio.sleep(3600)  # only an answer (heard) ends a wait early here
+
+    class Late:  # answers each read 10 ms of loop time after it
+        autopilot, sysid, target, compid = "ardupilot", 3, 3, 1
+        params: dict = {}
+
+        def __init__(self, limits: SpeedLimits) -> None:
+            self.limits = limits
+
+        def send(self, msg) -> None:
+            def answer() -> None:
+                name = param_name(msg.param_id)
+                self.params[name] = (1000.0, self.params.get(name, (0, 0))[1] + 1)
+                self.limits.heard(self)
+            asyncio.get_running_loop().call_later(0.01, answer)
+
+    late = None
+
+    async def main():
+        nonlocal late
+        limits = SpeedLimits(lambda: t[0], sleep, notified=True)
+        late = Late(limits)
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        got = await limits._exchange(late, "WPNAV_SPEED", lambda: late.send(
+            M.MAVLink_param_request_read_message(3, 1, b"WPNAV_SPEED", -1)))
+        return got, loop.time() - t0
+
+    got, took = asyncio.run(main())
+    assert got == 1000.0 and took < 1.0  # woken by the answer, not the hour-long timer
+    assert sleeps == [3.0]  # one wait, for the whole timeout left
