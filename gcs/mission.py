@@ -201,7 +201,11 @@ class Bridge(VehicleSteps):
         self.arming: set[int] = set()
         """Sysids retrying to arm now."""
         self.pairs = progress.PairWatch(self.flock.d_ii)
-        self.limits = SpeedLimits(self.clock.now, self.clock.sleep, notified=True)
+        # woken by each PARAM_VALUE on the wall clock; in lockstep they look at the clock's
+        # 0.05 s grid instead, so a flight's steps do not depend on which datagrams one
+        # read of the socket brought together (a reply and the simulator's report)
+        self.limits = SpeedLimits(self.clock.now, self.clock.sleep,
+                                  notified=not self.clock.lockstep)
         """Speed limit parameters raised for the flight and put back (gcs/speedlimit.py)."""
         self.progress: progress.FlightProgress | None = None
         self._streams_done = 0
