@@ -67,7 +67,7 @@ class FlightOptions:
     """Start the built-in simulator with this many vehicles on 127.0.0.1."""
     sitl_per_link: int = 250
     """``sitl``: vehicles per simulator process and bridge link (above it, one simulator
-    per link, link k's vehicles named 250 k + sysid: :class:`gcs.sitl.SitlGroup`)."""
+    per link, link k's vehicles named k * sitl_per_link + sysid: :class:`gcs.sitl.SitlGroup`)."""
     connect: tuple[str, ...] = ()
     """Link URLs: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, serial:DEVICE[:BAUD]."""
     expect: int | None = None
