@@ -19,8 +19,8 @@ __all__ = ["MEASURED", "TICK_P99_BUDGET_S", "verdict", "verdict_line"]
 MEASURED = {"machine": "2-core AMD EPYC VM, shared (docs/scaling.md)", "largest_n": 250,
             "speedup": 1.0}
 """The largest ``gcs --sitl N`` measured to hold at real time here in every run
-(docs/scaling.md, 18 December 2026: 250 always; 500 in one sweep of two; 750 and 1000
-over several links never)."""
+(docs/scaling.md, 18 December 2026: 250 always; 500 in two sweeps of three; 750 and
+1000 over several links never)."""
 
 TICK_P99_BUDGET_S = 0.02
 """Wall s: the tick latency p99 a held flight keeps (issue 17's 250-vehicle goal; the
