@@ -188,7 +188,8 @@ class Fleet:
     def __init__(self, clock: Clock, origin: tuple[float, float] | None = None,
                  lost_after: float = 3.0, mode_name: Callable[[str, int], str] | None = None,
                  on_event: Callable[[Event], None] | None = None,
-                 position_rate: float = 10.0) -> None:
+                 position_rate: float = 10.0,
+                 on_param: Callable[[Vehicle], None] | None = None) -> None:
         self.clock = clock
         self.origin = FlatEarth(*origin) if origin is not None else None
         """Fleet origin; None: the first position heard becomes the origin."""
@@ -197,6 +198,8 @@ class Fleet:
         self.event_hooks: list[Callable[[Event], None]] = [] if on_event is None \
             else [on_event]
         """Called in turn with each event (subscribers append themselves)."""
+        self.on_param = on_param
+        """Called with the vehicle after each PARAM_VALUE is recorded (``v.params``)."""
         self.vehicles: dict[tuple[str, int, int], Vehicle] = {}
         self.by_slot: list[Vehicle] = []
         self.events: list[Event] = []
@@ -427,6 +430,8 @@ class Fleet:
         if math.isfinite(msg.param_value):
             name = param_name(msg.param_id)
             v.params[name] = (float(msg.param_value), v.params.get(name, (0.0, 0))[1] + 1)
+            if self.on_param is not None:
+                self.on_param(v)
 
     def _extended_sys_state(self, v: Vehicle, msg: Any) -> None:
         v.landed_state = msg.landed_state

@@ -179,8 +179,15 @@ class Bridge(VehicleSteps):
         self.mission = mission
         self.recorder = recorder
         self.table = table
+        # woken by each PARAM_VALUE on the wall clock; in lockstep they look at the clock's
+        # 0.05 s grid instead, so a flight's steps do not depend on which datagrams one
+        # read of the socket brought together (a reply and the simulator's report)
+        self.limits = SpeedLimits(self.clock.now, self.clock.sleep,
+                                  notified=not self.clock.lockstep)
+        """Speed limit parameters raised for the flight and put back (gcs/speedlimit.py)."""
         self.fleet = Fleet(self.clock, origin, lost_after=3.0, mode_name=mode_name,
-                           on_event=self._on_event, position_rate=mission.position_rate)
+                           on_event=self._on_event, position_rate=mission.position_rate,
+                           on_param=self.limits.heard)
         self.links = LinkManager(urls, sysid, self._on_message)
         if self.lockstep is not None:
             for link in self.links.links:
@@ -201,20 +208,12 @@ class Bridge(VehicleSteps):
         self.arming: set[int] = set()
         """Sysids retrying to arm now."""
         self.pairs = progress.PairWatch(self.flock.d_ii)
-        # woken by each PARAM_VALUE on the wall clock; in lockstep they look at the clock's
-        # 0.05 s grid instead, so a flight's steps do not depend on which datagrams one
-        # read of the socket brought together (a reply and the simulator's report)
-        self.limits = SpeedLimits(self.clock.now, self.clock.sleep,
-                                  notified=not self.clock.lockstep)
-        """Speed limit parameters raised for the flight and put back (gcs/speedlimit.py)."""
         self.progress: progress.FlightProgress | None = None
         self._streams_done = 0
 
     # ------------------------------------------------------------------ plumbing
     def _on_message(self, link: Any, addr: Any, msg: Any) -> None:
         v = self.fleet.handle(link, addr, msg)
-        if v is not None and msg.get_msgId() == mavlink2.MAVLINK_MSG_ID_PARAM_VALUE:
-            self.limits.heard(v)  # its exchanges wait for this, not looking at a rate
         if v is not None and v.sysid not in self.reports:
             self.reports[v.sysid] = VehicleReport(v.sysid, v.autopilot)
             task = asyncio.ensure_future(self._setup_streams(v))

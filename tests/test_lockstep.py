@@ -176,32 +176,37 @@ def test_with_several_simulators_the_clock_waits_for_the_slowest():
         a, b = FakeLink(), FakeLink()
         pa, pb = ("127.0.0.1", 9), ("127.0.0.1", 10)
 
-        async def idle() -> None:  # a timer: nothing runnable, so the bridge grants
-            await asyncio.sleep(0.02)
+        async def granted(n: int) -> None:  # the bridge idle: its n-th grant goes out
+            while ls.grants < n:
+                await asyncio.sleep(0.001)
         assert ls.on_datagram(a, sls.pack(sls.REPORT, 0.0), pa)
-        await idle()
         assert a.sent == [] and clock.origin is None  # b has not reported yet
+        assert not ls._pending  # and no grant is coming
         ls.on_datagram(b, sls.pack(sls.REPORT, 0.0), pb)
-        await idle()
+        await asyncio.wait_for(granted(1), 5.0)
         assert clock.origin == 0.0 and ls.grants == 1
         assert [gls._FORMAT.unpack_from(x[0][0], 4) for x in (a.sent, b.sent)] == [
             (2, 50_000)] * 2 and a.sent[0][1] == pa and b.sent[0][1] == pb
         ls.on_datagram(a, sls.pack(sls.REPORT, 0.05), pa)  # a is there, b still stepping
-        await idle()
+        assert not ls._pending
         assert clock.now() == 0.0
         ls.on_datagram(b, sls.pack(sls.REPORT, 0.04), pb)
-        await idle()
+        await asyncio.wait_for(granted(2), 5.0)
         assert clock.now() == pytest.approx(0.04)  # the earlier of the two
         assert gls._FORMAT.unpack_from(b.sent[-1][0], 4) == (2, 90_000)  # 0.04 + quantum
         ls.on_datagram(b, sls.pack(sls.REPORT, 0.06), pb)
-        await idle()
+        await asyncio.wait_for(granted(3), 5.0)
         assert clock.now() == pytest.approx(0.05)
         # the watchdog names the simulator that went silent
         ls._reached[(id(a), pa)] = (a, pa, 0.05, 0.0)
         ls._last_report = 0.0
         ls.timeout = 0.01
         ls.start()
-        await asyncio.sleep(0.7)
+
+        async def gave_up() -> None:
+            while clock.lockstep:
+                await asyncio.sleep(0.01)
+        await asyncio.wait_for(gave_up(), 10.0)
         assert ls.gave_up is not None and "('127.0.0.1', 9) stopped reporting" in ls.gave_up
         assert not clock.lockstep
         ls.close()

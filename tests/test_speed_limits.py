@@ -151,11 +151,11 @@ def test_notified_exchanges_wait_for_the_answer_not_a_rate():
     t = [0.0]
     sleeps: list[float] = []
 
-    async def sleep(dt: float) -> None:
+    async def sleep(dt: float) -> None:  # a clock that never moves: only heard wakes
         sleeps.append(dt)
-        await asyncio.sleep(3600)  # only an answer (heard) ends a wait early here
+        await asyncio.get_running_loop().create_future()
 
-    class Late:  # answers each read 10 ms of loop time after it
+    class Late:  # answers each read on a later turn of the loop
         autopilot, sysid, target, compid = "ardupilot", 3, 3, 1
         params: dict = {}
 
@@ -167,20 +167,13 @@ def test_notified_exchanges_wait_for_the_answer_not_a_rate():
                 name = param_name(msg.param_id)
                 self.params[name] = (1000.0, self.params.get(name, (0, 0))[1] + 1)
                 self.limits.heard(self)
-            asyncio.get_running_loop().call_later(0.01, answer)
+            asyncio.get_running_loop().call_soon(answer)
 
-    late = None
-
-    async def main():
-        nonlocal late
+    async def main() -> float | None:
         limits = SpeedLimits(lambda: t[0], sleep, notified=True)
         late = Late(limits)
-        loop = asyncio.get_running_loop()
-        t0 = loop.time()
-        got = await limits._exchange(late, "WPNAV_SPEED", lambda: late.send(
-            M.MAVLink_param_request_read_message(3, 1, b"WPNAV_SPEED", -1)))
-        return got, loop.time() - t0
+        return await asyncio.wait_for(limits._exchange(late, "WPNAV_SPEED", lambda: late.send(
+            M.MAVLink_param_request_read_message(3, 1, b"WPNAV_SPEED", -1))), 60.0)
 
-    got, took = asyncio.run(main())
-    assert got == 1000.0 and took < 1.0  # woken by the answer, not the hour-long timer
+    assert asyncio.run(main()) == 1000.0  # woken by the answer: the timer never ends
     assert sleeps == [3.0]  # one wait, for the whole timeout left
