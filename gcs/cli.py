@@ -7,9 +7,9 @@ vehicles on the given links. Only this module calls ``sys.exit``: bad input (URL
 use, vehicle never appearing, scenario or model that will not load) prints one line
 naming it and exits with status 2 before anything is armed.
 
-This module only parses: its arguments become a :class:`gcs.flight.FlightOptions` and
-:func:`gcs.flight.fly` flies them (the parser's ranges and defaults are the options'
-own, :data:`gcs.flight.LIMITS`).
+This module only parses: its arguments become a :class:`gcs.flight.assemble.FlightOptions` and
+:func:`gcs.flight.assemble.fly` flies them (the parser's ranges and defaults are the options'
+own, :data:`gcs.flight.assemble.LIMITS`).
 """
 
 from __future__ import annotations
@@ -21,9 +21,9 @@ import sys
 from collections.abc import Sequence
 
 from .errors import GcsConfigError, GcsError
-from .flight import fly
-from .options import UsageError, build_parser, options_from_args
-from .report import json_safe, print_summary
+from .flight.assemble import fly
+from .flight.options import UsageError, build_parser, options_from_args
+from .flight.summary import json_safe, print_summary
 
 __all__ = ["main"]
 
@@ -34,7 +34,7 @@ def _flag(name: str) -> str:
 
 
 def _review(argv: list[str]) -> int:
-    from .review import main as review_main
+    from .record.review import main as review_main
     try:
         return review_main(argv)
     except ValueError as exc:  # its arguments

@@ -1,5 +1,5 @@
 """Flat-earth geodesy around a common fleet origin: the one conversion between latitude /
-longitude and the fleet frame, used by the bridge (positions heard, :mod:`gcs.fleet`)
+longitude and the fleet frame, used by the bridge (positions heard, :mod:`gcs.mavlink.fleet`)
 and by the simulator (positions sent, sim.telemetry). Pure arithmetic.
 
 Local positions are metres North and East of the fleet origin ``(lat0, lon0)`` (deg);

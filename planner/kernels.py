@@ -257,7 +257,7 @@ def integrate_schedule(positions: np.ndarray, speed: np.ndarray, yaw: np.ndarray
     Each piece in equal RK4 steps of at most ``max_step`` s. Returns (positions (K, 2),
     speed (K,), yaw (K,), not wrapped), or None without numba (then
     :func:`integrate_rows` piece by piece is the way, and the oracle:
-    :func:`gcs.predict.propagate` does exactly that)."""
+    :func:`gcs.control.predict.propagate` does exactly that)."""
     if not HAVE_NUMBA:
         return None
     v = np.ascontiguousarray(speed, dtype=float).reshape(-1)

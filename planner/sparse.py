@@ -236,7 +236,7 @@ def plan_tick_sparse(scenario, t: float, positions: np.ndarray, velocities: np.n
 def warm_up(cfg: FlockConfig | None = None) -> None:
     """Build (or load from numba's cache) the compiled kernels now: a first tick that
     compiles them stalls for seconds on a busy machine (the bridge calls this before its
-    flight, as :func:`gcs.predict.warm_up`)."""
+    flight, as :func:`gcs.control.predict.warm_up`)."""
     cfg = cfg or FlockConfig()
     pos = np.array([[0.0, 0.0], [5.0, 0.0]])
     vel = np.array([[10.0, 0.0], [10.0, 1.0]])

@@ -100,3 +100,51 @@ def test_no_import_cycles(package):
     graph = _module_imports(package)
     graph = {m: {d for d in deps if d != package} for m, deps in graph.items()}
     assert _cycles(graph) == []
+
+
+ROOMS = {
+    # room: the other rooms of gcs it may import (docs/architecture.md, "Who may import whom")
+    "gcs.mavlink": {"gcs.errors"},
+    "gcs.record": {"gcs.errors"},
+    "gcs.control": {"gcs.errors", "gcs.mavlink", "gcs.record"},
+    "gcs.bus": {"gcs.errors", "gcs.mavlink", "gcs.record"},
+    "gcs.flight": {"gcs.errors", "gcs.mavlink", "gcs.record", "gcs.control", "gcs.bus"},
+    "gcs.measure": {"gcs.errors", "gcs.mavlink", "gcs.record", "gcs.control", "gcs.bus",
+                    "gcs.flight"},
+}
+"""gcs's rooms, bottom up. Its top-level modules (``cli``, ``planner_entry``, ``errors``)
+are the doors: only ``errors`` may be imported from a room."""
+
+
+def _room(module: str) -> str:
+    parts = module.split(".")
+    return ".".join(parts[:2])
+
+
+def test_gcs_is_in_rooms():
+    """Every module of gcs is in a room, but the entry points and the exception base."""
+    top = {p.stem for p in (ROOT / "gcs").glob("*.py")}
+    assert top == {"__init__", "__main__", "cli", "planner_entry", "errors"}, sorted(top)
+    rooms = {p.name for p in (ROOT / "gcs").iterdir() if (p / "__init__.py").exists()}
+    assert rooms == {r.split(".")[1] for r in ROOMS}, sorted(rooms)
+
+
+def test_gcs_rooms_import_downwards():
+    bad = []
+    for module, deps in _module_imports("gcs").items():
+        room = _room(module)
+        if room not in ROOMS:
+            continue
+        for dep in deps:
+            other = _room(dep)
+            if other not in (room, "gcs") and other not in ROOMS[room]:
+                bad.append(f"{module} imports {dep}")
+    assert not bad, bad
+
+
+def test_room_rules_catch_an_upward_import():
+    """The check itself: an import from the MAVLink side up into the control loop is one it
+    names (so a rule that matches nothing cannot pass unnoticed)."""
+    assert _room("gcs.control.loop") == "gcs.control"
+    assert "gcs.control" not in ROOMS["gcs.mavlink"]
+    assert "gcs.flight" not in ROOMS["gcs.control"] and "gcs.flight" not in ROOMS["gcs.bus"]

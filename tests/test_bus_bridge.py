@@ -1,6 +1,6 @@
-"""The real bridge (gcs.mission.Bridge, run here) on the bus through :func:`gcs.bus.attach_bus`,
-the simulator, a shadow planner node, a monitor and an operator as separate processes on
-127.0.0.1 (speedup 10, a 5-UAV scenario written to tmp_path)."""
+"""The real bridge (gcs.flight.mission.Bridge, run here) on the bus through
+:func:`gcs.bus.attach_bus`, the simulator, a shadow planner node, a monitor and an operator
+as separate processes on 127.0.0.1 (speedup 10, a 5-UAV scenario written to tmp_path)."""
 
 from __future__ import annotations
 
@@ -17,10 +17,10 @@ import pytest
 from flight_files import HOME, short_scenario
 
 from gcs.bus import BusConfig, FleetBus, attach_bus
-from gcs.control import ControlConfig
-from gcs.guard import guard_setpoints
+from gcs.control.guard import guard_setpoints
+from gcs.control.loop import ControlConfig
+from gcs.flight.mission import Bridge, MissionConfig
 from gcs.measure.bus_bench import free_port
-from gcs.mission import Bridge, MissionConfig
 from planner.config import FlockConfig
 from planner.planners import make_planner
 from planner.runner import run

@@ -147,7 +147,7 @@ def test_two_nodes_match_in_process_plan(cluster):
             fresh, stale = bus.remote_setpoints(max_age=5.0, sysids=IDS)
             assert not stale
             got = np.array([fresh[s] for s in IDS])
-            # in process, exactly as gcs.control.FlockController calls it
+            # in process, exactly as gcs.control.loop.FlockController calls it
             speed, course = speed_yaw_of(vel)
             yaw = np.where(speed > 0.5, course, hdg)
             want = plan_tick(sc, t, pos, vel, obstacle, planner, cfg,

@@ -170,8 +170,8 @@ def test_fleet_telemetry_reads_the_bridge_fleet():
     from pymavlink.dialects.v20 import ardupilotmega as m
 
     from gcs.bus import check_command, fleet_telemetry
-    from gcs.clock import Clock
-    from gcs.fleet import Fleet
+    from gcs.mavlink.clock import Clock
+    from gcs.mavlink.fleet import Fleet
 
     class Link:
         name = "udp:test"

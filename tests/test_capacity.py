@@ -1,4 +1,4 @@
-"""gcs.capacity (issue 17, bad input): a flight the machine did not hold says so, with why."""
+"""gcs.flight.capacity (bad input): a flight the machine did not hold says so, with why."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from gcs.capacity import verdict, verdict_line
+from gcs.flight.capacity import verdict, verdict_line
 
 
 def _summary(**kw):
@@ -48,7 +48,7 @@ def test_lockstep_is_judged_by_the_speedup_it_kept():
 
 
 def test_a_lockstep_flight_slower_than_its_speedup_is_reported_while_flying():
-    from gcs.control import FlockController
+    from gcs.control.loop import FlockController
 
     events = []
     clock = SimpleNamespace(slip=0.0, speedup=1.0, lockstep=True, t=0.0)
@@ -64,7 +64,7 @@ def test_a_lockstep_flight_slower_than_its_speedup_is_reported_while_flying():
 
 
 def test_a_slipping_simulator_is_reported_while_flying():
-    from gcs.control import FlockController
+    from gcs.control.loop import FlockController
 
     events = []
     ctl = SimpleNamespace(clock=SimpleNamespace(slip=0.0, speedup=1.0, lockstep=False),

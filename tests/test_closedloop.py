@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from gcs.control import ControlConfig
-from gcs.speedlimit import FLOCK_ACCEL, FLOCK_JERK
+from gcs.control.loop import ControlConfig
+from gcs.mavlink.speedlimit import FLOCK_ACCEL, FLOCK_JERK
 from sim.closedloop import fly
 
 

@@ -75,8 +75,8 @@ def test_discovery_and_stream_setup() -> None:
     acknowledged; the position stream arrives at the requested rate, disabled ones stop."""
     from pymavlink.dialects.v20 import ardupilotmega as M
 
-    from gcs.control import ControlConfig
-    from gcs.mission import STREAMS, Bridge, MissionConfig
+    from gcs.control.loop import ControlConfig
+    from gcs.flight.mission import STREAMS, Bridge, MissionConfig
     from planner.planners import make_planner
     from planner.scenario import load_scenario
 

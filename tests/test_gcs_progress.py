@@ -15,8 +15,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.fleet import Event
-from gcs.progress import (
+from gcs.mavlink.fleet import Event
+from gcs.record.progress import (
     PROGRESS,
     FlightProgress,
     PairWatch,
@@ -129,12 +129,12 @@ def test_log_event_repeated_refusal_while_arming_is_one_info_line(caplog) -> Non
                                    f"{t:.1f} s (no fresh position)", "warning"), refusals, set())
     recs = [(r.name, r.levelname, r.getMessage()) for r in caplog.records]
     assert recs == [
-        ("gcs.progress", "INFO", "vehicle 3: PreArm: Need Position Estimate (not ready to "
+        ("gcs.record.progress", "INFO", "vehicle 3: PreArm: Need Position Estimate (not ready to "
          "arm; retrying, repeats not shown)"),
         ("gcs", "ERROR", "vehicle 3: Crash: Disarming"),
-        ("gcs.progress", "INFO", "flocking 5 vehicles"),
+        ("gcs.record.progress", "INFO", "flocking 5 vehicles"),
         ("gcs", "DEBUG", "vehicle 3: EKF3 IMU0 is using GPS"),
-        ("gcs.progress", "INFO", "vehicle 4: PreArm: Gyros not healthy (not ready to arm; "
+        ("gcs.record.progress", "INFO", "vehicle 4: PreArm: Gyros not healthy (not ready to arm; "
          "retrying, repeats not shown)"),
         ("gcs", "WARNING", "vehicle 5 left out of the plan at t = 1.0 s (no fresh position)"),
         ("gcs", "DEBUG", "vehicle 5 left out of the plan at t = 3.0 s (no fresh position)"),
@@ -179,7 +179,7 @@ def test_flight_log_without_a_terminal_tells_what_happens(tmp_path) -> None:
 def test_setpoint_turned_away_is_one_warning_per_vehicle() -> None:
     from types import SimpleNamespace
 
-    from gcs.guard import GuardStats, report_cleared
+    from gcs.control.guard import GuardStats, report_cleared
     events = []
     fleet = SimpleNamespace(event=lambda *a: events.append(a))
     vs = [SimpleNamespace(sysid=s) for s in (4, 5, 6)]

@@ -17,9 +17,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from gcs.blueprint import Frame, circle, frame, grid_lines, map_xy, uav_colors
 from gcs.errors import RecordingError
-from gcs.review import check_recording
+from gcs.record.blueprint import Frame, circle, frame, grid_lines, map_xy, uav_colors
+from gcs.record.review import check_recording
 
 
 # ---------------------------------------------------------------------- the map
@@ -84,8 +84,8 @@ def _rgb(packed: int) -> tuple[int, int, int]:
 def test_recorder_hand_worked(tmp_path: Path) -> None:
     """Two UAVs for two ticks: positions north up, one colour per UAV in the map and the
     series, one desired line each, the desired yaw averaged across +-180 deg, tracks."""
-    from gcs.flightlog import FlightLog, TickRecord
-    from gcs.recording import Recorder
+    from gcs.record.flightlog import FlightLog, TickRecord
+    from gcs.record.recording import Recorder
     scen = SimpleNamespace(name="hand", obstacles=[[100.0, 40.0, 5.0]], t_max=1.0, ts=0.5,
                            initial_positions=np.array([[0.0, 0.0], [0.0, 5.0]]),
                            initial_velocities=np.array([[10.0, 0.0]]))

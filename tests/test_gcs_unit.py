@@ -10,13 +10,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from gcs.commands import mode_name, mode_params
+from gcs.control.guard import guard_setpoints
 from gcs.errors import GcsConfigError, LinkUrlError
-from gcs.fleet import FlatEarth
-from gcs.guard import guard_setpoints
-from gcs.link import parse_url
-from gcs.wire import VELOCITY_MASK
-from gcs.wire import velocity_message as velocity_setpoint
+from gcs.mavlink.commands import mode_name, mode_params
+from gcs.mavlink.fleet import FlatEarth
+from gcs.mavlink.link import parse_url
+from gcs.mavlink.wire import VELOCITY_MASK
+from gcs.mavlink.wire import velocity_message as velocity_setpoint
 
 
 @pytest.mark.parametrize("url, kind, host, port", [
@@ -103,7 +103,7 @@ def test_flat_earth_by_hand() -> None:
 
 
 def test_flight_log_survivors_ignore_missed_ticks() -> None:
-    from gcs.flightlog import FlightLog
+    from gcs.record.flightlog import FlightLog
     log = FlightLog.empty([1, 2, 3], 4, np.zeros((0, 3)), 0.5)
     log.included[:] = True
     log.included[2] = False          # a missed tick: nobody sampled
@@ -121,9 +121,9 @@ def test_fleet_table_fits_49_vehicles() -> None:
     from pymavlink.dialects.v20 import ardupilotmega as M
     from rich.console import Console
 
-    from gcs.clock import Clock
-    from gcs.fleet import Fleet
-    from gcs.table import FleetTable
+    from gcs.mavlink.clock import Clock
+    from gcs.mavlink.fleet import Fleet
+    from gcs.record.table import FleetTable
 
     clock = Clock()
     fleet = Fleet(clock, origin=(-35.0, 149.0), mode_name=mode_name)
@@ -153,8 +153,8 @@ def test_setpoint_stream_widens_to_every_participant() -> None:
     import asyncio
     from types import SimpleNamespace
 
-    from gcs.clock import Clock
-    from gcs.control import ControlConfig, FlockController
+    from gcs.control.loop import ControlConfig, FlockController
+    from gcs.mavlink.clock import Clock
     from planner.config import FlockConfig
     from planner.scenario import load_scenario
 
@@ -195,8 +195,8 @@ def test_a_tick_s_new_setpoint_is_sent_in_a_burst_of_copies() -> None:
     import asyncio
     from types import SimpleNamespace
 
-    from gcs.clock import Clock
-    from gcs.control import ControlConfig, FlockController
+    from gcs.control.loop import ControlConfig, FlockController
+    from gcs.mavlink.clock import Clock
     from planner.config import FlockConfig
     from planner.scenario import load_scenario
 
@@ -272,8 +272,8 @@ def test_a_stopping_command_is_resent_at_the_setpoint_period(speedup):
 
     from pymavlink.dialects.v20 import ardupilotmega as M
 
-    from gcs.control import ControlConfig
-    from gcs.mission import Bridge, MissionConfig
+    from gcs.control.loop import ControlConfig
+    from gcs.flight.mission import Bridge, MissionConfig
     from planner.scenario import load_scenario
     from planner.weights import FixedWeights
 

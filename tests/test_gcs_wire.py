@@ -1,4 +1,4 @@
-"""gcs.wire (issue 15/17): the bridge's velocity setpoint frames, byte for byte the
+"""gcs.mavlink.wire (issue 15/17): the bridge's velocity setpoint frames, byte for byte the
 frames pymavlink packs (the oracle), and a bridge link sends them."""
 
 from __future__ import annotations
@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from gcs.wire import velocity_frame, velocity_message
+from gcs.mavlink.wire import velocity_frame, velocity_message
 
 
 def _mav(sysid: int = 255, compid: int = 190):
@@ -58,7 +58,7 @@ def test_a_signed_link_gets_pymavlinks_signed_frame():
 
 
 def test_a_link_sends_the_frame_and_advances_seq():
-    from gcs.link import Link, parse_url
+    from gcs.mavlink.link import Link, parse_url
 
     link = Link(parse_url("udpin:127.0.0.1:0"), 255, lambda *a: None)
     sent = []
@@ -118,8 +118,8 @@ def _fields(msg):
 
 
 def test_parse_datagram_gives_pymavlinks_messages():
-    from gcs.link import new_parser
-    from gcs.wire import parse_datagram
+    from gcs.mavlink.link import new_parser
+    from gcs.mavlink.wire import parse_datagram
 
     rng = np.random.default_rng(7)
     fast, slow = new_parser(), new_parser()

@@ -1,4 +1,4 @@
-"""A tick's setpoints to one address leave a few to a datagram (gcs.link batching)."""
+"""A tick's setpoints to one address leave a few to a datagram (gcs.mavlink.link batching)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import socket
 
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from gcs.link import BATCH_BYTES, Endpoint, Link
+from gcs.mavlink.link import BATCH_BYTES, Endpoint, Link
 
 
 def _setpoint(sysid: int) -> M.MAVLink_message:

@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from gcs import lockstep as gls
-from gcs.clock import Clock
+from gcs.mavlink import lockstep as gls
+from gcs.mavlink.clock import Clock
 from sim import lockstep as sls
 from sim.simulator import SimConfig, Simulator
 
@@ -312,7 +312,7 @@ def test_a_flight_in_lockstep_is_the_same_on_a_busy_machine(tmp_path):
 def test_a_lossy_flight_in_lockstep_is_the_same_on_a_busy_machine(tmp_path):
     """On a 20 % lossy link (each way) the packets lost are the same too (sim/faults.py).
     Airborne: the flock phase runs on the lockstep clock, while a ground start's commands
-    wait for their ACKs on the wall clock (gcs/commands.py), so there a lost ACK's
+    wait for their ACKs on the wall clock (gcs/mavlink/commands.py), so there a lost ACK's
     retry can fall in another step."""
     lossy = ("--airborne", "--sim-arg=--loss=0.2")
     quiet, a = _fly(tmp_path, "quiet", extra=lossy)

@@ -14,8 +14,8 @@ import pytest
 from gcs.bus.node import NodeConfig, PlannerNode, parse_uavs, snapshot_arrays
 from gcs.bus.schema import MAX_VEHICLE_ID, SchemaError, decode, encode
 from gcs.errors import GcsError
+from gcs.flight.sitl import merge_stats
 from gcs.measure.bench import PlannerNodes
-from gcs.sitl import merge_stats
 from planner.config import FlockConfig
 from planner.planners import make_planner
 from planner.runner import plan_tick

@@ -14,8 +14,8 @@ from types import SimpleNamespace
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from gcs.clock import Clock
-from gcs.fleet import REBOOT_BACK, Fleet
+from gcs.mavlink.clock import Clock
+from gcs.mavlink.fleet import REBOOT_BACK, Fleet
 from sim.errors import SimConfigError
 from sim.faults import FaultConfig, Faults
 from sim.link import Channel

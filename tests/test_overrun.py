@@ -1,4 +1,4 @@
-"""Issue 15: the bridge's lateness decisions (gcs.guard's overrun levels), hand-worked.
+"""Issue 15: the bridge's lateness decisions (gcs.control.guard's overrun levels), hand-worked.
 
 Pure functions only: no flight, no clock (nothing here asserts a wall-clock budget)."""
 
@@ -9,10 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from gcs.control import ControlConfig
-from gcs.errors import GcsConfigError
-from gcs.flightlog import FlightLog
-from gcs.guard import (
+from gcs.control.guard import (
     CAUTION,
     HOLD,
     ON_TIME,
@@ -23,6 +20,9 @@ from gcs.guard import (
     overrun_level,
     sample_ages,
 )
+from gcs.control.loop import ControlConfig
+from gcs.errors import GcsConfigError
+from gcs.record.flightlog import FlightLog
 
 CFG = ControlConfig()  # late_caution 0.05, late_hold 0.5, age_caution 0.5, age_hold 1.0
 
@@ -143,8 +143,8 @@ class _Fleet:
 def _controller():
     from types import SimpleNamespace
 
-    from gcs.clock import Clock
-    from gcs.control import FlockController
+    from gcs.control.loop import FlockController
+    from gcs.mavlink.clock import Clock
     from planner.config import FlockConfig
     from planner.scenario import load_scenario
     fleet = _Fleet()

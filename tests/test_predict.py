@@ -1,4 +1,4 @@
-"""gcs.predict: TIMESYNC delay estimates, the setpoint history, the state prediction, and
+"""gcs.control.predict: TIMESYNC delay estimates, the setpoint history, the state prediction, and
 the closed loop it fixes (issue 7's 200 ms on paper-49)."""
 
 from __future__ import annotations
@@ -10,7 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.predict import MAX_BACK, MAX_WINDOW, Commanded, TimeSync, propagate
+from gcs.control.predict import MAX_BACK, MAX_WINDOW, Commanded, propagate
+from gcs.mavlink.timesync import TimeSync
 from planner.config import FlockConfig
 from planner.dynamics import integrate, speed_yaw_of, velocity_of
 from planner.kernels import integrate_fast
@@ -248,8 +249,8 @@ def test_compiled_rows_agree_with_the_numpy_oracle():
 def test_sample_start_is_the_vehicle_stamp_less_phi_within_a_round_trip_of_arrival():
     from pymavlink.dialects.v20 import ardupilotmega as M
 
-    from gcs.clock import Clock
-    from gcs.fleet import Fleet
+    from gcs.mavlink.clock import Clock
+    from gcs.mavlink.fleet import Fleet
 
     fleet = Fleet(Clock())
     link = type("L", (), {"name": "l", "send": lambda *a: None})()
@@ -278,8 +279,8 @@ def test_sample_start_in_lockstep_is_the_stamp_less_phi_even_after_the_arrival()
     phi is the instant, never past the clock's present."""
     from pymavlink.dialects.v20 import ardupilotmega as M
 
-    from gcs.clock import Clock
-    from gcs.fleet import Fleet
+    from gcs.mavlink.clock import Clock
+    from gcs.mavlink.fleet import Fleet
 
     clock = Clock(lockstep=True)
     fleet = Fleet(clock)
@@ -330,8 +331,8 @@ def test_the_residual_is_a_new_sample_s_distance_from_its_prediction():
     without TIMESYNC before (no base: NaN) or without a new sample (NaN)."""
     from types import SimpleNamespace
 
-    from gcs.clock import Clock
-    from gcs.control import ControlConfig, FlockController
+    from gcs.control.loop import ControlConfig, FlockController
+    from gcs.mavlink.clock import Clock
 
     ctl = FlockController(None, Clock(), load_scenario("paper-5"), None, CFG,
                           ControlConfig(predict=False), np.random.default_rng(0))

@@ -14,10 +14,10 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as M
 from test_reliability_fuzz import FakeClock
 
-from gcs.fleet import Fleet
-from gcs.link import Endpoint, Link
-from gcs.statustext import Reassembler
-from gcs.streams import silence_unused, unused_streams
+from gcs.mavlink.fleet import Fleet
+from gcs.mavlink.link import Endpoint, Link
+from gcs.mavlink.statustext import Reassembler
+from gcs.mavlink.streams import silence_unused, unused_streams
 from sim.simulator import SimConfig, Simulator
 from sim.streams import (
     ARDUCOPTER_PORT_RATES,
@@ -306,8 +306,8 @@ def test_two_links_with_the_same_sysids_are_two_vehicles_each():
     still targets sysid 1; two links of one URL get distinct names."""
     from types import SimpleNamespace
 
-    from gcs.commands import command
-    from gcs.link import LinkManager
+    from gcs.mavlink.commands import command
+    from gcs.mavlink.link import LinkManager
 
     mgr = LinkManager(["udpin:127.0.0.1:0", "udpin:127.0.0.1:0"], 255, lambda *a: None)
     assert [ln.name for ln in mgr.links] == ["udpin:127.0.0.1:0", "udpin:127.0.0.1:0#1"]
@@ -325,7 +325,7 @@ def test_two_links_with_the_same_sysids_are_two_vehicles_each():
 
     import asyncio
 
-    from gcs.clock import Clock
+    from gcs.mavlink.clock import Clock
 
     async def ask():  # unanswered: the wall clock times it out
         return await command(vb, Clock(), M.MAV_CMD_DO_SET_MODE, (1, 4), timeout=0.01,

@@ -94,7 +94,7 @@ def _cases(parser, text: dict, tool: str):
 
 
 def _all_cases():
-    from gcs.options import build_parser as gcs_parser
+    from gcs.flight.options import build_parser as gcs_parser
     from planner.cli import build_parser as planner_parser
     from sim.cli import build_parser as sim_parser
     return (_cases(gcs_parser(), GCS_TEXT, "gcs") + _cases(sim_parser(), SIM_TEXT, "sim")

@@ -1,7 +1,7 @@
 """Hostile bytes on the bridge's receive path (issue 7), in process: random bytes,
 truncated and corrupted frames, and valid frames with absurd or non-finite values go
-through :meth:`gcs.link.Link.feed` into :class:`gcs.fleet.Fleet` and on to the guarded
-plan; no exception escapes and no fleet state becomes non-finite.
+through :meth:`gcs.mavlink.link.Link.feed` into :class:`gcs.mavlink.fleet.Fleet` and on to the
+guarded plan; no exception escapes and no fleet state becomes non-finite.
 
 Bounded for CI (the ``ci``/``dev`` hypothesis profiles, about 10 s together with the
 simulator's raw-bytes test in tests/test_sim_fuzz.py); ``FUZZ_EXAMPLES=N`` runs longer
@@ -17,9 +17,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from gcs.fleet import Fleet
-from gcs.guard import plan_guarded
-from gcs.link import Endpoint, Link
+from gcs.control.guard import plan_guarded
+from gcs.mavlink.fleet import Fleet
+from gcs.mavlink.link import Endpoint, Link
 from planner.config import FlockConfig
 from planner.scenario import load_scenario
 from planner.weights import FixedWeights
@@ -36,7 +36,7 @@ class FakeClock:
     def now(self) -> float:
         return self.t
 
-    def observe(self, vehicle_time: float) -> None:  # gcs.clock.Clock's hook
+    def observe(self, vehicle_time: float) -> None:  # gcs.mavlink.clock.Clock's hook
         assert math.isfinite(vehicle_time)
 
 
@@ -150,7 +150,7 @@ def test_absurd_positions_still_give_a_safe_setpoint(lat, lon, v):
             0, lat[s - 1], lon[s - 1], 0, 0, v[2 * s - 2], v[2 * s - 1], 0, 0), s, 1), ("h", s))
     _assert_finite(fleet)
     pos, vel, _ = fleet.snapshot(fleet.by_slot, 0.0)
-    from gcs.guard import guard_setpoints
+    from gcs.control.guard import guard_setpoints
     g = plan_guarded(_SC, 0.0, pos, vel, -1, FixedWeights(), FlockConfig(),
                      np.random.default_rng(0))
     safe, _ = guard_setpoints(g.v_target, vel, 15.0)

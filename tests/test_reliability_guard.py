@@ -14,9 +14,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.control import ControlConfig
-from gcs.guard import GuardStats, faulty_rows, plan_guarded
-from gcs.mission import Bridge, MissionConfig
+from gcs.control.guard import GuardStats, faulty_rows, plan_guarded
+from gcs.control.loop import ControlConfig
+from gcs.flight.mission import Bridge, MissionConfig
 from planner.config import FlockConfig
 from planner.runner import plan_tick
 from planner.scenario import load_scenario
@@ -94,7 +94,7 @@ def test_only_the_faulty_row_is_replaced(state):
 
 def test_hold_when_even_the_fixed_law_fails(state, monkeypatch):
     sc, pos, vel = state
-    import gcs.guard as guard
+    import gcs.control.guard as guard
 
     def boom(*a, **k):
         raise RuntimeError("no law")
@@ -161,7 +161,7 @@ def test_a_broken_planner_never_reaches_a_vehicle(tmp_path):
 
 # ---------------------------------------------------------------------- silent vehicles
 def test_keep_clear_turns_a_setpoint_away_from_a_held_vehicle():
-    from gcs.guard import keep_clear
+    from gcs.control.guard import keep_clear
     pos = np.array([[0.0, 0.0], [0.0, 10.0]])
     v = np.array([[10.0, 0.0], [10.0, 0.0]])
     held = np.array([[12.0, 0.5]])          # 12 m ahead of vehicle 0, nearly on its path
@@ -185,7 +185,7 @@ def test_keep_clear_turns_a_setpoint_away_from_a_held_vehicle():
 def test_keep_clear_over_near_pairs_is_the_every_pair_loop(seed, n, k, spread):
     """The k-d tree's candidates give exactly the N x K loop's setpoints (its oracle),
     with points on the horizon, inside the radius and on top of a vehicle."""
-    from gcs.guard import keep_clear, keep_clear_dense
+    from gcs.control.guard import keep_clear, keep_clear_dense
     rng = np.random.default_rng(seed)
     pos = rng.uniform(-spread, spread, (n, 2))
     v = rng.normal(0.0, 6.0, (n, 2))
@@ -202,7 +202,7 @@ def test_keep_clear_over_near_pairs_is_the_every_pair_loop(seed, n, k, spread):
 
 
 def test_predicted_hold_of_a_silent_vehicle():
-    from gcs.guard import predicted_holds
+    from gcs.control.guard import predicted_holds
 
     class V:
         has_position, slot, autopilot = True, 0, "ardupilot"

@@ -11,10 +11,10 @@ import sys
 import numpy as np
 from flight_files import HOME, short_scenario
 
-from gcs.control import ControlConfig
+from gcs.control.loop import ControlConfig
+from gcs.flight.mission import Bridge, MissionConfig
 from gcs.measure.reliability import Level, fly_level, table
-from gcs.mission import Bridge, MissionConfig
-from gcs.recording import Recorder
+from gcs.record.recording import Recorder
 from planner.config import FlockConfig
 from planner.scenario import load_scenario
 
@@ -125,7 +125,7 @@ async def _fly_paper5_kill(kill: str) -> tuple:
 def test_the_flock_steers_clear_of_a_silent_vehicle(monkeypatch):
     """paper-5, vehicle 3 silent from t = 30 s: it holds where its setpoint expired and
     vehicle 5, behind it, used to fly into it (2 contacts per run); the bridge now turns
-    setpoints away from its predicted hold point (gcs.guard.keep_clear)."""
+    setpoints away from its predicted hold point (gcs.control.guard.keep_clear)."""
     result, bridge, stats = asyncio.run(_fly_paper5_kill("3@30"))
     assert stats["collisions"] == 0, stats["collisions"]
     assert bridge.controller.guard_stats.cleared > 0

@@ -17,8 +17,8 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from gcs.signing import SigningKeyError, enable_signing
-from gcs.signing import load_key as gcs_load_key
+from gcs.mavlink.signing import SigningKeyError, enable_signing
+from gcs.mavlink.signing import load_key as gcs_load_key
 from sim.errors import SimConfigError
 from sim.signing import SigningGate, signing_time
 from sim.signing import load_key as sim_load_key
@@ -138,8 +138,8 @@ def test_simulator_obeys_only_signed_commands_in_process():
 
 
 def test_bridge_signs_every_frame_with_its_link_id_and_a_monotonic_timestamp():
-    from gcs.link import LinkManager
-    from gcs.signing import SigningConfig
+    from gcs.mavlink.link import LinkManager
+    from gcs.mavlink.signing import SigningConfig
     lm = LinkManager(["udpin:127.0.0.1:0", "udpout:127.0.0.1:9"], 255, lambda *a: None)
     enable_signing(lm, SigningConfig(KEY))
     gate = SigningGate(KEY)
@@ -346,7 +346,7 @@ def test_attacker_on_loopback_cannot_command_a_signed_fleet(tmp_path):
 
 # ---------------------------------------------------------------------- --allow-unsigned
 def test_allow_unsigned_lets_unsigned_frames_through_but_never_from_a_signer():
-    from gcs.signing import SignatureCheck
+    from gcs.mavlink.signing import SignatureCheck
     gate = SignatureCheck(KEY, allow_unsigned=True)
     assert gate.check(decode(arm().pack(signer(None))))             # unsigned: through
     assert not gate.check(decode(arm().pack(signer(bytes(32)))))   # wrong key: still out

@@ -1,4 +1,4 @@
-"""Response models identified online (gcs/response.py, issue 14 item 3)."""
+"""Response models identified online (gcs/control/response.py, issue 14 item 3)."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.predict import propagate
-from gcs.response import CANDIDATES, EQ1, PRIORS, SHAPED_PRIOR, Response, ResponseModels
-from gcs.response_flight import propagate_lag, propagate_shaped, propagate_shaped_numpy
+from gcs.control.predict import propagate
+from gcs.control.response import CANDIDATES, EQ1, PRIORS, SHAPED_PRIOR, Response, ResponseModels
+from gcs.control.response_flight import propagate_lag, propagate_shaped, propagate_shaped_numpy
 from planner.config import FlockConfig
 from planner.dynamics import speed_yaw_of
 from sim.airframe import AIRFRAMES

@@ -137,7 +137,7 @@ def test_paper_scenario_validates(n):
 
 
 def test_gcs_default_scenario():
-    from gcs.flight import default_scenario as _default_scenario
+    from gcs.flight.assemble import default_scenario as _default_scenario
     assert [_default_scenario(n) for n in (None, 1, 3, 5, 49)] == \
         ["paper-5", "paper-5", "paper-5", "paper-5", "paper-49"]
     assert [_default_scenario(n) for n in (6, 48, 50, 100, 250)] == \

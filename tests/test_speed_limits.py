@@ -12,14 +12,14 @@ import sys
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from gcs.speedlimit import SpeedLimits, param_name
+from gcs.mavlink.speedlimit import SpeedLimits, param_name
 from sim.simulator import SimConfig, Simulator
 
 
 class Bridged:
-    """The bridge's view of one vehicle (gcs.fleet.Vehicle's fields the limits use), wired
+    """The bridge's view of one vehicle (gcs.mavlink.fleet.Vehicle's fields the limits use), wired
     in process to a simulated autopilot: what it sends is handled by the autopilot, the
-    PARAM_VALUEs it answers land in ``params`` as gcs.fleet records them."""
+    PARAM_VALUEs it answers land in ``params`` as gcs.mavlink.fleet records them."""
 
     compid = 1
 
@@ -30,7 +30,7 @@ class Bridged:
         self.sim.vehicles[0]._emit = self._heard
 
     def _heard(self, msg) -> None:
-        if msg.get_type() == "PARAM_VALUE":  # as gcs.fleet records it
+        if msg.get_type() == "PARAM_VALUE":  # as gcs.mavlink.fleet records it
             name = param_name(msg.param_id)
             self.params[name] = (float(msg.param_value), self.params.get(name, (0, 0))[1] + 1)
 

@@ -10,7 +10,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..flightlog import TickRecord
+from ..record.flightlog import TickRecord
 from .fleetbus import FleetBus
 from .keys import DEFAULT_REMOTE_AGE
 from .remote import RemoteWeights
@@ -21,7 +21,7 @@ __all__ = ["attach_bus", "fleet_telemetry", "check_command", "compose_setpoints"
 
 def fleet_telemetry(fleet, vehicles: Sequence, now: float) -> dict:
     """Keyword arguments of :meth:`FleetBus.publish_state` (all but ``t``) for the
-    bridge's :class:`gcs.fleet.Fleet` and a list of its vehicles, at clock time ``now``
+    bridge's :class:`gcs.mavlink.fleet.Fleet` and a list of its vehicles, at clock time ``now``
     (vehicle s): last received positions/velocities/yaw, mode, armed, link age since the
     last HEARTBEAT. Reads the fleet's arrays only."""
     slots = np.fromiter((v.slot for v in vehicles), dtype=np.intp, count=len(vehicles))
@@ -47,7 +47,7 @@ def compose_setpoints(sysids: Sequence[int], remote: dict[int, np.ndarray],
     """The tick's setpoints in remote mode: (v (N, 2) m/s, sources (N,)). Row i is
     ``remote[sysids[i]]`` ("remote") when fresh, else ``fallback[i]`` ("fallback": the
     bridge's own plan of the same snapshot, (N, 2)) or, with ``fallback`` None, (0, 0)
-    ("hold"). Pass the result through ``gcs.guard.guard_setpoints`` before sending."""
+    ("hold"). Pass the result through ``gcs.control.guard.guard_setpoints`` before sending."""
     v = np.zeros((len(sysids), 2))
     sources = []
     for i, sid in enumerate(sysids):
@@ -92,7 +92,7 @@ class _Attachment:
         fresh, cols = data.fresh, data.cols
         ids = data.sysids
         rp = self.remote_planner
-        if rp is None:  # the arrays the tick planned (predicted, gcs.predict)
+        if rp is None:  # the arrays the tick planned (predicted, gcs.control.predict)
             fleet, ctl = self.fleet, self.ctl
             planned = data.plan_positions is not None
             pos = data.plan_positions if planned else data.positions
@@ -168,17 +168,17 @@ class _Attachment:
 
 def attach_bus(bridge, bus: FleetBus, rate: float = 10.0, *, remote: bool = False,
                max_age: float = DEFAULT_REMOTE_AGE, wait: float = 0.02) -> asyncio.Task:
-    """Put a running :class:`gcs.mission.Bridge` on the bus without editing it (local
+    """Put a running :class:`gcs.flight.mission.Bridge` on the bus without editing it (local
     planning; call inside its event loop after constructing it, before ``fly``).
 
     Chains the bridge's hooks: every fleet event goes to ``flock/F/events``; after each tick
     the tick's snapshot (the arrays given to ``plan_tick``: positions, velocities and yaw
-    predicted to the tick, :mod:`gcs.predict`) is put with ``tick`` set, so shadow planner
+    predicted to the tick, :mod:`gcs.control.predict`) is put with ``tick`` set, so shadow planner
     nodes plan the same tick, and the setpoints as sent go to
     ``flock/F/uav/<sysid>/setpoint``. A task at ``rate`` Hz (vehicle clock) puts the whole
     fleet's telemetry and serves commands: ``land_all``, ``rtl`` end the flock phase with
     that exit (the bridge's ``on_exit``); ``hold`` pauses it
-    (:meth:`gcs.control.FlockController.hold`: zero velocity to every vehicle, the mission
+    (:meth:`gcs.control.loop.FlockController.hold`: zero velocity to every vehicle, the mission
     clock stopped) and ``resume`` continues it; ``set_velocity`` changes the controller's
     V^e and makes every "track" phase fly the commanded heading from the next tick
     (:func:`planner.scenario.apply_guidance`). Every command is acked and recorded as a fleet event.

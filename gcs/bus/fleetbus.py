@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import zenoh
 
-from ..fleet import sysid_ranges
+from ..mavlink.fleet import sysid_ranges
 from .keys import DEFAULT_REMOTE_AGE, BusConfig, _close_at_exit, open_session
 from .schema import (
     MAX_VEHICLE_ID,

@@ -14,7 +14,7 @@ snapshot under a lock, so a node slower than the tick rate plans the newest snap
 skips older ones (counted).
 
 The yaw given to the planner is the course where the speed exceeds 0.5 m/s, else the
-published heading, as in :class:`gcs.control.FlockController`. An operator's guidance
+published heading, as in :class:`gcs.control.loop.FlockController`. An operator's guidance
 override carried in the snapshot (``guidance``: heading, speed) is applied with
 :func:`planner.scenario.apply_guidance`, which the bridge uses in-process too.
 """

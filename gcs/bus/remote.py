@@ -16,7 +16,7 @@ LOCKSTEP_WAIT = 2.0
 
 class RemoteWeights:
     """A weight planner for the bridge's controller that plans on the bus (``--planner
-    remote`` with no edit of :mod:`gcs.control`): :meth:`weights` puts the tick's snapshot
+    remote`` with no edit of :mod:`gcs.control.loop`): :meth:`weights` puts the tick's snapshot
     on ``flock/F/state`` (with ``tick``), waits up to ``wait`` wall s for the nodes' plans
     of that tick, and returns their weight rows; ``plan_tick`` then computes the same v*
     as the nodes. Rows of UAVs without a fresh plan (older than ``max_age`` clock s, or

@@ -37,8 +37,8 @@ def bench_one(count: int, speedup: float, duration: float, planner: str,
     processes plan the fleet, split in equal ranges, on a loopback Zenoh endpoint, and the
     bridge flies ``--planner remote`` with ``planner`` as its fallback); returns its
     figures."""
-    from ..flight import default_scenario, fly
-    from ..options import build_parser, options_from_args
+    from ..flight.assemble import default_scenario, fly
+    from ..flight.options import build_parser, options_from_args
     record = any(a.startswith("--record") for a in extra or ())  # --gcs-arg=--record=F
     argv = ["--sitl", str(count), "--airborne", "--speedup", repr(speedup), "--duration",
             repr(duration), "--quiet",
@@ -315,8 +315,8 @@ def kernel_costs(counts: list[int], reps: int = 5) -> list[dict]:
     """Per-tick CPU ms of the bridge's kernels at each N, in this process (no flight, no
     simulator: what N > 250 would cost, where one link cannot carry the fleet): the plan
     (:func:`planner.sparse.plan_tick_sparse`, and the dense :func:`planner.runner.plan_tick`
-    up to 1000), a tick's and a second's setpoint frames (:func:`gcs.wire.velocity_frame`,
-    14 a vehicle second) and a second's positions parsed (:func:`gcs.wire.parse_datagram`,
+    up to 1000), a tick's and a second's setpoint frames (:func:`gcs.mavlink.wire.velocity_frame`,
+    14 a vehicle second) and a second's positions parsed (:func:`gcs.mavlink.wire.parse_datagram`,
     10 a vehicle second)."""
     import time
 
@@ -330,9 +330,9 @@ def kernel_costs(counts: list[int], reps: int = 5) -> list[dict]:
     from planner.sparse import plan_tick_sparse
     from planner.sparse import warm_up as warm_sparse
 
-    from ..link import new_parser
-    from ..threads import single_blas_thread
-    from ..wire import parse_datagram, velocity_frame
+    from ..control.threads import single_blas_thread
+    from ..mavlink.link import new_parser
+    from ..mavlink.wire import parse_datagram, velocity_frame
 
     single_blas_thread()
     warm_sparse()

@@ -8,7 +8,7 @@ inter-UAV distance (the bridge's tick samples, and the simulator's truth: 3-D, e
 physics step) and obstacle clearance (m), pairs below D_II = 2 m, collisions the
 simulator detected (bodies closer than 2 m, or touching an obstacle), link losses, the
 prediction's residual (99th percentile, m: how well the bridge knew where each vehicle
-was going, ``gcs.control.FlockController._residual``), and whether the flight
+was going, ``gcs.control.loop.FlockController._residual``), and whether the flight
 completed (exit 0, every vehicle flew the flock phase to its end and landed). CTOHA,
 CTOYA and the distances are over the vehicles present at every tick (the bridge's
 summary): "-" when no vehicle was (each was left out of some tick).

@@ -1,5 +1,5 @@
 """``python -m gcs.measure.response_bench [N]``: the tick's cost of the response models
-(:mod:`gcs.response`) for N vehicles (default 49), in process; prints one JSON line. The
+(:mod:`gcs.control.response`) for N vehicles (default 49), in process; prints one JSON line. The
 vehicles fly the shaped model with ArduCopter's corner rule (the arducopter airframe's
 law) at ArduCopter's limits."""
 
@@ -13,8 +13,8 @@ import numpy as np
 from planner.config import FlockConfig
 from planner.dynamics import speed_yaw_of
 
-from ..response import CANDIDATES, ResponseModels
-from ..response_flight import propagate_shaped
+from ..control.response import CANDIDATES, ResponseModels
+from ..control.response_flight import propagate_shaped
 
 __all__ = ["bench"]
 

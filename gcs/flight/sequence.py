@@ -1,0 +1,212 @@
+"""Each vehicle's steps of the flight sequence (:mod:`gcs.flight.mission`): **prepare** (the
+guided mode and arming, retried every ``arm_retry`` s until ``arm_timeout`` with the
+autopilot's STATUSTEXT reason kept; NAV_TAKEOFF to the altitude, param7 above home on
+ArduPilot and AMSL on PX4; PX4's OFFBOARD once a setpoint stream runs), a **mode** for a
+role (guided, hold, land, rtl) on many vehicles at once, and the **end** (land, RTL or
+hold, then the wait until every vehicle is disarmed).
+
+:class:`VehicleSteps` is a part of :class:`gcs.flight.mission.Bridge` (a mixin): it uses the
+bridge's ``clock``, ``fleet``, ``mission``, ``controller``, ``reports``, ``refusals``,
+``arming`` and its ``_command``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+from ..mavlink.commands import Outcome, mode_params
+from ..mavlink.fleet import Vehicle
+from ..record import progress
+
+__all__ = ["VehicleSteps", "VehicleReport"]
+
+
+@dataclass
+class VehicleReport:
+    """What happened to one vehicle."""
+
+    sysid: int
+    autopilot: str
+    flew: bool = False
+    """Took part in the flock phase."""
+    failure: str | None = None
+    """Why it did not fly (the refusal with the autopilot's reason)."""
+    arm_attempts: int = 0
+    lost: int = 0
+    """Times it was marked lost."""
+    landed: bool = False
+    outcomes: list[Outcome] = field(default_factory=list)
+
+
+class VehicleSteps:
+    """Prepare, modes and the end, per vehicle (see the module docstring)."""
+
+    # ------------------------------------------------------------------ 3. prepare
+    async def _arm(self, v: Vehicle, rep: VehicleReport) -> bool:
+        """Guided mode (ArduPilot; PX4 switches to OFFBOARD later) and arm, both retried
+        every ``arm_retry`` s until ``arm_timeout``: a vehicle not ready yet (no position
+        estimate) refuses either with a STATUSTEXT reason, kept for the report."""
+        deadline = self.clock.now() + self.mission.arm_timeout
+        guided, params = mode_params(v.autopilot, "guided")
+        self.arming.add(v.sysid)
+        try:
+            return await self._arm_retries(v, rep, deadline, guided, params)
+        finally:
+            self.arming.discard(v.sysid)
+
+    async def _arm_retries(self, v: Vehicle, rep: VehicleReport, deadline: float,
+                           guided: str, params: tuple) -> bool:
+        mc = self.mission
+        step, last = "arming", None
+        while True:
+            if v.autopilot != "px4" and v.mode != guided:
+                step = f"mode {guided}"
+                last = await self._command(v, M.MAV_CMD_DO_SET_MODE, *params)
+            if last is None or last.ok or step == "arming":
+                step = "arming"
+                rep.arm_attempts += 1
+                last = await self._command(v, M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+                if last.ok:
+                    return True
+            if self.clock.now() + mc.arm_retry > deadline:
+                break
+            if self.refusals.note(v.sysid, last.reason or f"{step} {last.describe()}"):
+                progress.PROGRESS.info("vehicle %d: %s %s; retrying (repeats not shown)",
+                                       v.sysid, step, last.describe())
+            await self.clock.sleep(mc.arm_retry)
+            step = "arming"
+        rep.failure = (f"{step} refused for {mc.arm_timeout:g} s ({rep.arm_attempts} arming "
+                       f"attempts): {last.describe()}")
+        return False
+
+    async def _prepare(self, v: Vehicle, altitude: float) -> bool:
+        rep = self.reports[v.sysid]
+        ap = v.autopilot
+        if not await self._arm(v, rep):
+            return False
+        if ap == "px4":
+            amsl = (v.home_amsl or 0.0) + altitude
+            out = await self._command(v, M.MAV_CMD_NAV_TAKEOFF, -1, 0, 0, math.nan, math.nan,
+                                      math.nan, amsl)
+        else:
+            out = await self._command(v, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0,
+                                      altitude)
+        if not out.ok:
+            rep.failure = f"takeoff refused: {out.describe()}"
+            await self._command(v, M.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
+            return False
+        deadline = self.clock.now() + self.mission.takeoff_timeout
+        while self.fleet.alt[v.slot] < altitude - max(0.5, 0.05 * altitude):
+            if self.clock.now() > deadline or v.lost or not v.armed and \
+                    self.clock.now() > deadline - self.mission.takeoff_timeout + 2.0:
+                rep.failure = (f"did not reach {altitude:g} m within "
+                               f"{self.mission.takeoff_timeout:g} s "
+                               f"(at {self.fleet.alt[v.slot]:.1f} m, {v.mode}, "
+                               f"{'armed' if v.armed else 'disarmed'})")
+                await self._finish_one(v, "land")
+                return False
+            await self.clock.sleep(0.1)
+        return True
+
+    async def prepare(self, vehicles: list[Vehicle]) -> list[Vehicle]:
+        """Mode, arm, take off every vehicle concurrently; returns those that made it."""
+        mc = self.mission
+        alts = {v.sysid: mc.altitude + i * mc.altitude_step for i, v in enumerate(vehicles)}
+        waiting = asyncio.ensure_future(progress.arm_wait(self, vehicles))
+        try:
+            results = await asyncio.gather(*(self._prepare(v, alts[v.sysid])
+                                             for v in vehicles))
+        finally:
+            waiting.cancel()
+        ok = [v for v, good in zip(vehicles, results, strict=True) if good]
+        self.fleet.event("airborne", 0, f"airborne: {len(ok)} of {len(vehicles)} vehicles "
+                         f"at {mc.altitude:g} m" + (f" (+{mc.altitude_step:g} m each)"
+                                                   if mc.altitude_step else ""))
+        for v, good in zip(vehicles, results, strict=True):
+            if not good:
+                self.fleet.event("refused", v.sysid, f"vehicle {v.sysid} will not fly: "
+                                 f"{self.reports[v.sysid].failure}", "error")
+        px4 = [v for v in ok if v.autopilot == "px4"]
+        for v in await self.set_modes(px4, "guided"):  # OFFBOARD, after 1 s of setpoints
+            rep = self.reports[v.sysid]
+            rep.failure = (f"mode {mode_params('px4', 'guided')[0]} refused: "
+                           f"{rep.outcomes[-1].describe()}")
+            self.fleet.event("refused", v.sysid, f"vehicle {v.sysid} will not fly: "
+                             f"{rep.failure}", "error")
+            ok.remove(v)
+            await self._finish_one(v, "land")
+        return ok
+
+    async def set_modes(self, vehicles: list[Vehicle], role: str) -> list[Vehicle]:
+        """The mode of ``role`` ("guided", "hold", ...) on every vehicle not in it yet,
+        concurrently; PX4's OFFBOARD only after a second of setpoints (zero velocity to a
+        vehicle not being sent one; the stream goes on, and widens to every participant
+        when the flight starts). Returns the vehicles that refused (each an event; the
+        outcome is the last in its report)."""
+        ctl = self.controller
+        todo = [(v, *mode_params(v.autopilot, role)) for v in vehicles]
+        todo = [(v, name, params) for v, name, params in todo if v.mode != name]
+        px4 = [v for v, _, _ in todo if role == "guided" and v.autopilot == "px4"]
+        if px4:  # OFFBOARD engages only with a setpoint stream running
+            for v in px4:
+                ctl.targets.setdefault(v.slot, np.zeros(2))
+            ctl.start_stream(px4)  # a stream running already (mid-flight) covers them
+            await self.clock.sleep(1.0)
+        stopping = role in ("hold", "brake", "land", "rtl")  # resent fast: see stop_resend
+        outs = await asyncio.gather(*(self._command(v, M.MAV_CMD_DO_SET_MODE, *params,
+                                                    stopping=stopping)
+                                      for v, _, params in todo))
+        refused = []
+        for (v, name, _), out in zip(todo, outs, strict=True):
+            if not out.ok:
+                refused.append(v)
+                self.fleet.event("refused", v.sysid, f"vehicle {v.sysid}: mode {name} "
+                                 f"refused: {out.describe()}", "error")
+        return refused
+
+    # ------------------------------------------------------------------ 5. land
+    async def _finish_one(self, v: Vehicle, how: str) -> None:
+        if how == "land":
+            out = await self._command(v, M.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, 0, 0, 0,
+                                      stopping=True)
+        elif how == "rtl":
+            out = await self._command(v, M.MAV_CMD_NAV_RETURN_TO_LAUNCH, stopping=True)
+        else:
+            out = Outcome(v.sysid, 0, None, 0)
+        if not out.ok:  # fall back to the mode itself
+            role = {"land": "land", "rtl": "rtl"}.get(how, "hold")
+            _, params = mode_params(v.autopilot, role)
+            await self._command(v, M.MAV_CMD_DO_SET_MODE, *params, stopping=True)
+
+    async def finish(self, vehicles: list[Vehicle]) -> None:
+        """``on_exit`` for every vehicle, then wait for them to disarm (land, rtl)."""
+        how = self.mission.on_exit
+        self.controller.stop_stream()
+        doing = {"land": "landing", "rtl": "returning to launch"}.get(how, "holding")
+        self.fleet.event("landing", 0, f"{doing} {len(vehicles)} vehicles")
+        for v in vehicles:
+            if v.lost:
+                self.fleet.event("not-commanded", v.sysid, f"vehicle {v.sysid} is lost: "
+                                 f"cannot {how} it (its own failsafes apply)", "error")
+        vehicles = [v for v in vehicles if not v.lost]
+        await asyncio.gather(*(self._finish_one(v, how) for v in vehicles))
+        if how == "hold":
+            return
+        deadline = self.clock.now() + self.mission.land_timeout
+        while self.clock.now() < deadline:
+            flying = [v for v in vehicles if v.armed and not v.lost]
+            if not flying:
+                break
+            await self.clock.sleep(0.25)
+        for v in vehicles:
+            self.reports[v.sysid].landed = not v.armed
+            if v.armed:
+                self.fleet.event("not-landed", v.sysid, f"vehicle {v.sysid} still armed "
+                                 f"after {self.mission.land_timeout:g} s", "error")
+        self.fleet.event("landed-all", 0, f"landed: {sum(not v.armed for v in vehicles)} of "
+                         f"{len(vehicles)} vehicles disarmed")
