@@ -1,10 +1,13 @@
-"""How a flight recording looks in the rerun viewer: layout, map, colours (issue 16).
+"""How a flight recording looks in the rerun viewer: layout, map, colours.
 
 The map (panel (a)) is drawn north up: rerun's 2D y axis points down, so a point
 (North n, East e) m is drawn at (x, y) = (e, -n) (:func:`map_xy`). Every UAV keeps one
-colour (:func:`uav_colors`) in the map, its track and every time series. Obstacle bodies
-are drawn above their margins (outlines), a 100 m grid, a scale bar and a north arrow
-give the scale, and the view is framed on the flight (:func:`frame`).
+colour (:func:`uav_colors`) in the map, its path and every time series. Each UAV's path
+so far is the ``flock/paths`` segments logged up to the cursor: the map view shows that
+entity over the time range (-inf, cursor] (:data:`PATHS`), every other entity at the
+cursor. Obstacle bodies are drawn above their margins (outlines), a 100 m grid, a scale
+bar and a north arrow give the scale, and the view is framed on the paths and the
+obstacles' margins (:func:`flight_frame`).
 
 The time series show the whole flock phase (their time axis is set to it, not a window
 following the cursor), the time panel selects the flock phase, and the events table
@@ -20,12 +23,18 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Frame", "DRAW", "MAP_ASPECT", "map_xy", "uav_colors", "frame", "frame_of_scenario",
-           "circle", "grid_lines", "blueprint"]
+__all__ = ["Frame", "DRAW", "MAP_ASPECT", "ENVELOPE_M", "PATHS", "map_xy", "uav_colors",
+           "frame", "flight_frame", "frame_of_scenario", "circle", "grid_lines", "blueprint"]
 
-DRAW = {"grid": 0.0, "envelopes": 1.0, "trajectories": 2.0, "tracks": 3.0,
+DRAW = {"grid": 0.0, "envelopes": 1.0, "trajectories": 2.0, "paths": 3.0,
         "setpoints": 4.0, "obstacles": 10.0, "uavs": 20.0, "scale": 30.0}
 """Draw order per map entity: higher is drawn on top."""
+
+ENVELOPE_M = 10.0
+"""The obstacle margin drawn around each body, m (D_l)."""
+
+PATHS = "/flock/paths"
+"""The entity of the paths' segments, shown over (-inf, cursor] of mission time."""
 
 DESIRED_COLOR = (255, 255, 255)
 """The desired value's line in (b) and (c)."""
@@ -93,10 +102,30 @@ def frame(ne: np.ndarray, margin: float = 0.08, pad: float = 30.0,
     return Frame((float(lo[0]), float(hi[0])), (float(lo[1]), float(hi[1])))
 
 
+def _discs(obstacles: Any, envelope: float) -> np.ndarray:
+    """(4 M, 2) (North, East) m: the north, south, east and west extremes of each of the M
+    obstacles' (North, East, radius) margins, radius + ``envelope`` m."""
+    obst = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+    r = obst[:, 2] + envelope
+    n, e = obst[:, 0], obst[:, 1]
+    return np.concatenate([np.stack([n + r, e], axis=1), np.stack([n - r, e], axis=1),
+                           np.stack([n, e + r], axis=1), np.stack([n, e - r], axis=1)])
+
+
+def flight_frame(positions: np.ndarray, obstacles: Any, envelope: float = ENVELOPE_M,
+                 aspect: float | None = MAP_ASPECT) -> Frame:
+    """The map's view of a flight: :func:`frame` (8 % of the size, at least 30 m, on every
+    side; then ``aspect``) of the union of the finite (North, East) m ``positions`` (any
+    shape (..., 2): every UAV's path) and the obstacles' margins (``obstacles`` (M, 3):
+    North, East, radius m; each disc grown by ``envelope`` m)."""
+    pts = np.asarray(positions, dtype=float).reshape(-1, 2)
+    return frame(np.concatenate([pts, _discs(obstacles, envelope)]), aspect=aspect)
+
+
 def frame_of_scenario(scenario: Any) -> Frame:
-    """Before the flight: the start, the obstacles and the start flown straight for the
-    scenario's t_max (where the flock would be without turning)."""
-    pts = [np.asarray(scenario.obstacles, dtype=float).reshape(-1, 3)[:, :2]]
+    """Before the flight: the start, the obstacles' margins and the start flown straight
+    for the scenario's t_max (where the flock would be without turning)."""
+    pts = [_discs(scenario.obstacles, ENVELOPE_M)]
     start = scenario.initial_positions
     if start is not None:
         start = np.asarray(start, dtype=float).reshape(-1, 2)
@@ -115,25 +144,33 @@ def circle(center: tuple[float, float], r: float, k: int = 48) -> np.ndarray:
 
 def grid_lines(f: Frame, step: float = 100.0) -> tuple[list[np.ndarray], list[np.ndarray],
                                                        list[str]]:
-    """Grid lines every ``step`` m across ``f`` (map coordinates): (strips, label
-    positions, labels "N 600 m" / "E 100 m")."""
+    """Grid lines every ``step`` m across ``f`` (map coordinates): (strips: (2, 2) each,
+    label positions: (2,) each, labels "N 600 m" / "E 100 m"; zero is "N 0 m", never
+    "N -0 m")."""
     strips, at, labels = [], [], []
     for e in np.arange(math.ceil(f.x[0] / step) * step, f.x[1] + 1e-9, step):
         strips.append(np.array([[e, f.y[0]], [e, f.y[1]]], dtype=np.float32))
         at.append(np.array([e, f.y[1] - 0.01 * f.height], dtype=np.float32))  # inside
-        labels.append(f"E {e:g} m")
+        labels.append(f"E {_metres(e)} m")
     for y in np.arange(math.ceil(f.y[0] / step) * step, f.y[1] + 1e-9, step):
         strips.append(np.array([[f.x[0], y], [f.x[1], y]], dtype=np.float32))
         at.append(np.array([f.x[0] + 0.06 * f.width, y], dtype=np.float32))
-        labels.append(f"N {-y:g} m")
+        labels.append(f"N {_metres(-y)} m")
     return strips, at, labels
+
+
+def _metres(v: float) -> str:
+    """A grid coordinate, m, as text: ``-0.0`` (the north label of y = 0) prints as "0"."""
+    return f"{float(v) + 0.0:g}"  # -0.0 + 0.0 is +0.0
 
 
 def blueprint(f: Frame | None = None, duration: float | None = None) -> Any:
     """The layout: (a) the map, tall, on the left; (b) airspeed and (c) yaw, (d) minimum
     distance, (e) sum obj1 and (f) sum obj2 on the right above the events. ``f`` frames
     the map, ``duration`` (the flock phase, s) sets the time series' time axis and the
-    time panel's selection; without them the viewer's defaults apply."""
+    time panel's selection; without them the viewer's defaults apply. The map shows
+    :data:`PATHS` over (-inf, cursor] of mission time (every path so far), the rest of
+    its entities at the cursor."""
     import rerun.blueprint as rrb
     from rerun.blueprint.components import AbsoluteTimeRange
     from rerun.blueprint.encodings import TextLogColumn, TimelineColumn
@@ -153,6 +190,8 @@ def blueprint(f: Frame | None = None, duration: float | None = None) -> Any:
         return rrb.TimeSeriesView(origin=origin, name=name, axis_x=axis, plot_legend=legend)
 
     bounds = None if f is None else rrb.VisualBounds2D(x_range=f.x, y_range=f.y)
+    so_far = rrb.VisibleTimeRange("mission_time", start=rrb.TimeRangeBoundary.infinite(),
+                                  end=rrb.TimeRangeBoundary.cursor_relative())
     events = rrb.TextLogView(
         origin="/events", name="events",
         columns=rrb.TextLogColumns(
@@ -164,7 +203,7 @@ def blueprint(f: Frame | None = None, duration: float | None = None) -> Any:
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial2DView(origin="/flock", name="(a) trajectories, north up (grid 100 m)",
-                              visual_bounds=bounds),
+                              visual_bounds=bounds, overrides={PATHS: so_far}),
             rrb.Vertical(
                 rrb.Horizontal(
                     series("/airspeed", "(b) airspeed m/s (white: desired)", hidden),

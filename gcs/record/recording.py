@@ -8,8 +8,10 @@ rerun's 2D y axis points down; :mod:`gcs.record.blueprint`; each UAV has one col
 * ``flock/grid`` (static) - 100 m grid lines with their labels, ``flock/scale`` a 100 m
   scale bar and a north arrow;
 * ``flock/uavs`` - Points2D of every vehicle now, labelled by sysid, one batch per tick;
-* ``flock/tracks`` - LineStrips2D, each vehicle's last ``TRACK_S`` s (every other tick's
-  position back from the current one), one batch per tick;
+* ``flock/paths`` - LineStrips2D, one batch of N strips per tick (strip j is participant
+  j's): its segment from its previous sample to this one (its first sample alone; empty
+  when it is not fresh). The map view shows this entity over (-inf, cursor], so each
+  vehicle's path so far grows with the cursor; 2 points per vehicle per tick, O(T);
 * ``flock/setpoints`` - Arrows2D, v* as sent (m/s drawn as m: where it heads in 1 s);
 * ``flock/trajectories`` - LineStrips2D of the whole flight, logged at its end;
 * ``airspeed/uav`` - Scalars, one series per vehicle (|V|); ``airspeed/desired`` one
@@ -29,7 +31,8 @@ Time: ``rec.set_time("mission_time", duration=t)``; events before the flock phas
 and logged at negative mission times once t = 0 is known. One batched call per entity
 per tick.
 The default blueprint lays out the paper's six panels (Fig. 3 a-f) plus the event log;
-at the end of the flight it is sent again, framed on the flight and with its duration.
+at the end of the flight it is sent again, framed on the paths and the obstacles' margins
+(:func:`gcs.record.blueprint.flight_frame`) and with the flight's duration.
 The recording's application id is ``flockbridge``, its name the scenario and the date.
 """
 
@@ -45,10 +48,10 @@ import numpy as np
 from .blueprint import (
     DESIRED_COLOR,
     DRAW,
-    MAP_ASPECT,
+    ENVELOPE_M,
     blueprint,
     circle,
-    frame,
+    flight_frame,
     frame_of_scenario,
     grid_lines,
     map_xy,
@@ -57,15 +60,10 @@ from .blueprint import (
 from .flightlog import TickRecord
 from .progress import pair_distances
 
-__all__ = ["Recorder", "default_path", "blueprint", "ENTITIES", "TRACK_S"]
-
-TRACK_S = 10.0
-"""Length of each vehicle's track on the map, s of mission time."""
-ENVELOPE_M = 10.0
-"""The obstacle margin drawn around each body, m (D_l)."""
+__all__ = ["Recorder", "default_path", "blueprint", "ENTITIES"]
 
 ENTITIES = ("flock/obstacles", "flock/envelopes", "flock/grid", "flock/scale", "flock/uavs",
-            "flock/tracks", "flock/setpoints", "flock/trajectories",
+            "flock/paths", "flock/setpoints", "flock/trajectories",
             "airspeed/uav", "airspeed/desired", "yaw/uav", "yaw/desired", "min_distance",
             "objectives/obj1", "objectives/obj2", "setpoints/speed", "events")
 """Every entity path a flight recording holds."""
@@ -104,7 +102,8 @@ class Recorder:
         self.t0: float | None = None
         """Clock time of mission t = 0 (None until the flock phase starts)."""
         self._pending: list[tuple[float, Any]] = []
-        self._track: list[tuple[float, np.ndarray, np.ndarray]] = []
+        self._last = np.full((0, 2), np.nan, dtype=np.float32)
+        """(N, 2) map m: each participant's last sample (NaN before its first)."""
 
     def setup(self, scenario: Any, sysids: list[int]) -> None:
         """Static content: obstacles, the map's grid, series names and colours; the
@@ -113,8 +112,7 @@ class Recorder:
         self.sysids = list(sysids)
         self._index = {s: i for i, s in enumerate(self.sysids)}
         self.colors = uav_colors(len(sysids))
-        self._ring = np.full((max(2, round(TRACK_S / scenario.ts) + 1), len(sysids), 2),
-                             np.nan, dtype=np.float32)
+        self._last = np.full((len(sysids), 2), np.nan, dtype=np.float32)
         names = [str(s) for s in sysids]
         date = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
         rec.send_recording_name(f"{scenario.name}, {len(sysids)} UAVs, {date}")
@@ -210,19 +208,9 @@ class Recorder:
         rec.log("flock/uavs", rr.Points2D(xy, radii=rr.Radius.ui_points(4.0), colors=colors,
                                           labels=[str(s) for s in ids],
                                           show_labels=True, draw_order=DRAW["uavs"]))
-        self._ring = np.roll(self._ring, -1, axis=0)
-        self._ring[-1] = np.nan
-        self._ring[-1, cols] = xy
-        tracks, track_colors = [], []
-        for j in range(n):
-            p = self._ring[::-2, j][::-1]  # every other tick back from now (half the size)
-            p = p[np.isfinite(p).all(axis=1)]
-            if len(p) > 1:
-                tracks.append(p)
-                track_colors.append(self.colors[j])
-        rec.log("flock/tracks", rr.LineStrips2D(tracks, colors=track_colors or None,
-                                                radii=rr.Radius.ui_points(1.5),
-                                                draw_order=DRAW["tracks"]))
+        rec.log("flock/paths", rr.LineStrips2D(self._segments(cols, xy), colors=self.colors,
+                                               radii=rr.Radius.ui_points(1.0),
+                                               draw_order=DRAW["paths"]))
 
         def full(values: np.ndarray) -> np.ndarray:  # one value per participant, NaN gaps
             out = np.full(n, np.nan)
@@ -251,6 +239,17 @@ class Recorder:
             rec.log("objectives/obj2", rr.Scalars(float(np.sum(data.obj2))))
         self.ticks += 1
 
+    def _segments(self, cols: np.ndarray, xy: np.ndarray) -> list[np.ndarray]:
+        """This tick's piece of every path: N strips, strip j participant j's: (2, 2) map m
+        from its last sample to ``xy`` (its row in ``cols``), (1, 2) at its first sample,
+        (0, 2) when it is not among the (K,) ``cols``; ``xy`` (K, 2) map m."""
+        out = [np.zeros((0, 2), dtype=np.float32) for _ in range(len(self._last))]
+        for c, p in zip(cols, np.asarray(xy, dtype=np.float32), strict=True):
+            last = self._last[c]
+            out[c] = np.stack([last, p]) if np.isfinite(last).all() else p[None]
+            self._last[c] = p
+        return out
+
     def close(self, log: Any = None) -> None:
         """Trajectories of the whole flight, then flush and close the file."""
         rr, rec = self.rr, self.rec
@@ -269,9 +268,7 @@ class Recorder:
                 rec.log("flock/trajectories", rr.LineStrips2D(
                     strips, colors=colors, radii=rr.Radius.ui_points(0.75),
                     draw_order=DRAW["trajectories"]))
-                obst = np.asarray(log.obstacles, dtype=float).reshape(-1, 3)[:, :2]
-                self._map_furniture(frame(np.concatenate([log.positions.reshape(-1, 2),
-                                                          obst]), aspect=MAP_ASPECT))
+                self._map_furniture(flight_frame(log.positions, log.obstacles, ENVELOPE_M))
                 rec.send_blueprint(blueprint(self.frame, float(log.t[-1])))
         # a viewer that never came up (--view without a display) must not hang the exit
         try:

@@ -12,7 +12,9 @@ footer: its writer stopped before closing it) or non-rerun file is a
   ``mesa-vulkan-drivers``, will do) opens the file, puts the cursor at ``--at`` s of
   mission time (default: the middle of the flock phase), paused, and saves what it shows
   with its own screenshot call once two successive shots agree (the data loaded, the
-  start-up notices gone).
+  start-up notices gone). Without a Vulkan driver (:func:`vulkan_driver_present`: no
+  driver manifest where the Vulkan loader looks) a :class:`ViewerError` says so in one
+  line before any viewer starts.
 
 Only :mod:`gcs.cli` exits; everything here raises.
 """
@@ -35,7 +37,18 @@ from typing import Any
 
 from ..errors import RecordingError, ViewerError
 
-__all__ = ["FlightSpan", "check_recording", "open_window", "screenshot", "main"]
+__all__ = ["FlightSpan", "check_recording", "vulkan_driver_present", "open_window",
+           "screenshot", "main"]
+
+ICD_DIRS = ("/etc/vulkan/icd.d", "/usr/local/share/vulkan/icd.d", "/usr/share/vulkan/icd.d")
+"""Where the Vulkan loader looks for driver manifests (ICD ``*.json`` files) on Linux,
+besides the ``vulkan/icd.d`` directories under ``$XDG_CONFIG_HOME``, ``$XDG_CONFIG_DIRS``,
+``$XDG_DATA_HOME`` and ``$XDG_DATA_DIRS``."""
+
+NO_VULKAN = ("no Vulkan driver is installed (no driver manifest *.json in "
+             "/usr/share/vulkan/icd.d, /etc/vulkan/icd.d or $VK_DRIVER_FILES / "
+             "$VK_ICD_FILENAMES), and a headless viewer needs one: Debian's "
+             "mesa-vulkan-drivers (apt-get install mesa-vulkan-drivers)")
 
 NO_DISPLAY_HINT = ("for a picture without one: gcs review FILE.rrd --screenshot out.png "
                    "(a headless viewer; needs a Vulkan driver, e.g. Debian's "
@@ -97,6 +110,45 @@ def _map_span(reader: Any) -> FlightSpan | None:
             if v is not None:
                 lo, hi = min(lo, v.total_seconds()), max(hi, v.total_seconds())
     return FlightSpan(lo, hi) if lo <= hi else None
+
+
+def _has_manifest(entry: str | Path) -> bool:
+    """``entry`` is a ``*.json`` file or a directory holding one."""
+    p = Path(entry)
+    if p.is_dir():
+        return any(q.is_file() for q in p.glob("*.json"))
+    return p.suffix == ".json" and p.is_file()
+
+
+def _loader_dirs(env: dict[str, str]) -> list[str]:
+    """The Vulkan loader's search directories for driver manifests, in its order."""
+    home = env.get("HOME", "")
+    config = [env.get("XDG_CONFIG_HOME") or (f"{home}/.config" if home else "")]
+    config += (env.get("XDG_CONFIG_DIRS") or "/etc/xdg").split(os.pathsep)
+    data = [env.get("XDG_DATA_HOME") or (f"{home}/.local/share" if home else "")]
+    data += (env.get("XDG_DATA_DIRS") or "/usr/local/share:/usr/share").split(os.pathsep)
+    dirs = [f"{d}/vulkan/icd.d" for d in config + data if d] + list(ICD_DIRS)
+    return list(dict.fromkeys(dirs))  # in order, once each
+
+
+def vulkan_driver_present(dirs: list[str | Path] | None = None,
+                          env: dict[str, str] | None = None) -> bool:
+    """Whether the Vulkan loader would find a driver manifest (an ICD ``*.json``).
+
+    ``env`` (default ``os.environ``): ``VK_DRIVER_FILES`` or, failing it,
+    ``VK_ICD_FILENAMES`` (paths joined by ``os.pathsep``, each a manifest or a directory of
+    them) replace the search, as they do for the loader; ``VK_ADD_DRIVER_FILES`` adds to
+    it. Otherwise ``dirs`` (default: the loader's directories, :data:`ICD_DIRS` and the
+    XDG ones) are searched for ``*.json``. A manifest found says a driver is installed,
+    not that it works (the viewer's own error says that)."""
+    env = dict(os.environ) if env is None else env
+    chosen = env.get("VK_DRIVER_FILES") or env.get("VK_ICD_FILENAMES")
+    if chosen:
+        entries: list[str | Path] = [e for e in chosen.split(os.pathsep) if e]
+    else:
+        entries = list(_loader_dirs(env) if dirs is None else dirs)
+    entries += [e for e in env.get("VK_ADD_DRIVER_FILES", "").split(os.pathsep) if e]
+    return any(_has_manifest(e) for e in entries)
 
 
 def _rerun_exe() -> str:
@@ -216,7 +268,10 @@ def open_window(path: Path, span: FlightSpan | None, timeout: float = 60.0) -> N
 def screenshot(path: Path, png: Path, span: FlightSpan | None, at: float | None = None,
                size: str = "1600x1000", timeout: float = 180.0) -> Path:
     """What a headless viewer shows of ``path`` at mission time ``at`` (default: the
-    middle of the flock phase), saved to ``png``."""
+    middle of the flock phase), saved to ``png``; without a Vulkan driver a one-line
+    :class:`ViewerError` before any viewer starts."""
+    if not vulkan_driver_present():
+        raise ViewerError(NO_VULKAN)
     viewer = _Viewer(["--headless", "--window-size", size], timeout,
                      hint="; a headless viewer needs a Vulkan driver (Debian: "
                      "apt-get install mesa-vulkan-drivers)")
