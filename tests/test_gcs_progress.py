@@ -108,7 +108,7 @@ def test_pair_watch_counts_each_closing(closes: list[bool]) -> None:
 
 
 def test_log_event_repeated_refusal_while_arming_is_one_info_line(caplog) -> None:
-    refusals = RefusalLog()
+    refusals = RefusalLog(group_window=2.0)
     ev = Event(1.0, "statustext", 3, "vehicle 3: PreArm: Need Position Estimate", "error")
     again = Event(2.0, "statustext", 3, "vehicle 3: Arm: Need Position Estimate", "error")
     with caplog.at_level(logging.DEBUG, logger="gcs"):
@@ -116,7 +116,8 @@ def test_log_event_repeated_refusal_while_arming_is_one_info_line(caplog) -> Non
         assert log_event(again, refusals, {3}) is False  # not logged, not recorded
         crash = Event(2.5, "statustext", 3, "vehicle 3: Crash: Disarming", "error")
         assert log_event(crash, refusals, set()) is True  # not a refusal: an ERROR
-        assert log_event(Event(3.0, "flock", 0, "flocking 5 vehicles"), refusals, set())
+        # a phase says what was held before it (vehicle 3's refusal, 2 s not yet past)
+        assert log_event(Event(2.6, "flock", 0, "flocking 5 vehicles"), refusals, set())
         assert log_event(Event(3.0, "statustext", 3, "vehicle 3: EKF3 IMU0 is using GPS"),
                          refusals, {3})
         # before (or after) its arming attempts: a PreArm repeat is still not an ERROR
@@ -129,17 +130,54 @@ def test_log_event_repeated_refusal_while_arming_is_one_info_line(caplog) -> Non
                                    f"{t:.1f} s (no fresh position)", "warning"), refusals, set())
     recs = [(r.name, r.levelname, r.getMessage()) for r in caplog.records]
     assert recs == [
-        ("gcs.record.progress", "INFO", "vehicle 3: PreArm: Need Position Estimate (not ready to "
-         "arm; retrying, repeats not shown)"),
         ("gcs", "ERROR", "vehicle 3: Crash: Disarming"),
+        ("gcs.record.progress", "INFO", "vehicle 3: PreArm: Need Position Estimate (not ready "
+         "to arm; retrying, repeats not shown)"),
         ("gcs.record.progress", "INFO", "flocking 5 vehicles"),
         ("gcs", "DEBUG", "vehicle 3: EKF3 IMU0 is using GPS"),
-        ("gcs.record.progress", "INFO", "vehicle 4: PreArm: Gyros not healthy (not ready to arm; "
-         "retrying, repeats not shown)"),
+        # vehicle 4's first refusal at t = 4 is said when its window has passed: at t = 34
+        ("gcs.record.progress", "INFO", "vehicle 4: PreArm: Gyros not healthy (not ready to "
+         "arm; retrying, repeats not shown)"),
         ("gcs", "WARNING", "vehicle 5 left out of the plan at t = 1.0 s (no fresh position)"),
         ("gcs", "DEBUG", "vehicle 5 left out of the plan at t = 3.0 s (no fresh position)"),
     ]
     assert PROGRESS.parent.name == "gcs"
+
+
+def _named(line: str) -> set[int]:
+    """The sysids a progress line names: "vehicle 3: ..." or "vehicles 1-3, 5: ..."."""
+    m = re.match(r"gcs: INFO: vehicles? ([\d, -]+):", line)
+    ids: set[int] = set()
+    for run in (m.group(1).split(", ") if m else []):
+        a, _, b = run.partition("-")
+        ids |= set(range(int(a), int(b or a) + 1))
+    return ids
+
+
+def test_refusals_of_several_vehicles_share_a_line_and_stay_counted(caplog) -> None:
+    from gcs.mavlink.fleet import sysid_ranges
+    r = RefusalLog(name_ids=sysid_ranges, group_window=2.0)
+    with caplog.at_level(logging.INFO, logger="gcs"):
+        for t, sysid in ((10.0, 1), (10.2, 2), (10.4, 3), (11.9, 5)):  # within 2 s of 10.0
+            assert r.note(sysid, "Arm: Need Alt Estimate")
+            r.hold(sysid, "Arm: Need Alt Estimate", t, " (retrying)")
+            assert r.flush(t) == []  # the window of the first (10.0) has not passed
+        assert r.flush(12.0) == ["vehicles 1-3, 5: Arm: Need Alt Estimate (retrying)"]
+        r.note(4, "Arm: Need Alt Estimate")
+        r.hold(4, "Arm: Need Alt Estimate", 12.5, " (retrying)")  # after the window: its own
+        r.note(2, "PreArm: Need Alt Estimate")  # a repeat: counted, no line
+        r.note(2, "PreArm: Compass not calibrated")
+        r.hold(2, "PreArm: Compass not calibrated", 12.6)
+        assert r.flush() == ["vehicle 4: Arm: Need Alt Estimate (retrying)",
+                             "vehicle 2: PreArm: Compass not calibrated"]
+    assert [rec.getMessage() for rec in caplog.records] == [
+        "vehicles 1-3, 5: Arm: Need Alt Estimate (retrying)",
+        "vehicle 4: Arm: Need Alt Estimate (retrying)",
+        "vehicle 2: PreArm: Compass not calibrated"]
+    # never dropped from the summary: every reason, its vehicles and how often it was heard
+    assert r.summary() == [
+        {"reason": "Arm: Need Alt Estimate", "vehicles": [1, 2, 3, 4, 5], "times": 6},
+        {"reason": "PreArm: Compass not calibrated", "vehicles": [2], "times": 1}]
 
 
 def test_flight_log_without_a_terminal_tells_what_happens(tmp_path) -> None:
@@ -158,11 +196,19 @@ def test_flight_log_without_a_terminal_tells_what_happens(tmp_path) -> None:
     err = res.stderr
     assert res.returncode == 0, err[-3000:]
     assert "ERROR" not in err, err
+    refusals = [ln for ln in err.splitlines() if "retrying" in ln and ln.startswith(
+        ("gcs: INFO: vehicle ", "gcs: INFO: vehicles "))]
     for sysid in (1, 2, 3, 4, 5):
-        mine = [ln for ln in err.splitlines() if ln.startswith(f"gcs: INFO: vehicle {sysid}:")
-                and "retrying" in ln]
+        mine = [ln for ln in refusals if sysid in _named(ln)]
         assert 1 <= len(mine) <= 2, mine  # one per reason (mode change, arming)
         assert len({ln.split(": ", 3)[-1] for ln in mine}) == len(mine)
+    # the five vehicles refuse together, for the same reasons: one line a reason
+    assert any(_named(ln) == {1, 2, 3, 4, 5} for ln in refusals), refusals
+    assert len(refusals) <= 4, refusals
+    # the summary keeps every reason, with its vehicles and how often it was heard
+    heard = re.findall(r"not ready +vehicles? ([\d, -]+): .* \(heard (\d+) times\)",
+                       res.stdout)
+    assert heard and any(ids == "1-5" and int(n) >= 5 for ids, n in heard), res.stdout
     assert re.search(r"waiting for 5 vehicles to be ready to arm: 0/5, \d+ s, .*position", err,
                      re.IGNORECASE), err
     phases = ["telemetry streams set on 5 vehicles", "discovered 5 vehicles",

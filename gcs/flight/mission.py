@@ -204,8 +204,9 @@ class Bridge(VehicleSteps):
         self.interrupted = False
         self.t0: float | None = None
         """Clock time of mission time 0, once the flock phase has one."""
-        self.refusals = progress.RefusalLog()
-        """Refusals heard while arming, each (vehicle, reason) logged once."""
+        self.refusals = progress.RefusalLog(name_ids=sysid_ranges)
+        """Refusals heard while arming, counted per (vehicle, reason), each reason's first
+        line said once for the vehicles that give it together."""
         self.arming: set[int] = set()
         """Sysids retrying to arm now."""
         self.pairs = progress.PairWatch(self.flock.d_ii)

@@ -76,8 +76,8 @@ class VehicleSteps:
             if self.clock.now() + mc.arm_retry > deadline:
                 break
             if self.refusals.note(v.sysid, last.reason or f"{step} {last.describe()}"):
-                progress.PROGRESS.info("vehicle %d: %s %s; retrying (repeats not shown)",
-                                       v.sysid, step, last.describe())
+                self.refusals.hold(v.sysid, f"{step} {last.describe()}", self.clock.now(),
+                                   "; retrying (repeats not shown)")
             await self.clock.sleep(mc.arm_retry)
             step = "arming"
         rep.failure = (f"{step} refused for {mc.arm_timeout:g} s ({rep.arm_attempts} arming "

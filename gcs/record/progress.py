@@ -6,8 +6,12 @@
   to a file says what it does instead of nothing until the summary.
 * **Refusals while arming**: a vehicle not ready yet refuses on every retry (ArduPilot's
   "PreArm: Need Position Estimate" for ~45 s, PX4's "Arming denied: ...") and repeats its
-  reasons in STATUSTEXTs. :class:`RefusalLog` lets each (vehicle, reason) through once, at
-  INFO; the ERROR is the bridge's "vehicle N will not fly" when it gives up.
+  reasons in STATUSTEXTs. :class:`RefusalLog` counts each (vehicle, reason) and lets each
+  reason through once per group of vehicles, at INFO: the vehicles that give the same
+  reason within ``group_window`` s share one line ("vehicles 1-5: Arm: Need Alt
+  Estimate"); :meth:`RefusalLog.summary` keeps every reason with its vehicles and count
+  for the flight's summary. The ERROR is the bridge's "vehicle N will not fly" when it
+  gives up.
 * **The wait to arm**: one line every few seconds (:func:`wait_line`), e.g. "waiting for 5
   vehicles to be ready to arm: 0/5, 12 s, Need Position Estimate".
 * **Pairs too close** (:class:`PairWatch`): each pair once when it comes closer than D_II.
@@ -38,6 +42,9 @@ PHASES = frozenset({"discovered-all", "streams", "armed-all", "airborne", "flock
 
 _PREFIXES = ("PreArm: ", "Arm: ", "Arming denied: ")
 
+STALE = "(left out of the plan)"
+"""The reason :func:`log_event` counts a vehicle going stale under (not a refusal)."""
+
 log = logging.getLogger("gcs")
 
 
@@ -57,13 +64,24 @@ def reason_of(text: str) -> str:
 
 
 class RefusalLog:
-    """Counts refusals per (vehicle, reason); :meth:`note` is True only for the first."""
+    """Counts refusals per (vehicle, reason) and groups their first lines by reason.
 
-    def __init__(self) -> None:
+    ``name_ids`` writes a set of sysids for a line ("1-5, 7"); ``group_window`` is how long
+    (s of mission clock) a reason's first line waits for other vehicles giving it too.
+    """
+
+    def __init__(self, name_ids: Callable[[Any], str] | None = None,
+                 group_window: float = 2.0) -> None:
         self.counts: Counter = Counter()
         """(sysid, reason) -> times heard."""
         self.latest: dict[int, str] = {}
         """sysid -> the reason it gave last."""
+        self.texts: dict[str, str] = {}
+        """reason -> the text it was first heard as ("Arm: Need Alt Estimate")."""
+        self.name_ids = name_ids or (lambda ids: ", ".join(str(i) for i in sorted(ids)))
+        self.group_window = group_window
+        self._pending: dict[str, tuple[float, list[int], str]] = {}
+        """A line waiting for its group: text -> (first heard, sysids, the line's tail)."""
 
     def note(self, sysid: int, text: str) -> bool:
         """Count ``text`` (a STATUSTEXT or a refusal's reason) for ``sysid``; True the
@@ -71,7 +89,45 @@ class RefusalLog:
         key = (sysid, reason_of(text))
         self.counts[key] += 1
         self.latest[sysid] = key[1]
+        self.texts.setdefault(key[1], text.strip())
         return self.counts[key] == 1
+
+    def hold(self, sysid: int, text: str, t: float, tail: str = "") -> None:
+        """Hold the first line of ``sysid``'s ``text`` (at clock time ``t``) to be said once
+        for every vehicle that gives the same text within ``group_window``; ``tail`` ends
+        the line."""
+        held = self._pending.get(text)
+        if held is not None and t - held[0] >= self.group_window:
+            self.flush(t)  # its window has passed: said, and this vehicle starts a new one
+        first, ids, _ = self._pending.setdefault(text, (t, [], tail))
+        if sysid not in ids:
+            ids.append(sysid)
+
+    def flush(self, t: float | None = None) -> list[str]:
+        """The held lines whose window has passed at clock time ``t`` (every held line when
+        ``t`` is None), each said at INFO on the progress logger; returns them."""
+        lines = []
+        for text, (first, ids, tail) in list(self._pending.items()):
+            if t is not None and t - first < self.group_window:
+                continue
+            del self._pending[text]
+            who = f"vehicle {ids[0]}" if len(ids) == 1 else f"vehicles {self.name_ids(ids)}"
+            lines.append(f"{who}: {text}{tail}")
+            PROGRESS.info("%s", lines[-1])
+        return lines
+
+    def summary(self) -> list[dict[str, Any]]:
+        """Every reason heard, most vehicles first: {"reason": its first text, "vehicles":
+        the sysids giving it, "times": how often it was heard in all}."""
+        by: dict[str, list[int]] = {}
+        times: Counter = Counter()
+        for (sysid, reason), n in self.counts.items():
+            if reason == STALE:
+                continue
+            by.setdefault(reason, []).append(sysid)
+            times[reason] += n
+        return [{"reason": self.texts.get(r, r), "vehicles": sorted(ids), "times": times[r]}
+                for r, ids in sorted(by.items(), key=lambda kv: (-len(kv[1]), kv[0]))]
 
     def common(self, sysids: list[int]) -> str | None:
         """The latest reason most of ``sysids`` give (None if none gave one)."""
@@ -200,8 +256,10 @@ def log_event(ev: Any, refusals: RefusalLog, arming: Container[int]) -> bool:
     """Log one fleet event; False (nothing logged) for a refusal this vehicle gave
     already while it retries to arm (the caller leaves it out of the recording too)."""
     if ev.kind in PHASES:
+        refusals.flush()  # what was held before the phase is said before it
         PROGRESS.info("%s", ev.text)
         return True
+    refusals.flush(ev.t)  # the lines held whose window has passed, before this one
     if ev.kind == "statustext":
         if ev.level == "info":
             log.debug("%s", ev.text)
@@ -210,9 +268,10 @@ def log_event(ev: Any, refusals: RefusalLog, arming: Container[int]) -> bool:
         if ev.sysid in arming or text.startswith(_PREFIXES):  # not ready yet (ArduPilot
             if not refusals.note(ev.sysid, text):  # repeats PreArm every 30 s): once
                 return False
-            PROGRESS.info("%s (not ready to arm; retrying, repeats not shown)", ev.text)
+            refusals.hold(ev.sysid, text, ev.t, " (not ready to arm; retrying, repeats "
+                          "not shown)")
             return True
-    if ev.kind == "stale" and not refusals.note(ev.sysid, "(left out of the plan)"):
+    if ev.kind == "stale" and not refusals.note(ev.sysid, STALE):
         log.debug("%s", ev.text)  # a vehicle going stale again and again: one WARN in the
         return True  # log (every time in the recording)
     level = {"info": logging.INFO, "warning": logging.WARNING}.get(ev.level, logging.ERROR)
@@ -230,6 +289,7 @@ async def arm_wait(bridge: Any, vehicles: list, every: float = 5.0) -> None:
         await asyncio.sleep(0.1)  # the vehicles' arming calls have registered by now
         if not bridge.arming:
             break
+        bridge.refusals.flush(bridge.clock.now())
         if loop.time() >= next_line:
             next_line += every
             ready = _armed(bridge, vehicles)
