@@ -30,6 +30,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from planner.hosts import host_problem
+
 from ..errors import LinkOpenError, LinkUrlError
 from .wire import parse_datagram, velocity_frame, velocity_message
 
@@ -80,6 +82,11 @@ def parse_url(url: str) -> Endpoint:
             raise LinkUrlError(url, "a port 1..65535")
         if not host:
             raise LinkUrlError(url, expected)
+        problem = host_problem(host, listen=kind == "udpin")
+        if problem is not None:
+            where = "a local address" if kind == "udpin" else "a unicast address"
+            raise LinkUrlError(url, f"{kind}:HOST:PORT with HOST {where} or a host name "
+                                    f"({problem})")
         return Endpoint(url=text, kind=kind, host=host, port=port)
     m = re.fullmatch(r"serial:([^:,]+)(?::(\d+))?", text) or \
         re.fullmatch(r"(/dev/[^,]+|COM\d+),(\d+)", text)
