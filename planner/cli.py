@@ -6,12 +6,12 @@ Only this module calls ``sys.exit``. Bad input gets one line naming it and exit 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Sequence
 
 import numpy as np
 
+from . import jsonline
 from .config import FlockConfig
 from .errors import PlannerError
 from .metrics import PAPER, PART_NAMES, Metrics, phase_settling, save_run, settling_text, summarise
@@ -98,8 +98,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         save_run(args.out, result, metrics)
     if args.json:
         extra = {k: result.meta[k] for k in ("phases", "network_clips") if k in result.meta}
-        print(json.dumps(dict(metrics.as_dict(), scenario=scen.name, planner=planner.name,
-                              **extra)))
+        # strict JSON: a settling time that never came (inf) is null, not Infinity
+        print(jsonline.dumps(dict(metrics.as_dict(), scenario=scen.name,
+                                  planner=planner.name, **extra)))
     else:
         print(f"{scen.name}, {planner.name}, seed {args.seed}: {scen.n} UAVs, "
               f"{scen.steps} ticks of {scen.ts} s")

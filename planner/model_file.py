@@ -9,8 +9,10 @@ first pipeline's, linear head, flock layout) still load.
 
 from __future__ import annotations
 
+import logging
 import os
-import zipfile
+import pickle
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -18,9 +20,11 @@ import numpy as np
 import torch
 
 from .files import atomic_write
-from .network import LAYOUTS, MinMax, ModelError, WeightModel, _one_line, versions
+from .network import LAYOUTS, MinMax, ModelError, WeightModel, versions
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "save_model", "load_model"]
+
+log = logging.getLogger(__name__)
 
 FORMAT = "flockbridge.weight_model"
 """Value of the ``"format"`` key of a model file."""
@@ -108,18 +112,45 @@ def load_model(path: str | os.PathLike[str]) -> WeightModel:
     if os.path.isdir(source):
         raise ModelError(source, "is a directory, not a model file")
     try:
-        blob = torch.load(source, map_location="cpu", weights_only=True)
-    except (zipfile.BadZipFile, EOFError, RuntimeError, OSError, ValueError, KeyError,
-            AttributeError, TypeError, IndexError, ImportError) as exc:
-        raise ModelError(source, f"not a readable torch model file ({_one_line(exc)})") from exc
-    except Exception as exc:  # pickle.UnpicklingError and friends from weights_only
-        raise ModelError(source, f"not loadable as plain data ({_one_line(exc)})") from exc
+        with warnings.catch_warnings(record=True) as caught:
+            # torch warns on stderr about pickles it did not write (a protocol it does
+            # not expect): a note for the log, not for the user's terminal
+            warnings.simplefilter("always")
+            blob = torch.load(source, map_location="cpu", weights_only=True)
+    except Exception as exc:  # whatever torch raises: one line here, the rest in the log
+        log.debug("torch.load(%r, weights_only=True) failed: %s", source, exc, exc_info=True)
+        raise ModelError(source, f"not a flockbridge weight network (torch could not load "
+                                 f"it: {_torch_refusal(source, exc)})") from exc
+    finally:
+        for w in caught:
+            log.debug("torch.load(%r): %s", source, w.message)
     return _from_blob(blob, source)
+
+
+def _torch_refusal(source: str, exc: BaseException) -> str:
+    """Why ``torch.load`` refused ``source``, in a few words (torch's own text runs to a
+    paragraph of advice on ``weights_only``; it goes to the log at DEBUG level)."""
+    if isinstance(exc, EOFError):
+        return "the file is empty or cut short"
+    if isinstance(exc, OSError):
+        return f"cannot read it: {exc.strerror or type(exc).__name__}"
+    try:
+        with open(source, "rb") as f:
+            head = f.read(2)
+    except OSError:
+        head = b""
+    zipped = head == b"PK"  # torch.save's archive
+    pickled = head[:1] == b"\x80"  # a pickle (protocol 2 on), torch's legacy format
+    if isinstance(exc, pickle.UnpicklingError) and (zipped or pickled):
+        return "unpickling refused"
+    if zipped:
+        return "a damaged zip archive, or one that torch did not write"
+    return "not a torch file"
 
 
 def _from_blob(blob: Any, source: str) -> WeightModel:
     if not isinstance(blob, dict) or blob.get("format") != FORMAT:
-        raise ModelError(source, f"not a flockbridge weight model (no format = {FORMAT!r})")
+        raise ModelError(source, f"not a flockbridge weight network (no format = {FORMAT!r})")
     version = blob.get("format_version")
     if version not in (1, FORMAT_VERSION) or isinstance(version, bool):
         raise ModelError(source, f"format_version {version!r} is not supported "

@@ -30,6 +30,8 @@ from dataclasses import asdict, dataclass
 
 import psutil
 
+from planner import jsonline
+
 from .client import MavClient
 from .streams import DEFAULT_RATES
 
@@ -200,5 +202,5 @@ def main(argv: Sequence[str] | None = None) -> int:
                     if m.achieved_speedup < 0.98 * k:
                         break
     if args.json:
-        print(json.dumps(results))
+        print(jsonline.dumps(results))  # strict JSON: non-finite -> null
     return 0

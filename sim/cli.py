@@ -11,10 +11,11 @@ import asyncio
 import contextlib
 import gc
 import ipaddress
-import json
 import signal
 import sys
 from collections.abc import Sequence
+
+from planner import jsonline
 
 from .config import SimConfig, parse_udp_address
 from .errors import LinkError, SimError
@@ -262,5 +263,5 @@ def main(argv: Sequence[str] | None = None) -> int:
         pass
     else:
         if args.stats:
-            print(json.dumps(sim.summary()), flush=True)
+            print(jsonline.dumps(sim.summary()), flush=True)  # strict: NaN -> null
     return 0

@@ -9,6 +9,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner.hosts import host_problem
+
 from .airframe import DEFAULT_AIRFRAME, airframe_named
 from .errors import LinkError, SimConfigError
 from .faults import FaultConfig
@@ -19,8 +21,18 @@ from .signing import KEY_BYTES
 __all__ = ["SimConfig", "parse_udp_address", "grid_positions"]
 
 
+_FORM = "udp:HOST:PORT, e.g. udp:127.0.0.1:14550, or none"
+
+
 def parse_udp_address(spec: str) -> tuple[str, int] | None:
-    """``"udp:HOST:PORT"`` (or ``HOST:PORT``) -> (host, port); ``"none"`` -> None."""
+    """``"udp:HOST:PORT"`` (or ``HOST:PORT``) -> (host, port); ``"none"`` -> None.
+
+    HOST is a unicast IP address (an IPv6 one in brackets, ``[::1]``) or a host name
+    (dot-separated labels of letters, digits and inner hyphens); PORT is 1..65535. A
+    malformed address, a multicast, broadcast, reserved (240.0.0.0/4) or unspecified
+    (0.0.0.0) one, or a malformed name raises :class:`LinkError` saying which. Pure: no
+    name is looked up (``localhost`` passes; a name that does not resolve fails when
+    the link opens)."""
     if spec.strip().lower() == "none":
         return None
     text = spec[4:] if spec.startswith("udp:") else spec
@@ -28,10 +40,19 @@ def parse_udp_address(spec: str) -> tuple[str, int] | None:
     try:
         p = int(port)
     except ValueError:
-        raise LinkError(spec, "udp:HOST:PORT, e.g. udp:127.0.0.1:14550, or none") from None
-    if not host or not 1 <= p <= 65535:
-        raise LinkError(spec, "udp:HOST:PORT with a port 1..65535")
-    return host, p
+        raise LinkError(spec, _FORM) from None
+    if not host:
+        raise LinkError(spec, _FORM)
+    if not 1 <= p <= 65535:
+        raise LinkError(spec, f"udp:HOST:PORT with a port 1..65535 (not {port})")
+    bracketed = host.startswith("[") and host.endswith("]")
+    if ":" in host and not bracketed:
+        raise LinkError(spec, "udp:[IPV6]:PORT, the IPv6 address in brackets")
+    problem = host_problem(host)
+    if problem is not None:
+        raise LinkError(spec, f"udp:HOST:PORT with HOST a unicast address or a host name "
+                              f"({problem})")
+    return (host[1:-1] if bracketed else host), p
 
 
 def grid_positions(n: int, spacing: float) -> np.ndarray:

@@ -181,19 +181,36 @@ def test_truncated_file(tmp_path: Path, cut: float) -> None:
     _assert_one_line(info.value, bad)
 
 
-def test_flipped_bytes(tmp_path: Path) -> None:
+def _structure_offsets(path: Path) -> dict[str, int]:
+    """Byte offsets of the parts of a torch.save archive that every load reads: the
+    local header of the pickle record, the pickle's first opcode (PROTO) and the end of
+    central directory record (read from the zip's own directory, not from our code)."""
+    import zipfile
+
+    data = path.read_bytes()
+    with zipfile.ZipFile(path) as z:
+        pkl = next(i for i in z.infolist() if i.filename.endswith("data.pkl"))
+    name_len = int.from_bytes(data[pkl.header_offset + 26:pkl.header_offset + 28], "little")
+    extra_len = int.from_bytes(data[pkl.header_offset + 28:pkl.header_offset + 30], "little")
+    return {"local header": pkl.header_offset,
+            "pickle opcode": pkl.header_offset + 30 + name_len + extra_len,
+            "end of central directory": data.rindex(b"PK\x05\x06")}
+
+
+@pytest.mark.parametrize("part", ["local header", "pickle opcode", "end of central directory"])
+def test_flipped_bytes(tmp_path: Path, part: str) -> None:
     good = save_model(tmp_path / "m.pt", _model())
     data = bytearray(good.read_bytes())
-    rng = np.random.default_rng(0)
-    for i in rng.integers(0, len(data), 40):
+    at = _structure_offsets(good)[part]
+    assert data[at] in (ord("P"), 0x80)  # the offsets found the signature / PROTO opcode
+    for i in range(at, at + 4):  # the 4 bytes from there, each inverted
         data[i] ^= 0xFF
     bad = tmp_path / "flipped.pt"
     bad.write_bytes(bytes(data))
-    try:
+    with pytest.raises(ModelError, match="not a flockbridge weight network") as info:
         load_model(bad)
-    except ModelError as err:
-        _assert_one_line(err, bad)
-    # (if every flipped byte fell in tensor payload the file is still structurally valid)
+    _assert_one_line(info.value, bad)
+    assert "Weights only" not in str(info.value)
 
 
 class _Evil:
@@ -204,13 +221,70 @@ class _Evil:
 def test_code_is_never_executed(tmp_path: Path) -> None:
     path = tmp_path / "evil.pt"
     torch.save({"format": FORMAT, "payload": _Evil()}, path)
-    with pytest.raises(ModelError, match="plain data|readable") as info:
+    with pytest.raises(ModelError, match="unpickling refused") as info:
         load_model(path)
     _assert_one_line(info.value, path)
     pkl = tmp_path / "evil.pkl"
     pkl.write_bytes(pickle.dumps(_Evil()))
     with pytest.raises(ModelError):
         load_model(pkl)
+
+
+class _Stranger:
+    """A class of no library: torch's weights_only unpickler refuses to build it."""
+
+    def __init__(self) -> None:
+        self.x = 1
+
+
+def _foreign_files(tmp: Path) -> dict[str, tuple[Path, str]]:
+    """Files that are not ours, each with the words its error must say."""
+    files = {
+        "text": (b"this is a text file, not a model\n" * 5, "not a torch file"),
+        "random bytes": (np.random.default_rng(4).bytes(2000).replace(b"PK", b"pk")
+                         .replace(b"\x80", b"\x7f"), "not a torch file"),
+        "empty": (b"", "empty or cut short"),
+        "plain pickle": (pickle.dumps(_Stranger(), protocol=4), "unpickling refused"),
+    }
+    out = {}
+    for name, (data, words) in files.items():
+        path = tmp / f"{name.replace(' ', '_')}.pt"
+        path.write_bytes(data)
+        out[name] = (path, words)
+    torch.save(_Stranger(), tmp / "object.pt")  # a torch file of a pickled object
+    out["torch object"] = (tmp / "object.pt", "unpickling refused")
+    torch.save(torch.nn.Linear(3, 2), tmp / "module.pt")  # a whole module: refused too
+    out["torch module"] = (tmp / "module.pt", "unpickling refused")
+    torch.save(torch.nn.Linear(3, 2).state_dict(), tmp / "state.pt")  # another shape
+    out["state dict"] = (tmp / "state.pt", f"no format = {FORMAT!r}")
+    torch.save(torch.zeros(4, 4), tmp / "tensor.pt")
+    out["tensor"] = (tmp / "tensor.pt", f"no format = {FORMAT!r}")
+    return out
+
+
+@pytest.mark.parametrize("kind", ["text", "random bytes", "empty", "plain pickle",
+                                  "torch object", "torch module", "state dict", "tensor"])
+def test_a_file_that_is_not_ours_is_one_line(tmp_path: Path, kind: str, caplog,
+                                             recwarn) -> None:
+    import logging
+
+    path, words = _foreign_files(tmp_path)[kind]
+    with caplog.at_level(logging.DEBUG, logger="planner.model_file"):
+        with pytest.raises(ModelError) as info:
+            load_model(path)
+    err = info.value
+    _assert_one_line(err, path)
+    assert str(err) == f"{path}: {err.reason}"
+    assert err.reason.startswith("not a flockbridge weight network (") and words in err.reason
+    assert "Weights only" not in str(err) and "weights_only" not in str(err)
+    if "torch could not load it" in err.reason:
+        # torch's own exception: chained, and its whole text in the DEBUG log
+        assert err.__cause__ is not None
+        logged = "\n".join(r.getMessage() for r in caplog.records
+                           if r.levelno == logging.DEBUG and r.name == "planner.model_file")
+        assert str(path) in logged and " ".join(str(err.__cause__).split())[:60] in \
+            " ".join(logged.split())
+    assert not [w for w in recwarn.list if "torch" in str(w.filename)]  # nothing on stderr
 
 
 def _blob(tmp_path: Path) -> dict:

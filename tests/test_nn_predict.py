@@ -313,8 +313,13 @@ def test_inference_is_fast_at_49() -> None:
     p, v, e = _flock(49, np.random.default_rng(0), spread=35.0)
     for _ in range(20):
         predict_weights(MODEL5, p, v, e)
-    start = time.perf_counter()
-    for _ in range(200):
-        predict_weights(MODEL5, p, v, e)
-    per_call = (time.perf_counter() - start) / 200
-    assert per_call < 5e-3  # ~0.2 ms measured; generous for a busy CI core
+    # CPU time this process spent, not wall time (other processes on a busy machine do
+    # not count), the best of 5 rounds of 40 calls (a round hit by an interrupt or a
+    # page fault does not count either)
+    rounds = []
+    for _ in range(5):
+        start = time.process_time()
+        for _ in range(40):
+            predict_weights(MODEL5, p, v, e)
+        rounds.append((time.process_time() - start) / 40)
+    assert min(rounds) < 5e-3  # ~0.2 ms measured

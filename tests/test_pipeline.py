@@ -1,5 +1,6 @@
 """The network pipeline end to end: datagen (resumable), train, the shipped model flying."""
 
+import json
 import subprocess
 import sys
 
@@ -9,7 +10,7 @@ import pytest
 from planner.config import FlockConfig, MopsoConfig
 from planner.datagen import generate, generate_run, parts_dir
 from planner.errors import PlannerError
-from planner.metrics import summarise
+from planner.metrics import load_run, summarise
 from planner.planners import default_model_path, load_weights_planner
 from planner.runner import run
 from planner.scenario import load_scenario
@@ -60,17 +61,59 @@ def test_cli_datagen_train_end_to_end(tmp_path):
     p = cli("train", str(data), "--out", str(model), "--max-epochs", "5", "--quiet")
     assert p.returncode == 0, p.stderr
     assert "MSE" in p.stdout
+    run_file = tmp_path / "run.npz"
     p = cli("run", "--scenario", "paper-5", "--planner", "nn", "--model", str(model),
-            "--duration", "5", "--quiet", "--json")
+            "--duration", "5", "--quiet", "--json", "--out", str(run_file))
     assert p.returncode == 0, p.stderr
+    got = json.loads(p.stdout, parse_constant=_refuse)  # strict JSON: no Infinity / NaN
+    assert got["planner"] == "nn" and got["scenario"] == "paper-5"
+    # what it printed is what the saved time series gives (planner.metrics on the file)
+    saved = load_run(run_file)
+    want = summarise(saved, FlockConfig(ts=0.5)).as_dict()
+    for key in ("ctoha", "ctoya", "min_distance", "min_clearance"):
+        w = want[key] if np.isfinite(want[key]) else None  # "never" is null
+        assert got[key] == w, key
+    assert saved["t"][-1] == 5.0 and saved["positions"].shape[1:] == (5, 2)
+    # the trained network's weights keep eq 18's bounds (diagonal [1, 1.1], others [0, 1])
+    eye = np.eye(5, dtype=bool)[None]
+    w = saved["weights"]
+    assert np.all(np.where(eye, w >= 1.0, w >= 0.0)) and np.all(np.where(eye, w <= 1.1,
+                                                                         w <= 1.0))
+    assert got["network_clips"]["outputs"] > 0
+
+
+def _refuse(name):
+    raise ValueError(f"not JSON: {name}")
+
+
+def _not_ours(tmp):
+    """Files that are not a flockbridge network: text, random bytes, a pickle that torch's
+    weights_only load refuses, a torch file of another shape."""
+    import pickle
+
+    import torch
+
+    files = {"text.pt": b"not a model",
+             "random.pt": np.random.default_rng(1).bytes(3000),
+             "pickle.pt": pickle.dumps(pickle.PickleError("x"), protocol=4)}
+    for name, data in files.items():
+        (tmp / name).write_bytes(data)
+    torch.save({"layer.weight": torch.zeros(2, 3)}, tmp / "state.pt")
+    return [tmp / name for name in (*files, "state.pt")]
 
 
 def test_broken_model_file_one_line(tmp_path):
-    bad = tmp_path / "bad.pt"
-    bad.write_bytes(b"not a model")
-    p = cli("run", "--planner", "nn", "--model", str(bad))
-    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1
-    assert str(bad) in p.stderr and "Traceback" not in p.stderr
+    bads = _not_ours(tmp_path)
+    procs = [subprocess.Popen([sys.executable, "-m", "planner.cli", "run", "--planner", "nn",
+                               "--model", str(bad), "--duration", "1"], text=True,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+             for bad in bads]  # side by side: each is mostly the start of python and torch
+    for bad, proc in zip(bads, procs, strict=True):
+        _, err = proc.communicate(timeout=300)
+        lines = err.strip().splitlines()
+        assert proc.returncode == 2 and len(lines) == 1, (bad, err)
+        assert str(bad) in lines[0] and "not a flockbridge weight network" in lines[0]
+        assert "Traceback" not in err and "Weights only" not in err
 
 
 def test_permutation_augmentation_permutes_slots_rows_and_columns():

@@ -139,16 +139,76 @@ def test_kill_loss_and_gps_noise_over_the_wire(sim_proc):
     assert {m.get_srcSystem() for m in later if m.get_msgId() >= 0} == {1}
 
 
-def test_latency_delays_both_ways(sim_proc):
+def test_latency_delays_both_ways():
+    """150 simulated ms each way, read on the simulated clock: in lockstep the simulator
+    steps only as far as this test grants, so a command sent while it waits at T comes
+    back acknowledged with the report of T + 0.3 s (to a step or two of rounding), on
+    an idle machine or a busy one."""
     from pymavlink.dialects.v20 import ardupilotmega as M
 
-    c = sim_proc("--count", "1", "--ekf-delay", "0", "--latency", "150")
-    c.wait("HEARTBEAT", 60)
-    t0 = time.monotonic()
-    ack = c.command(1, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
-    rtt = time.monotonic() - t0
-    assert ack.result == M.MAV_RESULT_ACCEPTED
-    assert 0.3 <= rtt < 1.0  # 150 ms each way (commands are handled on arrival)
+    from sim import lockstep as sls
+
+    dt = 0.01  # --rate 100: 150 ms is 15 steps exactly
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(1.0)
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "sim", "--gcs", f"udp:127.0.0.1:{sock.getsockname()[1]}",
+         "--count", "1", "--ekf-delay", "0", "--latency", "150", "--rate", "100",
+         "--speedup", "10", "--lockstep", "--lockstep-timeout", "60"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    mav = M.MAVLink(None, srcSystem=255, srcComponent=190)
+    parser = M.MAVLink(None)
+    parser.robust_parsing = True
+    sim_addr = None
+    acks: list[tuple[float, object]] = []  # (the report it came before, the COMMAND_ACK)
+
+    def grant(t: float) -> None:
+        """Grant simulated time ``t`` and read until the simulator reports reaching it
+        (deadline 60 wall s); a repeated report of an older time (the grant was lost on
+        a busy machine) is answered with the grant again."""
+        nonlocal sim_addr
+        if sim_addr is not None:
+            sock.sendto(sls.pack(sls.GRANT, t), sim_addr)
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            try:
+                data, sim_addr = sock.recvfrom(65536)
+            except TimeoutError:
+                continue
+            got = sls.unpack(data)
+            if got is None:
+                acks.extend((t, m) for m in parser.parse_buffer(data) or []
+                            if m.get_type() == "COMMAND_ACK")
+            elif got[0] == sls.REPORT and got[1] >= t - 1e-9:
+                return
+            elif got[0] == sls.REPORT:
+                sock.sendto(sls.pack(sls.GRANT, t), sim_addr)
+        raise AssertionError(f"no lockstep report of {t} s within 60 wall s")
+
+    try:
+        grant(0.0)  # the first report
+        t0 = 1.0
+        grant(t0)
+        assert acks == []
+        cmd = mav.command_long_encode(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
+                                      M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
+        sock.sendto(cmd.pack(mav), sim_addr)
+        k = 0
+        while not acks and k < 100:  # one step at a time, up to 1 s on
+            k += 1
+            grant(t0 + k * dt)
+    finally:
+        sim.terminate()
+        sim.wait(20)
+        sock.close()
+    assert acks, "no COMMAND_ACK within 1 simulated s"
+    t_ack, ack = acks[0]
+    assert ack.command == M.MAV_CMD_REQUEST_MESSAGE and ack.result == M.MAV_RESULT_ACCEPTED
+    rtt = t_ack - t0
+    # 0.15 s up and 0.15 s down; the command acts from the step after the report it
+    # came behind, and the ACK leaves at the step its latency ends: 2 steps of slack
+    assert 0.30 - 1e-9 <= rtt <= 0.30 + 2 * dt + 1e-9, rtt
 
 
 def test_input_takes_effect_at_its_arrival_step_whatever_the_batching():

@@ -149,15 +149,18 @@ def test_arm_takeoff_velocity_setpoints_and_timeout(start):
             break
         assert time.monotonic() < deadline
     _fly_guided(c, 1)
-    # fly 10 m/s North, 5 m/s East for 2 simulated... seconds of setpoints at 10 Hz sim
-    t_end = time.monotonic() + 2.0
-    while time.monotonic() < t_end:
+    # fly 10 m/s North, 5 m/s East: a setpoint after each position report of vehicle 1
+    # until it flies the velocity the arducopter airframe gives it, along its direction
+    # at WPNAV_SPEED (10 m/s), with a generous deadline (a busy machine is slow)
+    want = (4 * 5 ** 0.5, 2 * 5 ** 0.5)
+    deadline = time.monotonic() + 30
+    while True:
         c.velocity(1, 10.0, 5.0)
         c.heartbeat()
-        time.sleep(0.02)
-    m = c.latest("LOCAL_POSITION_NED", 1)
-    # the arducopter airframe flies it along its direction at WPNAV_SPEED (10 m/s)
-    assert (m.vx, m.vy) == pytest.approx((4 * 5 ** 0.5, 2 * 5 ** 0.5), abs=0.2)
+        m = c.wait("LOCAL_POSITION_NED", 5, sysid=1)
+        if (m.vx, m.vy) == pytest.approx(want, abs=0.2) or time.monotonic() > deadline:
+            break
+    assert (m.vx, m.vy) == pytest.approx(want, abs=0.2)
     assert m.z == pytest.approx(-10.0, abs=0.3)  # vz = 0: altitude held
     tgt = c.latest("POSITION_TARGET_LOCAL_NED", 1)
     assert (tgt.vx, tgt.vy) == pytest.approx((10.0, 5.0)) and tgt.type_mask & 0b111 == 0b111

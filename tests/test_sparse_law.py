@@ -1,4 +1,4 @@
-"""planner.sparse (issue 17): the tick's law over neighbour pairs against the dense
+"""planner.sparse: the tick's law over neighbour pairs against the dense
 planner.runner.plan_tick (its oracle), and the k-d tree neighbourhoods against a full
 sort."""
 
@@ -7,7 +7,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from planner import sparse
 from planner.config import FlockConfig
+from planner.kernels import HAVE_NUMBA
 from planner.nn import NNWeights
 from planner.runner import plan_tick
 from planner.scenario import load_scenario
@@ -32,7 +34,10 @@ def _state(n: int, seed: int, kind: str):
 @pytest.mark.parametrize("n", [2, 5, 49, 250])
 @pytest.mark.parametrize("kind", ["grid", "jitter", "tight"])
 @pytest.mark.parametrize("which", ["fixed", "nn"])
-def test_the_sparse_tick_is_the_dense_tick(n, kind, which):
+def test_the_sparse_tick_is_the_dense_tick(n, kind, which, monkeypatch):
+    # without numba plan_tick_sparse is plan_tick, and this compared it with itself
+    assert HAVE_NUMBA, "numba is missing (a declared dependency): the oracle test is void"
+    monkeypatch.setattr(sparse, "plan_tick", _no_dense_fallback)
     planner = FixedWeights(1.05, 0.7) if which == "fixed" else NNWeights.load()
     for seed, t in ((0, 10.0), (1, 60.0)):  # tracking, then the obstacle phase
         sc, pos, vel = _state(n, seed, kind)
@@ -45,28 +50,64 @@ def test_the_sparse_tick_is_the_dense_tick(n, kind, which):
         np.testing.assert_allclose(got.obj2, want.obj2, rtol=1e-12, atol=1e-9)
         np.testing.assert_array_equal(got.weights, want.weights)
         assert got.obstacle == want.obstacle and got.dcore == want.dcore
+    assert len(sparse._law_pairs.signatures) > 0  # the compiled kernel summed the pairs
 
 
-def test_a_non_finite_snapshot_is_the_dense_tick():
+def _no_dense_fallback(*args, **kwargs):
+    raise AssertionError("plan_tick_sparse took the dense fallback")
+
+
+def test_a_non_finite_snapshot_is_the_dense_tick(monkeypatch):
+    """Documented: a snapshot with a non-finite value is planned by the dense tick
+    (planner.runner.plan_tick) itself, whose NaN reaches only the UAV and its neighbours
+    within D_c; every other UAV's target is what it would be had the bad UAV been fine."""
     sc, pos, vel = _state(49, 0, "jitter")
-    vel[3] = np.nan
     fl = FlockConfig().replace(ts=sc.ts)
+    rng = np.random.default_rng
+    fine = plan_tick(sc, 10.0, pos, vel, -1, FixedWeights(), fl, rng(0))  # before the fault
+    vel[3] = np.nan
+    calls = []
+
+    def dense(*args, **kwargs):
+        calls.append(args)
+        return plan_tick(*args, **kwargs)
+
+    monkeypatch.setattr(sparse, "plan_tick", dense)
     with np.errstate(invalid="ignore"):
-        want = plan_tick(sc, 10.0, pos, vel, -1, FixedWeights(), fl, np.random.default_rng(0))
-        got = plan_tick_sparse(sc, 10.0, pos, vel, -1, FixedWeights(), fl,
-                               np.random.default_rng(0))
-    np.testing.assert_array_equal(np.isnan(got.v_target), np.isnan(want.v_target))
+        got = plan_tick_sparse(sc, 10.0, pos, vel, -1, FixedWeights(), fl, rng(0))
+    assert len(calls) == 1  # handed to the dense tick, once, with the snapshot as it was
+    np.testing.assert_array_equal(calls[0][3], vel)  # (NaN where NaN)
+    near = np.hypot(*(pos - pos[3]).T) <= fl.d_c  # UAV 3 and its neighbours, by hand
+    assert near[3] and 1 < near.sum() < len(pos)
+    assert np.isnan(got.v_target[near]).any(axis=1).all()
+    np.testing.assert_array_equal(got.v_target[~near], fine.v_target[~near])
 
 
-def test_neighbour_pairs_are_every_pair_within_the_radius():
-    rng = np.random.default_rng(3)
+def test_neighbour_pairs_hand_worked():
+    # distances: 0-1 20 (on the radius: in), 0-2 20.5 (out), 0-3 sqrt(200) = 14.1,
+    # 1-2 sqrt(400 + 420.25) = 28.6 (out), 1-3 sqrt(200), 2-3 sqrt(100 + 110.25) = 14.5
+    p = np.array([[0.0, 0.0], [20.0, 0.0], [0.0, 20.5], [10.0, 10.0]])
+    assert neighbour_pairs(p, 20.0).tolist() == [[0, 1], [0, 3], [1, 3], [2, 3]]
+    assert neighbour_pairs(p, 14.0).tolist() == []
+    assert neighbour_pairs(p[:1], 20.0).shape == (0, 2)
+
+
+@pytest.mark.parametrize("seed", [3, 4, 5])
+def test_neighbour_pairs_are_every_pair_within_the_radius(seed):
+    rng = np.random.default_rng(seed)
     p = rng.uniform(0, 100, (300, 2))
-    pairs = neighbour_pairs(p, 20.0)
+    p[:4] = p[0]  # UAVs on one point: pairs at distance 0
+    radius = 20.0
+    pairs = neighbour_pairs(p, radius)
+    # brute force over all N^2 pairs
     d = np.hypot(*(p[:, None] - p[None]).transpose(2, 0, 1))
-    i, j = np.nonzero(np.triu(d <= 20.0, 1))
-    have = {tuple(x) for x in pairs.tolist()}
-    assert {(a, b) for a, b in zip(i.tolist(), j.tolist(), strict=True)} <= have
-    assert all(a < b for a, b in have)
+    i, j = np.nonzero(np.triu(d <= radius, 1))
+    want = list(zip(i.tolist(), j.tolist(), strict=True))  # row-major: sorted by (i, j)
+    assert pairs.tolist() == [list(x) for x in want]  # the whole set, in order, once each
+    # and the promise kept: no pair beyond the cutoff (radius and a hair for rounding)
+    got_d = d[pairs[:, 0], pairs[:, 1]]
+    assert np.all(got_d <= radius * (1 + 1e-9) + 1e-9)
+    assert np.all(pairs[:, 0] < pairs[:, 1])
 
 
 def _full_sort(p: np.ndarray, k: int) -> np.ndarray:
