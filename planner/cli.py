@@ -1,4 +1,4 @@
-"""``flock-planner``: run scenarios offline, benchmark, and (issue 3) the network pipeline.
+"""``flock-planner``: run scenarios offline, benchmark, and the network pipeline.
 
 Only this module calls ``sys.exit``. Bad input gets one line naming it and exit status 2.
 """
@@ -174,7 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _extend(sub) -> None:
-    """Subcommands of the network pipeline (issue 3), when present."""
+    """Subcommands of the network pipeline, when present."""
     try:
         from . import pipeline_cli
     except ImportError:

@@ -54,7 +54,7 @@ def ctoya(t: np.ndarray, yaw: np.ndarray, delta: np.ndarray, cfg: FlockConfig) -
 
 @dataclass(frozen=True)
 class PhaseSettling:
-    """When speed and yaw settle within one part of the mission (issue 12, item 4)."""
+    """When speed and yaw settle within one part of the mission."""
 
     mode: str
     """``"track"`` (velocity tracking) or ``"avoid"`` (obstacle crossing)."""

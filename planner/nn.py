@@ -123,7 +123,7 @@ def neighbourhood_indices(positions: np.ndarray, k: int) -> np.ndarray:
     n = p.shape[0]
     if not 1 <= k <= n:
         raise ValueError(f"need 1 <= k <= N, got k = {k}, N = {n}")
-    if n > 128 and np.isfinite(p).all():  # the same rows by a k-d tree (issue 17)
+    if n > 128 and np.isfinite(p).all():  # the same rows by a k-d tree (dense is O(N^2))
         from .sparse import nearest_k
         return nearest_k(p, k)
     with np.errstate(over="ignore", invalid="ignore"):

@@ -1,4 +1,4 @@
-"""``flock-planner`` subcommands of the network pipeline (issue 3): datagen, train,
+"""``flock-planner`` subcommands of the network pipeline: datagen, train,
 reproduce. Registered by :mod:`planner.cli`; only that module exits."""
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ schedule: ``dcore = {kind = "constant", deg = X}`` or ``{kind = "sine", amplitud
 period = T, t0 = T0}`` for A sin(2 pi (t - T0) / T). ``c_delta`` (m, or "inf") applies
 without a current obstacle, ``c_delta_avoiding`` while one is avoided (eq 23).
 
-``paper-N`` (N = 2..1000, issue 17) is not a file: it is the paper-49 mission generated for
+``paper-N`` (N = 2..1000) is not a file: it is the paper-49 mission generated for
 N UAVs by :func:`paper_scenario` (the rules are in its docstring). The packaged files win:
 ``paper-5`` is section 5.1's scenario and ``paper-49`` the file itself.
 """
@@ -253,7 +253,7 @@ def paper_scenario(n: int) -> Scenario:
     - C_delta while an obstacle is avoided (eq 23): 80 m for W <= 60 m, 80 W / 60 m wider
       (paper-49's 80 m for its 60 m width, scaled with the width).
 
-    Why the lane field past paper-49's width (issue 17, docs/scaling.md "250 vehicles"):
+    Why the lane field past paper-49's width (docs/scaling.md "250 vehicles"):
     eq 10 sees an obstacle only within 105 m ahead of the core, and a square flock's front
     row is F / 2 ahead of it: paper-49's (F / 2 = 30 m) sees its first obstacle 61 m ahead
     of the front row and steers 40 m sideways past it on a staircase through Table 1's

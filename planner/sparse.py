@@ -2,7 +2,7 @@
 
 :func:`planner.runner.plan_tick` computes v* (eqs 3-7 with the separation term) and the
 chosen weights' objectives (eqs 11-13) from dense (N, N, 2) pairwise arrays, built five
-times a tick: at 250 UAVs that is most of the bridge's tick (issue 17: the tick latency
+times a tick: at 250 UAVs that is most of the bridge's tick (the tick latency
 grew x3.5 from 100 to 200 vehicles), at 1000 about a second. Every term of the law is
 zero beyond D_c (the neighbour radius; D_II and d_s are inside it), and obj2 counts
 only neighbours within D_c of the predicted position, so only pairs closer than D_c

@@ -2,7 +2,7 @@
 
 :func:`sim.physics.contacts` builds (N, N) offset and distance arrays every physics step
 (50 Hz): at 250 vehicles an eighth of the simulator's CPU, quadratic in N with numpy's
-temporaries (issue 17). :func:`contact_pairs` returns the same facts - the airborne pairs
+temporaries. :func:`contact_pairs` returns the same facts - the airborne pairs
 closer than two body radii (3-D), the closest airborne pair's distance, the airborne
 vehicles overlapping an obstacle - from one pass over the pairs without temporaries
 (numba; every pair is still visited, so the closest pair is exact at any spacing), and

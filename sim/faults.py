@@ -1,4 +1,4 @@
-"""Fault injection hooks for the reliability work (issue 7).
+"""Fault injection: loss, latency, GPS noise and silent vehicles, for the reliability tests.
 
 * ``loss``: probability in [0, 1) that a datagram (or TCP chunk) is dropped, each way;
 * ``latency_ms``: one-way delay added to every packet, simulated milliseconds (wall

@@ -1,4 +1,4 @@
-"""MAVLink 2 signing on the simulator's receive path (issue 7): ``--signing-key FILE``.
+"""MAVLink 2 signing on the simulator's receive path: ``--signing-key FILE``.
 
 With a key, every frame a vehicle receives must carry a valid signature (SHA-256 of the
 key and the frame, first 6 bytes) with a timestamp newer than the last one accepted from

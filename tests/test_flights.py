@@ -60,7 +60,7 @@ def test_run_record_shapes_and_round_trip(tmp_path):
 @pytest.mark.parametrize("model", ["flock-k5.pt", "paper-k5.pt", "perm-k5.pt"])
 @pytest.mark.parametrize("scenario", ["paper-5", "paper-49"])
 def test_network_flights_are_safe(scenario, model):
-    """Issue 3's promise: with the shipped networks every pair stays farther than D_II and no
+    """The shipped networks' promise: every pair stays farther than D_II and no
     obstacle is entered, in both scenarios (the separation term on, docs/model.md)."""
     from planner.planners import default_model_path, load_weights_planner
 

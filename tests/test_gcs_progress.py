@@ -1,4 +1,4 @@
-"""Logs a person can read (issue 16): a refusal repeated while retrying is one line per
+"""Logs a person can read: a refusal repeated while retrying is one line per
 vehicle and reason, the wait to arm is a progress line, and with no live table the
 phases and the flight's progress go to the log. Unit tests with hand-worked values, a
 property of the pair watch, and a flight of processes on 127.0.0.1 (speedup 10)."""

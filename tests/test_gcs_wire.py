@@ -1,5 +1,5 @@
-"""gcs.mavlink.wire (issue 15/17): the bridge's velocity setpoint frames, byte for byte the
-frames pymavlink packs (the oracle), and a bridge link sends them."""
+"""gcs.mavlink.wire (the bridge's fast path at scale): the bridge's velocity setpoint
+frames, byte for byte the frames pymavlink packs (the oracle), and a bridge link sends them."""
 
 from __future__ import annotations
 

@@ -1,5 +1,6 @@
-"""Issue 12 live: the bridge and the simulator as processes on 127.0.0.1; the default network
-settles the flock on V^e in the bridge's own summary, where the paper's network does not."""
+"""The default network live: the bridge and the simulator as processes on 127.0.0.1; the
+default network settles the flock on V^e in the bridge's own summary, where the paper's
+network does not."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Lockstep (issue 15): the simulator steps only as far as the bridge grants.
+"""Lockstep: the simulator steps only as far as the bridge grants.
 
 Unit tests of both sides (the wire, the grant's rounding, the bridge's lockstep clock and
 its horizon), the simulator in-process against a fake ground station on loopback, and

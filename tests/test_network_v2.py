@@ -1,5 +1,5 @@
-"""Issue 12's pipeline: unsnapped, averaged MOPSO labels; the ego network with the tanh head;
-per-kind scores; per-phase settling; the old model files still loading."""
+"""The default network's pipeline: unsnapped, averaged MOPSO labels; the ego network with the
+tanh head; per-kind scores; per-phase settling; the old model files still loading."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""Ordered samples (issue 15, item 4): the bridge drops a GLOBAL_POSITION_INT older than the
+"""Ordered samples: the bridge drops a GLOBAL_POSITION_INT older than the
 newest it has (by ``time_boot_ms``), the simulator reorders on purpose (``--reorder``), and
 answers TIMESYNC with the time of the receipt."""
 

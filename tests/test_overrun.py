@@ -1,4 +1,4 @@
-"""Issue 15: the bridge's lateness decisions (gcs.control.guard's overrun levels), hand-worked.
+"""The bridge's lateness decisions (gcs.control.guard's overrun levels), hand-worked.
 
 Pure functions only: no flight, no clock (nothing here asserts a wall-clock budget)."""
 

@@ -1,5 +1,5 @@
 """gcs.control.predict: TIMESYNC delay estimates, the setpoint history, the state prediction, and
-the closed loop it fixes (issue 7's 200 ms on paper-49)."""
+the closed loop it fixes (paper-49 at 200 ms each way)."""
 
 from __future__ import annotations
 

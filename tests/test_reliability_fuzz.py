@@ -1,4 +1,4 @@
-"""Hostile bytes on the bridge's receive path (issue 7), in process: random bytes,
+"""Hostile bytes on the bridge's receive path, in process: random bytes,
 truncated and corrupted frames, and valid frames with absurd or non-finite values go
 through :meth:`gcs.mavlink.link.Link.feed` into :class:`gcs.mavlink.fleet.Fleet` and on to the
 guarded plan; no exception escapes and no fleet state becomes non-finite.

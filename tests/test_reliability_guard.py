@@ -1,4 +1,4 @@
-"""The planner guard (issue 7): NaN, infinite or absurd weights or v*, or a raising planner,
+"""The planner guard: NaN, infinite or absurd weights or v*, or a raising planner,
 never reach a vehicle; the fixed-weight law (else hold) is sent instead, logged and
 counted."""
 

@@ -1,4 +1,4 @@
-"""Degraded links and vehicle loss (issue 7): one degraded level flown quickly (30 % loss
+"""Degraded links and vehicle loss: one degraded level flown quickly (30 % loss
 each way and 200 ms latency), and a vehicle that falls silent and comes back."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Response models identified online (gcs/control/response.py, issue 14 item 3)."""
+"""Response models identified online (gcs/control/response.py)."""
 
 from __future__ import annotations
 

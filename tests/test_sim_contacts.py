@@ -1,4 +1,4 @@
-"""sim.contacts (issue 17): the compiled contact pass against sim.physics.contacts (the
+"""sim.contacts: the compiled contact pass against sim.physics.contacts (the
 dense oracle)."""
 
 from __future__ import annotations

@@ -100,7 +100,7 @@ def test_any_message_sequence_keeps_the_autopilot_consistent(profile, seq):
     assert f.nonfinite_steps == 0
 
 
-# ---------------------------------------------------------------------- raw bytes (issue 7)
+# ---------------------------------------------------------------------- raw bytes
 @st.composite
 def _datagrams(draw):
     """Random bytes, or well-formed frames (any values) truncated, corrupted or in bursts."""

@@ -1,5 +1,5 @@
-"""sim.wire.parse_datagram (issue 15/17): the simulator's own decoding of setpoints gives
-pymavlink's messages (the oracle), whatever else the datagram holds."""
+"""sim.wire.parse_datagram (the simulator's fast path at scale): the simulator's own decoding
+of setpoints gives pymavlink's messages (the oracle), whatever else the datagram holds."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Speed limits on the way in (issue 14, item 2): the bridge raises each vehicle's speed
+"""Speed limits on the way in: the bridge raises each vehicle's speed
 limit parameter to V_max, confirms it by the PARAM_VALUE echoed, reports a vehicle that
 stays below, and puts back what it changed."""
 
@@ -146,7 +146,7 @@ def test_a_flight_raises_and_restores(autopilot):
 def test_notified_exchanges_wait_for_the_answer_not_a_rate():
     """With ``notified`` (the bridge calls ``heard`` on each PARAM_VALUE) an exchange
     sleeps once per try, for what is left of its timeout, and an answer wakes it at once:
-    no 20 Hz looking per vehicle (issue 17: 1000 vehicles' exchanges were 20,000 wake-ups
+    no 20 Hz looking per vehicle (1000 vehicles' exchanges were 20,000 wake-ups
     a second)."""
     t = [0.0]
     sleeps: list[float] = []

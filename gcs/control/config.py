@@ -1,6 +1,6 @@
 """The control loop's settings (:class:`ControlConfig`, vehicle seconds throughout): the
 setpoint stream, the prediction, the lead and spin before each tick, and the overrun
-levels of a late tick (issue 15). Validated on construction (GcsConfigError)."""
+levels of a late tick. Validated on construction (GcsConfigError)."""
 
 from __future__ import annotations
 
@@ -70,7 +70,8 @@ class ControlConfig:
     overrun: bool = True
     """Degrade on purpose when the bridge is late (real time, no lockstep;
     docs/reliability.md "Overruns"): the levels below, by :func:`gcs.control.guard.overrun_level`.
-    False flies every plan however late (the behaviour before issue 15)."""
+    False flies every plan however late (as the bridge did before it judged a tick by its
+    lateness)."""
     late_caution: float = 0.05
     """Vehicle s the tick's sends may be past its instant before the tick is flown at
     CAUTION (planned for the instant the late setpoints will act rather than the one

@@ -1,4 +1,4 @@
-"""The planner guard (issue 7): a planner fault never reaches a vehicle.
+"""The planner guard: a planner fault never reaches a vehicle.
 
 :func:`plan_guarded` wraps :func:`planner.runner.plan_tick` (computed over neighbour pairs,
 :func:`planner.sparse.plan_tick_sparse`: the same tick, linear in N) for one control tick. A row
@@ -282,7 +282,7 @@ def keep_clear(v: np.ndarray, pos: np.ndarray, others: np.ndarray, radius: float
     Returns (v (N, 2), changed (N,) bool).
 
     The points within ``horizon`` of each vehicle come from a k-d tree, so a fleet of
-    1000 with many silent vehicles costs its close pairs, not N x K (issue 17: a loaded
+    1000 with many silent vehicles costs its close pairs, not N x K (a loaded
     1000-vehicle bridge saw dozens of vehicles fall silent at once, and the N x K loop
     took a second a tick); :func:`keep_clear_dense` is the same over every pair, its
     test oracle."""
@@ -345,7 +345,7 @@ def _keep_clear_pairs(v: np.ndarray, pos: np.ndarray, others: np.ndarray,
     return v, changed
 
 
-# ---------------------------------------------------------------------- overruns (issue 15)
+# ---------------------------------------------------------------------- overruns
 ON_TIME, CAUTION, HOLD = 0, 1, 2
 """Overrun levels of a tick (:func:`overrun_level`, ``ControlConfig.late_caution`` ...):
 fly the plan; fly it with a wider separation margin and slower setpoints; hold (zero

@@ -131,7 +131,7 @@ class FlockController(SetpointSending, Prediction, Pacing, OperatorHold):
         """Each vehicle's response model, identified online (:mod:`gcs.control.response`)."""
         if cfg.predict:
             warm_up(self.flock)  # compile the predictor now, not at the first tick
-        single_blas_thread()  # the network's products: one thread, not two waiting (issue 17)
+        single_blas_thread()  # the network's products: one thread, not two waiting
         warm_sparse(self.flock)  # the plan's compiled kernels, before the first tick
         if cfg.braking is not None:
             warm_braking()
@@ -363,10 +363,10 @@ class FlockController(SetpointSending, Prediction, Pacing, OperatorHold):
               stale: list[Vehicle], vel: np.ndarray, data: TickRecord) -> tuple:
         """The tick's setpoints (K, 2) m/s, safe to send, with the rows the guard changed
         (K,) and the planner's tick: planned from the states predicted to when they act,
-        guarded (:mod:`gcs.control.guard`) and degraded by how late the tick is (issue 15)."""
+        guarded (:mod:`gcs.control.guard`) and degraded by how late the tick is."""
         sc, fl, log = self.scenario, self.flock, r.log
         planned = time.perf_counter()
-        # issue 15: how late the tick is and how old its samples are, before the plan
+        # how late the tick is and how old its samples are, before the plan
         ages = sample_ages(at, self.fleet.sample_start(fresh), median_rtt(fresh))
         level = overrun_level(self.clock.now() - at, ages, self.cfg) if r.degrade \
             else ON_TIME

@@ -1,4 +1,4 @@
-"""Whether the bridge keeps pace, told while flying (issues 15 and 17): a simulator that
+"""Whether the bridge keeps pace, told while flying: a simulator that
 slips below its speedup (or a lockstep flight that runs slower than asked), a tick so
 late that the setpoints in force are held at zero, and each tick's overrun level
 counted and reported as one event per episode.
@@ -25,7 +25,7 @@ class Pacing:
     """Slip and overrun reporting (see the module docstring)."""
 
     def _watch_slip(self, t_k: float, n: int, wall: float | None = None) -> None:
-        """Report, while flying, a simulator that cannot keep its speedup (issue 17: an N
+        """Report, while flying, a simulator that cannot keep its speedup (an N
         the machine cannot hold is never silently slowed). On the wall clock the bridge's
         clock follows the simulator's (:class:`gcs.mavlink.clock.Clock` ``follow``), so the
         mission slows with it: one warning each time the slip has grown by another 0.5
@@ -61,7 +61,7 @@ class Pacing:
     def _hold_all(self, k: int, t_k: float, late: float) -> None:
         """A tick missed (more than ts late): the setpoints in force were planned from
         states two ticks old, so every vehicle being streamed is sent zero velocity (it
-        brakes) until the next tick flies (issue 15, :data:`gcs.control.guard.HOLD`)."""
+        brakes) until the next tick flies (:data:`gcs.control.guard.HOLD`)."""
         vehicles = [v for v in self._stream_vehicles if v.slot in self.targets]
         with self.batch():
             now = self.clock.now()

@@ -4,7 +4,7 @@ The bridge is one asyncio loop; its only matrix products are the weight network'
 forward pass (``planner.network.WeightModel.forward``, (N, 30) @ (30, 30)). OpenBLAS
 splits those over every core, and on a machine whose other core runs the simulator (or
 anything) the threads wait for each other: at 1000 vehicles the forward pass took 32 ms
-with 2 threads on a busy 2-core machine and 5.4 ms with one (issue 17). The bridge
+with 2 threads on a busy 2-core machine and 5.4 ms with one. The bridge
 therefore asks the OpenBLAS that numpy loaded for one thread (as ``threadpoolctl`` would,
 through its ``*_set_num_threads`` entry point); where that library or symbol is not
 found nothing changes. ``OPENBLAS_NUM_THREADS`` set by the user is left alone.

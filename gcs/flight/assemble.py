@@ -237,7 +237,7 @@ class FlightReport:
 
 def default_scenario(n: int | None) -> str:
     """paper-5 for 5 vehicles or fewer, paper-49 for 49, else paper-N (the paper-49
-    mission generated for N, planner.scenario.paper_scenario; issue 17)."""
+    mission generated for N, planner.scenario.paper_scenario)."""
     if (n or 1) <= 5:
         return "paper-5"
     from planner.scenario import PAPER_N_MAX

@@ -1,5 +1,5 @@
-"""Did this machine hold the flight? (issue 17, bad input: an N it cannot hold is reported,
-never silently slowed.)
+"""Did this machine hold the flight? (An N it cannot hold is reported, never silently
+slowed.)
 
 While flying, the bridge already says so as it happens: a tick sent late is flown at a
 degraded level with a warning (``late at t = ...``, :mod:`gcs.control.guard`), a missed tick is a
@@ -23,7 +23,7 @@ MEASURED = {"machine": "2-core AMD EPYC VM, shared (docs/scaling.md)", "largest_
 1000 over several links never)."""
 
 TICK_P99_BUDGET_S = 0.02
-"""Wall s: the tick latency p99 a held flight keeps (issue 17's 250-vehicle goal; the
+"""Wall s: the tick latency p99 a held flight keeps (the 250-vehicle goal; the
 lead that puts the setpoints at the tick's instant is at most 0.05 s)."""
 
 

@@ -1,4 +1,4 @@
-"""Output paths checked before a flight (issue 7: bad input gets one line, status 2).
+"""Output paths checked before a flight (bad input gets one line, status 2).
 
 A recording (``--record``) or run file (``--save-run``) that cannot be written would
 only fail after the flight; :func:`check_output_path` refuses it before anything opens.

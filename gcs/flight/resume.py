@@ -1,4 +1,4 @@
-"""Bridge restart (issue 7): a bridge started again finds the fleet airborne and resumes.
+"""Bridge restart: a bridge started again finds the fleet airborne and resumes.
 
 When the bridge dies mid-flight the vehicles' own timeouts act (ArduPilot GUIDED brakes
 and holds after GUID_TIMEOUT, PX4 leaves OFFBOARD after COM_OF_LOSS_T; with a GCS

@@ -17,7 +17,7 @@ State arrays, one row per vehicle slot (slot = discovery order):
 * ``t_pos`` (cap,) clock time (vehicle seconds, :class:`gcs.mavlink.clock.Clock`) at which the
   last position arrived; ``t_seen`` (cap,) the same for the last HEARTBEAT.
 
-Ordered samples (issue 15). A network reorders: a GLOBAL_POSITION_INT whose
+Ordered samples. A network reorders: a GLOBAL_POSITION_INT whose
 ``time_boot_ms`` is older than the newest one accepted from the same vehicle is dropped
 (``Vehicle.samples_out_of_order``), and so is one with the same ``time_boot_ms`` (a
 duplicate, counted apart: ``Vehicle.samples_duplicate``), so a vehicle never moves back

@@ -1,4 +1,4 @@
-"""MAVLink 2 signing of everything the bridge sends (issue 7): ``--signing-key FILE``.
+"""MAVLink 2 signing of everything the bridge sends: ``--signing-key FILE``.
 
 With a key, every link's encoder signs every frame (SHA-256 signature, MAVLink 2): the
 link id of link k (in ``--connect`` order, the ``--sitl`` link first) is k, so two

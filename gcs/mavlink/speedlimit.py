@@ -94,7 +94,7 @@ class SpeedLimits:
         self.notified = bool(notified)
         """The owner calls :meth:`heard` on each PARAM_VALUE: an exchange waits for that
         (or its timeout) instead of looking every 0.05 s (at 1000 vehicles the looking
-        was 20,000 wake-ups a second in an airborne flight's first ticks, issue 17)."""
+        was 20,000 wake-ups a second in an airborne flight's first ticks)."""
         self._waiting: dict[int, list[asyncio.Future]] = {}
         self.changes: dict[tuple[int, str], LimitChange] = {}
         """(sysid, parameter) -> what was done (raised or not)."""

@@ -19,7 +19,8 @@ from planner.runner import RunResult
 __all__ = ["FlightLog", "TickRecord", "LOG_WEIGHTS_MAX"]
 
 LOG_WEIGHTS_MAX = 100
-"""Largest flock whose weight matrices the flight log keeps (issue 17)."""
+"""Largest flock whose weight matrices the flight log keeps (above it, an (N, N)
+matrix a tick costs more memory than the figures are worth)."""
 
 
 @dataclass
@@ -65,7 +66,7 @@ class FlightLog:
     measured; :meth:`FlockController._residual`)."""
     late: np.ndarray | None = None
     """(K,) vehicle s each tick's sends were past its instant (negative: early, the lead;
-    issue 15's overrun levels, :func:`gcs.control.guard.overrun_level`)."""
+    the overrun levels of :func:`gcs.control.guard.overrun_level`)."""
     level: np.ndarray | None = None
     """(K,) the overrun level each tick was flown at (0 on time, 1 caution, 2 hold; -1
     not flown)."""
