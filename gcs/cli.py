@@ -14,7 +14,6 @@ own, :data:`gcs.flight.assemble.LIMITS`).
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import sys
@@ -23,7 +22,7 @@ from collections.abc import Sequence
 from .errors import GcsConfigError, GcsError
 from .flight.assemble import fly
 from .flight.options import UsageError, build_parser, options_from_args
-from .flight.summary import json_safe, print_summary
+from .flight.summary import print_summary, summary_json
 
 __all__ = ["main"]
 
@@ -74,7 +73,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("gcs: interrupted", file=sys.stderr)
         sys.exit(130)
     if args.json:
-        print(json.dumps(json_safe(report.summary)))
+        print(summary_json(report.summary))
     else:
         print_summary(report.summary)
     sys.exit(0 if report.flew else 1)

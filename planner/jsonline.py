@@ -21,7 +21,7 @@ __all__ = ["json_safe", "dumps"]
 
 def json_safe(value: Any) -> Any:
     """``value`` with non-finite floats as None, numpy values as python ones, tuples as
-    lists and mapping keys as strings (recursively)."""
+    lists, sets as sorted lists and mapping keys as strings (recursively)."""
     if isinstance(value, (bool, np.bool_)):
         return bool(value)
     if isinstance(value, (int, np.integer)):
@@ -34,6 +34,12 @@ def json_safe(value: Any) -> Any:
     if isinstance(value, Mapping):
         return {str(k): json_safe(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, (set, frozenset)):
+        try:
+            value = sorted(value)
+        except TypeError:  # unorderable members: as they come
+            value = list(value)
         return [json_safe(v) for v in value]
     return value
 

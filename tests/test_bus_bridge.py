@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import subprocess
 import sys
 import time
@@ -110,6 +111,16 @@ async def _fly(path: str, tmp: Path, autopilot: str = "ardupilot") -> dict:
             await asyncio.sleep(0.05)
         ticks_after = int(ctl.log.executed().sum())
         speed_after = float(np.hypot(*fl.vel[slots].T).min())
+        # the flock's heading now, deg from North (positions and velocities North, East)
+        north, east = fl.vel[slots].mean(axis=0)
+        heading_after = math.degrees(math.atan2(east, north))
+        ex = np.flatnonzero(ctl.log.executed())
+        vn, ve = np.nanmean(ctl.log.v_target[ex[-1]], axis=0)
+        setpoint_heading_after = math.degrees(math.atan2(ve, vn))
+        dcore_before = math.degrees(ctl.log.dcore[ex[ticks_held - 1]])  # the last held tick
+        dcore_after = {round(math.degrees(d), 6) for d in ctl.log.dcore[ex[ticks_held:]]}
+        guidance_after, v_e_after = ctl.guidance, tuple(ctl.flock.v_e)
+        track_dcore = {p.dcore_deg for p in ctl.scenario.phases if p.mode == "track"}
         not_holding = await send("resume")
         land_code, land_out = await send("land_all")
         result = await asyncio.wait_for(flight, 120)
@@ -119,6 +130,11 @@ async def _fly(path: str, tmp: Path, autopilot: str = "ardupilot") -> dict:
                 "hold": hold, "hold_again": again, "speed_held": speed_held,
                 "frozen": frozen, "turn": turn, "resumed": resumed,
                 "ticks": (ticks_held, ticks_after), "speed_after": speed_after,
+                "heading_after": heading_after,
+                "setpoint_heading_after": setpoint_heading_after,
+                "guidance_after": guidance_after, "v_e_after": v_e_after,
+                "track_dcore": track_dcore, "dcore_before": dcore_before,
+                "dcore_after": dcore_after,
                 "not_holding": not_holding, "t0_moved": bridge.t0 - t0_held,
                 "status": bus.status_payload(), "events": list(events)}
     finally:
@@ -149,7 +165,17 @@ def test_bridge_on_the_bus(tmp_path, autopilot):
     assert out["hold"][0] == 0 and "accepted" in out["hold"][1], out["hold"]
     assert out["hold_again"][0] == 1 and "already holding" in out["hold_again"][1]
     assert out["frozen"] and out["speed_held"] < 0.5, out["speed_held"]
-    assert out["turn"][0] == 0, out["turn"]  # a heading set while held applies on resume
+    # a heading set while held applies on resume: the ticks before the hold planned the
+    # first command's 90 deg, every tick after it plans 45 deg at V^e = 10 (cos, sin) 45 deg
+    # = (7.071, 7.071) m/s, and 30 ticks (15 s) on, the setpoints and the flock's own
+    # velocity point there (from 90 deg: a turn not made would be 45 deg off)
+    assert out["turn"][0] == 0 and "accepted" in out["turn"][1], out["turn"]
+    assert out["guidance_after"] == pytest.approx((math.pi / 4, 10.0))
+    assert out["v_e_after"] == pytest.approx((7.0711, 7.0711), abs=1e-4)
+    assert out["track_dcore"] == {45.0}
+    assert out["dcore_before"] == pytest.approx(90.0) and out["dcore_after"] == {45.0}, out
+    assert abs(out["setpoint_heading_after"] - 45.0) < 10.0, out["setpoint_heading_after"]
+    assert abs(out["heading_after"] - 45.0) < 10.0, out["heading_after"]
     # resume continues from the held mission time: the clock origin moved by the hold
     assert out["resumed"][0] == 0 and "accepted" in out["resumed"][1], out["resumed"]
     assert out["ticks"][1] >= out["ticks"][0] + 30 and out["speed_after"] > 3.0

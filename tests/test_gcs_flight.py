@@ -298,8 +298,8 @@ def test_broken_scenario_and_model(tmp_path: Path) -> None:
     model = tmp_path / "broken.pt"
     model.write_bytes(b"not a model")
     code, _, err = gcs("--sitl", "5", "--no-record", "--planner", "nn", "--model", str(model))
-    assert code == 2 and "broken.pt" in err or "planner nn" in err
-    assert len(err.strip().splitlines()) == 1
+    assert code == 2, err[-2000:]
+    assert len(err.strip().splitlines()) == 1 and str(model) in err, err[-2000:]
 
 
 def test_px4_flight_sequence(tmp_path: Path) -> None:

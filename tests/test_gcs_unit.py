@@ -170,17 +170,24 @@ def test_setpoint_stream_widens_to_every_participant() -> None:
     ctl = FlockController(None, Clock(), load_scenario("paper-5"), None, FlockConfig(),
                           ControlConfig(setpoint_rate=50.0), np.random.default_rng(0))
 
+    async def until(pred, timeout: float = 60.0) -> bool:
+        """Wait for ``pred()`` (a generous deadline, not the expected wait)."""
+        deadline = asyncio.get_running_loop().time() + timeout
+        while not pred() and asyncio.get_running_loop().time() < deadline:
+            await asyncio.sleep(0.005)
+        return bool(pred())
+
     async def main() -> None:
         ctl.targets[px4.slot] = np.zeros(2)  # zero velocity before OFFBOARD
         ctl.start_stream([px4])
-        await asyncio.sleep(0.1)
-        assert sent[2] == 0 and sent[1] >= 2
+        assert await until(lambda: sent[1] >= 2), sent
+        assert sent[2] == 0  # two resends to the PX4 vehicle, none to the other
         ctl.targets[ardupilot.slot] = np.array([10.0, 0.0])  # the first tick's setpoint
         ctl.start_stream([px4, ardupilot])  # the flock phase over both
         before = dict(sent)
-        await asyncio.sleep(0.2)
+        assert await until(lambda: sent[2] - before[2] >= 4 and sent[1] - before[1] >= 4), \
+            sent
         ctl.stop_stream()
-        assert sent[2] - before[2] >= 4 and sent[1] - before[1] >= 4, sent
         ctl.start_stream([px4])  # a stream over all already: nothing restarted
         assert ctl.streaming
         ctl.stop_stream()
@@ -239,20 +246,21 @@ def test_a_tick_s_new_setpoint_is_sent_in_a_burst_of_copies() -> None:
 
 class _DeafVehicle:
     """Stands in for a vehicle on a lossy link: the first ``lost`` COMMAND_LONGs never
-    arrive; the next is ACKed at once. Records each send's loop time."""
+    arrive; the next is ACKed at once. Records each send's time on ``clock``'s
+    ``wall_now`` (the clock the command's timeouts are measured on)."""
 
     autopilot, compid = "ardupilot", 1
 
-    def __init__(self, lost: int) -> None:
+    def __init__(self, lost: int, clock) -> None:
         self.sysid = self.target = 7  # fleet-wide id and MAVLink sysid: one link
-        self.lost, self.sent, self.acks = lost, [], {}
+        self.lost, self.sent, self.acks, self.clock = lost, [], {}, clock
 
     def send(self, msg) -> None:
         import asyncio
 
         from pymavlink.dialects.v20 import ardupilotmega as M
         loop = asyncio.get_running_loop()
-        self.sent.append((loop.time(), msg.command, msg.confirmation))
+        self.sent.append((self.clock.wall_now(), msg.command, msg.confirmation))
         if len(self.sent) > self.lost:
             ack = M.MAVLink_command_ack_message(msg.command, M.MAV_RESULT_ACCEPTED)
             loop.call_soon(self.acks[msg.command], ack)
@@ -261,13 +269,16 @@ class _DeafVehicle:
         return None
 
 
-@pytest.mark.parametrize("speedup", [1.0, 10.0])
-def test_a_stopping_command_is_resent_at_the_setpoint_period(speedup):
-    """Land (and hold, RTL) is resent every 0.02 vehicle s (at least 5 wall ms) until
-    ACKed, not after the 1 s command timeout: a vehicle that missed it would fly on at
-    flock speed while the others brake (at 30 % loss the 49-UAV flock's closest pair was
-    2.1 m at the landing; with resends every 0.1 s 4.1 m, in the flight; at 30 % + 200 ms
-    0.1 s still let one landing of 67 reach 0.83 m)."""
+@pytest.mark.parametrize("speedup, every", [(1.0, 0.02), (10.0, 0.005)])
+def test_a_stopping_command_is_resent_at_the_setpoint_period(speedup, every):
+    """Land (and hold, RTL) is resent every 0.02 vehicle s (at least 5 wall ms: 0.02 wall s
+    at speedup 1, 0.005 at 10) until ACKed, not after the 1 s command timeout: a vehicle
+    that missed it would fly on at flock speed while the others brake (at 30 % loss the
+    49-UAV flock's closest pair was 2.1 m at the landing; with resends every 0.1 s 4.1 m,
+    in the flight; at 30 % + 200 ms 0.1 s still let one landing of 67 reach 0.83 m).
+
+    In lockstep, the clock moved by the test to each time something waits for, so the
+    resend times are the command's own on any machine, however busy."""
     import asyncio
 
     from pymavlink.dialects.v20 import ardupilotmega as M
@@ -278,13 +289,79 @@ def test_a_stopping_command_is_resent_at_the_setpoint_period(speedup):
     from planner.weights import FixedWeights
 
     bridge = Bridge(["udpin:127.0.0.1:0"], load_scenario("paper-5"), FixedWeights(),
-                    MissionConfig(), ControlConfig(), speedup=speedup)
-    every, retries = bridge.stop_timing()
-    assert every == pytest.approx(max(0.005, 0.02 / speedup))
-    assert (retries + 1) * every >= 4.0 - 1e-9
-    v = _DeafVehicle(lost=3)
-    asyncio.run(bridge._finish_one(v, "land"))
+                    MissionConfig(), ControlConfig(), speedup=speedup, lockstep=True)
+    got_every, retries = bridge.stop_timing()
+    assert got_every == pytest.approx(every)
+    assert (retries + 1) * every >= 4.0 - 1e-9  # as long in all as 4 tries of 1 s
+    clock = bridge.clock
+    v = _DeafVehicle(lost=3, clock=clock)
+
+    async def main() -> None:
+        clock.advance(0.0)  # the simulator's first report: t = 0
+        land = asyncio.ensure_future(bridge._finish_one(v, "land"))
+        while not land.done():
+            for _ in range(20):  # let everything run that can before time moves
+                await asyncio.sleep(0)
+            due = clock.next_deadline()
+            if not land.done():
+                assert due is not None, "the command waits for nothing in time"
+                clock.advance(due)
+        await land
+
+    asyncio.run(main())
     times = [t for t, _, _ in v.sent]
     assert [(c, k) for _, c, k in v.sent] == [(M.MAV_CMD_NAV_LAND, k) for k in range(4)]
-    gaps = np.diff(times)
-    assert np.all(gaps >= every * 0.9) and np.all(gaps < every + 0.05), gaps
+    assert times == pytest.approx([0.0, every, 2 * every, 3 * every], abs=1e-5), times
+
+
+def _strict_json(text: str):
+    """``text`` parsed as strict JSON: Infinity, -Infinity or NaN fail the test."""
+    import json
+    return json.loads(text, parse_constant=lambda c: pytest.fail(f"not JSON: {c}"))
+
+
+def _summary_with_never_and_nan() -> dict:
+    """A summary as a flight that never settled and had no tick latency leaves it: CTOHA
+    and a phase's settling "never" (inf), figures of empty sets NaN, numpy values."""
+    return {"scenario": "paper-5", "flew": [1, 2], "landed": [1, 2], "interrupted": False,
+            "ctoha_s": math.inf, "ctoya_s": 12.5, "latency_ms_median": math.nan,
+            "latency_ms_p99": np.float64("nan"), "min_distance_m": np.float32(3.25),
+            "clock_slip_s": -math.inf, "ticks": np.int64(16), "flag": np.bool_(True),
+            "phases": [{"mode": "track", "start": 0.0, "end": 8.0, "speed_s": math.inf,
+                        "yaw_s": np.float64(4.0)}],
+            "links": {"udpin:127.0.0.1:0": (np.int32(3), math.nan)},
+            "streams_turned_off": {83, 36}, "sim": {"min_distance_m": np.array([2.5, np.inf])}}
+
+
+def test_summary_json_is_strict_json_with_null_for_never_and_nan():
+    from gcs.flight.summary import summary_json
+
+    got = _strict_json(summary_json(_summary_with_never_and_nan()))
+    assert got == {"scenario": "paper-5", "flew": [1, 2], "landed": [1, 2],
+                   "interrupted": False, "ctoha_s": None, "ctoya_s": 12.5,
+                   "latency_ms_median": None, "latency_ms_p99": None, "min_distance_m": 3.25,
+                   "clock_slip_s": None, "ticks": 16, "flag": True,
+                   "phases": [{"mode": "track", "start": 0.0, "end": 8.0, "speed_s": None,
+                               "yaw_s": 4.0}],
+                   "links": {"udpin:127.0.0.1:0": [3, None]},
+                   "streams_turned_off": [36, 83], "sim": {"min_distance_m": [2.5, None]}}
+
+
+def test_gcs_json_prints_strict_json(monkeypatch, capsys):
+    """``gcs --json`` as it prints the summary of a flight (the flight itself stood in for):
+    one line of strict JSON, exit status 0 (it flew)."""
+    from types import SimpleNamespace
+
+    import gcs.cli
+
+    report = SimpleNamespace(summary=_summary_with_never_and_nan(), flew=True)
+    monkeypatch.setattr(gcs.cli, "fly", lambda options: report)
+    with pytest.raises(SystemExit) as exc:
+        gcs.cli.main(["--sitl", "2", "--no-record", "--quiet", "--json"])
+    assert exc.value.code == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 1, lines
+    got = _strict_json(lines[0])
+    assert (got["ctoha_s"], got["latency_ms_median"], got["latency_ms_p99"]) == \
+        (None, None, None)
+    assert got["phases"][0]["speed_s"] is None and got["ctoya_s"] == 12.5

@@ -34,20 +34,38 @@ def spawn(*args):
                             stderr=subprocess.PIPE, text=True)
 
 
-def wait_flocking(fleet: str, ep: str, timeout: float = 120.0) -> bool:
-    """Whether the bridge listening on ``ep`` puts setpoints on the bus (it does from the
-    first tick of its flock phase) within ``timeout`` wall s: a command about the flight
-    sent before would be refused for the wrong reason."""
+def wait_flocking(fleet: str, ep: str, timeout: float = 120.0,
+                  after: float = 0.0) -> float | None:
+    """The mission time of the first fleet state at ``after`` s or later that the bridge
+    listening on ``ep`` puts on the bus once it puts setpoints there (it does from the
+    first tick of its flock phase), within ``timeout`` wall s; None if none came. A
+    command about the flight sent before would be refused for the wrong reason."""
     from gcs.bus import BusConfig, open_session
 
     cfg = BusConfig(fleet=fleet, connect=(ep,))
     session = open_session(cfg)
     got: list[int] = []
+    reached: list[float] = []
+
+    def state(sample) -> None:
+        if got:  # the flock phase's mission time (before it: the bridge's own clock)
+            t = json.loads(sample.payload.to_string()).get("t")
+            if isinstance(t, (int, float)) and t >= after:
+                reached.append(float(t))
+
     try:
         session.declare_subscriber(f"{cfg.keys.root}/uav/*/setpoint", lambda _: got.append(1))
-        return bool(wait_until(lambda: got, timeout))
+        session.declare_subscriber(cfg.keys.state, state)
+        return reached[0] if wait_until(lambda: reached, timeout) else None
     finally:
         session.close()
+
+
+def send_command(fleet: str, ep: str, *what: str) -> subprocess.CompletedProcess:
+    """``gcs monitor --send WHAT`` to the fleet, as an operator types it."""
+    return subprocess.run([sys.executable, "-m", "gcs", "monitor", "--fleet", fleet,
+                           "--zenoh-connect", ep, "--send", *what, "--timeout", "10"],
+                          capture_output=True, text=True, timeout=60)
 
 
 @pytest.fixture
@@ -137,7 +155,7 @@ def test_heading_command_turns_the_flock(tmp_path, procs):
     import numpy as np
 
     scen = tmp_path / "track.toml"
-    scen.write_text(TRACK)
+    scen.write_text(TRACK.replace("t_max = 40.0", "t_max = 600.0"))  # land_all ends it
     run_file, rec = tmp_path / "run.npz", tmp_path / "flight.rrd"
     ep = f"tcp/127.0.0.1:{free_port()}"
     bridge = spawn("gcs", "--sitl", "5", "--speedup", "4", "--scenario", str(scen),
@@ -145,17 +163,21 @@ def test_heading_command_turns_the_flock(tmp_path, procs):
                    "--record", str(rec), "--json", "--quiet", "--airborne", "--save-run",
                    str(run_file))
     procs.append(bridge)
-    time.sleep(3)  # the flock phase starts at once (--airborne)
-    assert wait_flocking("hd", ep), bridge.poll()
-    send = subprocess.run([sys.executable, "-m", "gcs", "monitor", "--fleet", "hd",
-                           "--zenoh-connect", ep, "--send", "set_velocity", "--heading", "90",
-                           "--speed", "10", "--timeout", "10"],
-                          capture_output=True, text=True, timeout=60)
+    # the command after mission t = 3 s: the first 2 s are read as before it
+    assert wait_flocking("hd", ep, after=3.0) is not None, bridge.poll()
+    send = send_command("hd", ep, "set_velocity", "--heading", "90", "--speed", "10")
     assert send.returncode == 0, send.stdout + send.stderr
+    # 20 mission s under the new heading (the operator's next command comes whenever a
+    # busy machine lets it: the flight is ended by it, not by the mission's end)
+    t_sent = wait_flocking("hd", ep)
+    assert t_sent is not None and wait_flocking("hd", ep, 180.0, t_sent + 20.0) is not None
+    land = send_command("hd", ep, "land_all")
+    assert land.returncode == 0, land.stdout + land.stderr
     out, err = bridge.communicate(timeout=180)
     assert bridge.returncode == 0, err[-2000:]
     with np.load(run_file) as run:
         yaw, t = run["yaw"], run["t"]
+    assert t[-1] >= t_sent + 20.0, (t[-1], t_sent)
     early = yaw[t < 2.0]
     late = yaw[t > t[-1] - 5.0]
     assert np.all(np.abs(early) < 0.3)  # flying north before the command
@@ -184,11 +206,8 @@ def test_bad_speed_command_refused(tmp_path, procs):
                    "--planner", "fixed", "--zenoh", "--fleet", "bs", "--zenoh-listen", ep,
                    "--no-record", "--json", "--quiet", "--airborne")
     procs.append(bridge)
-    assert wait_flocking("bs", ep), bridge.poll()
-    send = subprocess.run([sys.executable, "-m", "gcs", "monitor", "--fleet", "bs",
-                           "--zenoh-connect", ep, "--send", "set_velocity", "--heading", "90",
-                           "--speed", "40", "--timeout", "10"],
-                          capture_output=True, text=True, timeout=60)
+    assert wait_flocking("bs", ep) is not None, bridge.poll()
+    send = send_command("bs", ep, "set_velocity", "--heading", "90", "--speed", "40")
     assert send.returncode != 0 and "40" in send.stdout + send.stderr
     out, err = bridge.communicate(timeout=180)
     assert bridge.returncode == 0, err[-2000:]

@@ -1,4 +1,4 @@
-"""Fleets over several links (issue 17 item 3): fleet-wide vehicle ids past 255 on the
+"""Fleets over several links: fleet-wide vehicle ids past 255 on the
 bus, the simulators' stats merged, and a fleet over two simulators planned by two
 ``flock-planner node`` processes on loopback."""
 
@@ -109,10 +109,19 @@ def test_a_fleet_over_two_simulators_is_planned_by_two_nodes(tmp_path):
 
     with PlannerNodes(2, 6, "nn", "paper-6") as nodes:
         remote, a = fly("remote", ["--planner", "remote", *nodes.bridge_args()])
-        assert all(c >= 0 for c in nodes.cpu_percent())
+        cpu = nodes.cpu_percent()
+        assert len(cpu) == 2 and all(c >= 0 for c in cpu), cpu  # one figure per node
     local, b = fly("local", ["--planner", "nn"])
-    assert remote["flew"] == remote["landed"] == [1, 2, 3, 4, 5, 6]
-    assert remote["sim"]["simulators"] == 2
-    assert remote["remote_ticks_exact"] >= remote["ticks"] - 1 >= 10
+    # both flights: the six vehicles of the two simulators flew the 8 s (16 ticks of
+    # ts = 0.5 s) and landed, no link lost, no pair closer than D_II = 2 m
+    for s in (remote, local):
+        assert s["vehicles"] == 6 and s["flew"] == s["landed"] == [1, 2, 3, 4, 5, 6], s
+        assert (s["ticks"], s["mission_s"], s["link_losses"]) == (16, 8.0, 0), s
+        assert s["min_distance_m"] > 2.0 and s["collisions"] == 0, s
+        assert (s["sim"]["simulators"], s["sim"]["vehicles"], s["sim"]["collisions"]) == \
+            (2, 6, 0), s["sim"]
+    # every tick but the first planned by the nodes, and the same flight as in process
+    assert remote["remote_ticks_exact"] >= 15, remote["remote_ticks_exact"]
+    assert remote["min_distance_m"] == pytest.approx(local["min_distance_m"], abs=1e-6)
     for key in a:
         np.testing.assert_allclose(a[key], b[key], atol=1e-6, equal_nan=True)

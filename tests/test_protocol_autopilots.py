@@ -1,4 +1,4 @@
-"""The protocol as the autopilots speak it (issue 14, item 4): chunked STATUSTEXTs,
+"""The protocol as the autopilots speak it: chunked STATUSTEXTs,
 message ids newer than the dialect, PX4's default streams, and the bridge's answers to
 them (reassembly, unknown ids counted apart, unused streams turned off)."""
 
@@ -69,7 +69,7 @@ def test_px4_sends_a_long_text_in_chunks_and_ardupilot_cuts_it():
 
 def test_simulated_px4_arming_refusal_reaches_the_bridge_whole():
     """PX4 before its position estimate: the refusal's 51-byte text in two chunks; the
-    bridge's fleet hands it on whole (issue 14 saw "...failures firs" and "t")."""
+    bridge's fleet hands it on whole (not as "...failures firs" and "t", two texts)."""
     sim = Simulator(SimConfig(count=1, gcs=None, autopilot="px4", ekf_delay=30.0))
     clock, fleet, link = _fleet()
     sent = []
@@ -146,9 +146,34 @@ def test_unknown_message_ids_counted_apart_from_corrupt_frames():
 
 
 # ---------------------------------------------------------------------- streams
+# PX4's own defaults on the link a ground station gets from PX4 SITL (udp 18570 local,
+# 14550 remote), Hz. The 50 Hz ones: PX4-Autopilot ROMFS/px4fmu_common/init.d-posix/
+# px4-rc.mavlink ("# GCS link": `mavlink stream -r 50 -s POSITION_TARGET_LOCAL_NED`,
+# LOCAL_POSITION_NED, GLOBAL_POSITION_INT, ATTITUDE, ATTITUDE_QUATERNION, ATTITUDE_TARGET,
+# SERVO_OUTPUT_RAW_0); HEARTBEAT: src/modules/mavlink/mavlink_main.cpp
+# (`configure_stream("HEARTBEAT", 1.0f)`, every mode); the rest: the same file's
+# streams_mode_normal (that link's mode).
+PX4_SITL_GCS_LINK = {
+    "HEARTBEAT": 1.0, "SYS_STATUS": 1.0, "GPS_RAW_INT": 5.0, "GLOBAL_POSITION_INT": 50.0,
+    "LOCAL_POSITION_NED": 50.0, "ATTITUDE": 50.0, "VFR_HUD": 4.0, "HOME_POSITION": 0.5,
+    "EXTENDED_SYS_STATE": 1.0, "POSITION_TARGET_LOCAL_NED": 50.0, "ATTITUDE_TARGET": 50.0,
+    "SERVO_OUTPUT_RAW": 50.0,
+}
+# where flock-sim's PX4 profile streams slower than PX4 does: (PX4's Hz, the profile's Hz)
+PX4_PROFILE_DEVIATIONS = {
+    "GPS_RAW_INT": (5.0, 1.0), "GLOBAL_POSITION_INT": (50.0, 5.0), "ATTITUDE": (50.0, 10.0),
+}
+
+
 def test_px4_default_streams():
-    """About 225 messages/s per vehicle, four streams at 50 Hz, EVENTs now and then."""
-    assert sum(PX4_RATES.values()) == pytest.approx(225.5)
+    """The profile streams every message PX4 SITL's ground-station link does that the
+    simulator has, at PX4's rate (its four 50 Hz streams no request of the bridge names
+    among them) but for the deviations listed, and EVENTs now and then."""
+    ids = {getattr(M, "MAVLINK_MSG_ID_" + name): name for name in PX4_SITL_GCS_LINK}
+    assert set(PX4_RATES) == set(ids) | {EVENT_ID}
+    differ = {ids[i]: (PX4_SITL_GCS_LINK[ids[i]], PX4_RATES[i]) for i in ids
+              if PX4_RATES[i] != PX4_SITL_GCS_LINK[ids[i]]}
+    assert differ == PX4_PROFILE_DEVIATIONS
     for name in ("LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED", "ATTITUDE_TARGET",
                  "SERVO_OUTPUT_RAW"):
         assert PX4_RATES[getattr(M, "MAVLINK_MSG_ID_" + name)] == 50.0

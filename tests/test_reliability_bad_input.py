@@ -1,4 +1,4 @@
-"""Bad input everywhere (issue 7): every flag of ``gcs``, ``flock-sim`` and
+"""Bad input everywhere: every flag of ``gcs``, ``flock-sim`` and
 ``flock-planner`` that takes a value is given wrong values (enumerated from the parsers,
 so a new flag without a bad value here fails the test), plus bad scenario files, model
 files and URLs: one line on stderr naming the flag or the value, exit status 2."""
@@ -63,6 +63,11 @@ PLANNER_TEXT = {
     "--perm-model": ["{model}"],
     "--paper-model": ["{model}"],
     "--out": ["{dir}"],
+}
+# what an empty value gets ("" is in every message, so it alone names nothing):
+# {(tool, flag): the one line}
+EMPTY = {
+    ("gcs", "--fleet"): "gcs: error: zenoh: fleet name '': expected 1-64 of A-Za-z0-9_-",
 }
 # flock-planner flags that do not (yet) refuse a bad value (none left)
 PLANNER_KNOWN: set[tuple[str, str]] = set()
@@ -154,7 +159,9 @@ def test_a_wrong_value_gets_one_line_naming_it_and_status_2(tool, prefix, flag, 
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2, (code, err)
     assert len(err) == 1, err
-    named = flag in err[0] or flag.lstrip("-") in err[0] or value in err[0]
+    if value == "":
+        assert err[0] == EMPTY[(tool, flag)], err[0]
+    named = flag in err[0] or flag.lstrip("-") in err[0] or (value and value in err[0])
     assert named, err[0]
     assert "Traceback" not in err[0]
 
@@ -168,4 +175,5 @@ def test_sim_arg_reaches_the_simulator_and_its_error_comes_back(tmp_path, capsys
 def test_every_flag_is_enumerated():
     flags = {(t, f) for t, _, f, _ in CASES}
     assert ("gcs", "--signing-key") in flags and ("sim", "--kill") in flags
+    assert {(t, f) for t, _, f, v in CASES if v == ""} == set(EMPTY)
     assert len(CASES) > 100

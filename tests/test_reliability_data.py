@@ -1,4 +1,4 @@
-"""Data survives the bridge's end (issue 7): the recording of a flight stopped by Ctrl-C
+"""Data survives the bridge's end: the recording of a flight stopped by Ctrl-C
 (SIGINT), SIGTERM or killed outright (SIGKILL, a crash) is readable by rerun and holds
 the flight up to (nearly) the moment it stopped. Processes on 127.0.0.1, speedup 10."""
 
@@ -9,11 +9,10 @@ import os
 import signal
 import subprocess
 import sys
-import time
 import warnings
 
 import pytest
-from flight_files import short_scenario
+from flight_files import short_scenario, wait_until
 
 
 def recorded_mission_time(path: str, entity: str = "flock/uavs") -> tuple[float, int]:
@@ -45,14 +44,23 @@ def test_recording_survives_the_end_of_the_bridge(tmp_path, sig):
          "--airborne", "--planner", "fixed", "--record", str(rrd), "--json", "--quiet"],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         start_new_session=True)
+
+    def recorded_so_far() -> float:
+        """Mission s the file holds now (-1 before it holds any); the bridge must still fly."""
+        assert proc.poll() is None, proc.communicate()[1]
+        if not rrd.exists():
+            return -1.0
+        try:
+            return recorded_mission_time(str(rrd))[0]
+        except Exception:  # noqa: BLE001 - a message half written as it is read: not yet
+            return -1.0
+
     try:
-        deadline = time.monotonic() + 40
-        while not list(tmp_path.glob("flockbridge-*.json")) and time.monotonic() < deadline:
-            assert proc.poll() is None, proc.communicate()[1]
-            time.sleep(0.05)
-        started = time.monotonic()
-        time.sleep(1.5)                   # some flocking (in lockstep: as far as it got)
-        wall = time.monotonic() - started
+        # Some flocking, seen in the file itself: the recording reaches 15 mission s while
+        # the bridge flies (in lockstep a busy machine only takes longer to get there).
+        seen = wait_until(lambda: (t := recorded_so_far()) >= 15.0 and t, timeout=180.0,
+                          step=0.2)
+        assert seen, f"the recording never reached 15 mission s (at {recorded_so_far()} s)"
         proc.send_signal(sig)
         out, _ = proc.communicate(timeout=60)
     finally:
@@ -63,14 +71,15 @@ def test_recording_survives_the_end_of_the_bridge(tmp_path, sig):
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(proc.pid, signal.SIGTERM)
     latest, chunks = recorded_mission_time(str(rrd))
-    if sig == signal.SIGKILL:  # nothing said: what was flown is not known, only that the
-        assert proc.returncode == -signal.SIGKILL        # file reads and holds the flight
-        flown = wall * 10.0                               # at most (lockstep: less)
-        assert latest > 0.0, (latest, flown)
+    if sig == signal.SIGKILL:  # nothing said: what was flown is not known, only that it is
+        assert proc.returncode == -signal.SIGKILL   # at least what the file held just before
+        flown = seen                                 # the kill (docs: 14.0 of 15.0 s kept)
+        assert latest >= seen >= 15.0, (latest, seen)
     else:
         assert proc.returncode == 1                       # interrupted, landed, written
         flown = json.loads(out.strip().splitlines()[-1])["mission_s"]  # its own last tick
+        assert flown >= seen >= 15.0, (flown, seen)
         assert latest >= flown - 1.0, (latest, flown)
     assert chunks > 10
-    print(f"{signal.Signals(sig).name}: recorded up to t = {latest:.1f} s of {flown:.1f} s "
-          f"flown ({chunks} chunks)")
+    print(f"{signal.Signals(sig).name}: recorded up to t = {latest:.1f} s of "
+          f"{'at least ' if sig == signal.SIGKILL else ''}{flown:.1f} s flown ({chunks} chunks)")

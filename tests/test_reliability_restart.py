@@ -1,4 +1,4 @@
-"""Bridge loss and restart (issue 7): the bridge is killed mid-flight (SIGKILL); the
+"""Bridge loss and restart: the bridge is killed mid-flight (SIGKILL); the
 vehicles hold at their setpoint timeout, then follow the GCS failsafe (RTL here); a
 bridge started again with the same arguments finds them armed and airborne and resumes
 the flight without arming or taking off again; the killed bridge's recording is still
@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 import pytest
-from flight_files import HOME, short_scenario
+from flight_files import HOME, short_scenario, wait_until
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 SPEEDUP = 5.0
@@ -107,6 +107,29 @@ def _start(tmp_path: Path, sim_flags: list[str], gcs_flags: list[str]):
     return sim, first, args, env, port
 
 
+def _flocked(tmp_path: Path, first: subprocess.Popen, seconds: float) -> float:
+    """Wait until the first bridge's recording holds ``seconds`` mission s of flocking (so
+    it has flown at least that; a loaded machine only takes longer): the mission s it
+    holds then."""
+    from test_reliability_data import recorded_mission_time
+
+    rrd = tmp_path / "first.rrd"
+
+    def flown() -> float | bool:
+        assert first.poll() is None, first.communicate()[1][-2000:]
+        if not rrd.exists():
+            return False
+        try:
+            t = recorded_mission_time(str(rrd))[0]
+        except Exception:  # noqa: BLE001 - a message half written as it is read: not yet
+            return False
+        return t >= seconds and t
+
+    got = wait_until(flown, 120.0, step=0.1)
+    assert got, f"the first bridge's recording never reached {seconds:g} mission s"
+    return got
+
+
 def _stop(*procs) -> None:
     for p in procs:
         if p.poll() is None:
@@ -137,7 +160,7 @@ def test_bridge_killed_mid_flight_vehicles_hold_and_a_new_bridge_resumes(tmp_pat
         return len(speeds) == 5 and max(speeds.values()) < 1.0
 
     try:
-        time.sleep(10 / SPEEDUP)              # 10 s of flocking (or fewer)
+        _flocked(tmp_path, first, 10.0)       # 10 s of flocking (or a little more)
         first.send_signal(signal.SIGKILL)     # the bridge dies: no landing, no goodbye
         first.wait(5)
         heard = listen(port, 6 / SPEEDUP, held)  # 6 vehicle s without a bridge (or more)
@@ -197,7 +220,7 @@ def test_bridge_killed_the_gcs_failsafe_takes_the_vehicles_home(tmp_path):
             any("ailsafe" in t for _, t in _texts(heard))
 
     try:
-        time.sleep(5 / SPEEDUP)
+        _flocked(tmp_path, first, 5.0)
         first.send_signal(signal.SIGKILL)
         first.wait(5)
         heard = listen(port, 8 / SPEEDUP, returning)  # 8 vehicle seconds (or more)
@@ -246,7 +269,7 @@ def test_a_restart_with_one_vehicle_landed_resumes_the_airborne_ones(tmp_path):
     resumes the four airborne ones without arming or takeoff and leaves 3 out, reported."""
     sim, first, args, env, port = _start(tmp_path, [], [])
     try:
-        time.sleep(10 / SPEEDUP)
+        _flocked(tmp_path, first, 10.0)
         first.send_signal(signal.SIGKILL)
         first.wait(5)
         # every vehicle brakes at its setpoint timeout; then a pilot lands vehicle 3 (before

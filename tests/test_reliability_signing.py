@@ -1,4 +1,4 @@
-"""MAVLink 2 signing (issue 7): key files, the simulator's signature gate, and an attacker
+"""MAVLink 2 signing: key files, the simulator's signature gate, and an attacker
 process on 127.0.0.1 that tries to arm, disarm, change mode and inject setpoints on a
 signed fleet flown by the signed bridge (through a relay that captures the bridge's
 frames for the replay attack)."""
@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
+from flight_files import wait_until
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from gcs.mavlink.signing import SigningKeyError, enable_signing
@@ -233,6 +234,8 @@ class Relay(threading.Thread):
         self.sim_port, self.bridge_port = sim_port, bridge_port
         self.captured: list[bytes] = []
         self.flocking_at: float | None = None
+        self.flocking_frame = 0
+        """How many frames of the bridge's had been captured at its first setpoint."""
         self.beats: list[tuple[float, int, int, bool]] = []
         self.velocities: list[tuple[float, int, float, float]] = []
         self.stop = False
@@ -264,6 +267,7 @@ class Relay(threading.Thread):
                     self.captured.append(bytes(m.get_msgbuf()))
                     if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and \
                             self.flocking_at is None:
+                        self.flocking_frame = len(self.captured) - 1
                         self.flocking_at = now
 
 
@@ -294,12 +298,14 @@ def test_attacker_on_loopback_cannot_command_a_signed_fleet(tmp_path):
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     attack = None
     try:
-        deadline = time.monotonic() + 40
-        while relay.flocking_at is None and time.monotonic() < deadline:
+        def flying() -> bool:
             assert bridge.poll() is None, bridge.stderr.read()
-            time.sleep(0.05)
-        assert relay.flocking_at is not None, "the signed bridge never flew"
-        time.sleep(0.5)
+            return relay.flocking_at is not None
+
+        assert wait_until(flying, 60), "the signed bridge never flew"
+        # the frames to replay: 200 the bridge sent while flocking (setpoints among them)
+        assert wait_until(lambda: len(relay.captured) - relay.flocking_frame >= 200, 60), \
+            len(relay.captured) - relay.flocking_frame
         capture = tmp_path / "capture.hex"
         capture.write_text("\n".join(f.hex() for f in relay.captured[-200:]))
         a0 = time.monotonic()

@@ -1,6 +1,7 @@
-"""paper-N (issue 17): the paper-49 mission generated for N UAVs, the obstacle field sized
+"""paper-N: the paper-49 mission generated for N UAVs, the obstacle field sized
 to the flock's width; paper-N at N = 49 is paper-49.toml."""
 
+import json
 import math
 import subprocess
 import sys
@@ -87,10 +88,20 @@ def test_lane_field_at_250_by_hand():
     assert columns.tolist() == [-310.0, -140.0, 30.0, 200.0, 370.0, 540.0]
     ob = {tuple(o) for o in s.obstacles.tolist()}
     assert {(710.0, 30.0, 5.0), (840.0, 30.0, 5.0), (775.0, 200.0, 5.0), (905.0, 200.0, 5.0)} <= ob
-    # the lane's surfaces at 35 and 195: 5 m outside the flanks 40 and 190
-    assert (30.0 + 5.0, 200.0 - 5.0) == (west - 5.0, east + 5.0)
-    # eq 10's envelope R_o + D_l + R_formation = 5 + 10 + 75 = 90 > the walls' offset 85
-    assert abs(30.0 - 115.0) == abs(200.0 - 115.0) == 85.0 < 90.0
+    # the lane's walls: the columns either side of the flock's line 115, at 30 and 200
+    line = (west + east) / 2
+    lane_w, lane_e = columns[columns < line].max(), columns[columns > line].min()
+    radius = {float(r) for r in s.obstacles[:, 2]}
+    assert (line, lane_w, lane_e, radius) == (115.0, 30.0, 200.0, {5.0})
+    # their surfaces at 35 and 195: 5 m outside the flanks 40 and 190
+    assert (lane_w + 5.0, lane_e - 5.0) == (35.0, 195.0)
+    assert (west - (lane_w + 5.0), (lane_e - 5.0) - east) == (5.0, 5.0)
+    # each wall 85 m off the line, inside eq 10's envelope R_o + D_l + R_formation
+    # = 5 + 10 + 75 = 90 m: eq 10 avoids it
+    from planner.config import FlockConfig
+    offsets = (line - lane_w, lane_e - line)
+    envelope = 5.0 + FlockConfig().d_l + (east - west) / 2
+    assert offsets == (85.0, 85.0) and envelope == 90.0 and max(offsets) < envelope
     assert [ph.c_delta_avoiding for ph in s.phases if ph.mode == "avoid"] == [200.0]
 
 
@@ -156,4 +167,17 @@ def test_planner_run_paper_100_flies():
                         "--planner", "fixed", "--duration", "2", "--json", "--quiet"],
                        capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
-    assert '"scenario": "paper-100"' in p.stdout
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    assert (out["scenario"], out["planner"]) == ("paper-100", "fixed")
+    # paper-49's first phase is "track" to t = 60 s: 2 s of it were flown
+    assert [(ph["mode"], ph["start"], ph["end"]) for ph in out["phases"]] == \
+        [("track", 0.0, 2.0)]
+    # a 10 x 10 grid at D_d = 10 m: its closest pair starts 10 m apart and stays above
+    # D_II = 2 m (no collision) over 2 s
+    assert 2.0 < out["min_distance"] <= 10.0, out["min_distance"]
+    # the lane field (W = F = 90 m): the nearest obstacle is the west wall's first one,
+    # east 115 - 55 = 60 m, north F + 560 = 650 m, radius 5; the closest UAV starts at
+    # north 90, east 70: hypot(560, 10) - 5 = 555.09 m away, and 2 s at no more than
+    # V_max = 15 m/s bring it at most 30 m nearer
+    assert 560.0 - 30.0 - 5.0 < out["min_clearance"] <= math.hypot(560.0, 10.0) - 5.0 + 1e-6, \
+        out["min_clearance"]

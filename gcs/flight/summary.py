@@ -14,9 +14,11 @@ from typing import Any
 
 import numpy as np
 
+from planner import jsonline
+
 from .mission import Bridge, FlightResult
 
-__all__ = ["summary", "print_summary", "json_safe", "SIM_FIGURES"]
+__all__ = ["summary", "print_summary", "summary_json", "SIM_FIGURES"]
 
 
 def _residual_figures(residuals: list[float]) -> dict:
@@ -54,6 +56,7 @@ def summary(result: FlightResult, bridge: Bridge, sim_stats: dict | None = None)
         "lost_sysids": sorted(s for s, r in reports.items() if r.lost),
         "landed": sorted(s for s, r in reports.items() if r.landed),
         "arm_attempts": {str(s): r.arm_attempts for s, r in sorted(reports.items())},
+        "not_ready": bridge.refusals.summary(),  # every refusal heard, repeats counted
         "collision_reports": sum(1 for e in result.events if e.kind == "statustext"
                                  and "Collision" in e.text),
         "interrupted": result.interrupted, "speedup": bridge.clock.speedup,
@@ -190,6 +193,9 @@ def print_summary(s: dict) -> None:
                     else ""))
     for sysid, why in s["refused"].items():
         lines.append(f"  vehicle {sysid} did not fly: {why}")
+    for r in s.get("not_ready", []):
+        lines.append(f"  not ready            {_vehicles(r['vehicles'])}: {r['reason']} "
+                     f"(heard {r['times']} times)")
     lines.append(f"  landed               {len(s['landed'])} of {len(s['flew'])}")
     if s.get("sim"):
         lines.append(f"  simulator            achieved speedup {s['sim']['achieved_speedup']}, "
@@ -203,14 +209,13 @@ def print_summary(s: dict) -> None:
     print("\n".join(lines), flush=True)
 
 
-def json_safe(x: Any) -> Any:
-    """JSON-safe copy: non-finite floats become None."""
-    if isinstance(x, dict):
-        return {str(k): json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [json_safe(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, (np.floating, np.integer)):
-        return json_safe(x.item())
-    return x
+def _vehicles(ids: list[int]) -> str:
+    from ..mavlink.fleet import sysid_ranges
+    return f"vehicle {ids[0]}" if len(ids) == 1 else f"vehicles {sysid_ranges(ids)}"
+
+
+def summary_json(s: dict) -> str:
+    """The summary as one line of strict JSON (``gcs --json``): no Infinity or NaN, which
+    JSON does not have (:func:`planner.jsonline.json_safe` makes them null; anything left
+    over raises)."""
+    return jsonline.dumps(s)

@@ -8,9 +8,11 @@ The wire (two 12-byte datagrams beside MAVLink on the same UDP socket, ``b"FLKS"
   due by then; the bridge's :class:`~gcs.mavlink.clock.Clock` jumps to it (:meth:`Clock.advance`)
   and the tasks whose time came run (the tick plans and sends its setpoints). With
   several simulators the clock jumps once all have reported, to the earliest time
-  reached; a report that does not move it (a simulator ahead of another, or a repeat)
-  wakes nothing, so no task acts at a clock time that depends on which simulator's
-  report came first (a repeat is answered with the last grant again);
+  reached, once the tasks woken by the frames read before the report have run (so
+  that frames and report read together or apart give the same flight); a report that
+  does not move it (a simulator ahead of another, or a repeat) wakes nothing, so no
+  task acts at a clock time that depends on which simulator's report came first (a
+  repeat is answered with the last grant again);
 * once nothing is left to run, the bridge **grants** (kind 2) the next stretch: up to
   the earliest time one of its tasks waits for (:meth:`Clock.next_deadline`), at most
   ``quantum`` s on. A setpoint sent at t therefore acts from the simulator's step after
@@ -118,20 +120,33 @@ class Lockstep:
             return True
         self._started = True
         self._sim_t = t
-        self.clock.advance(t)
         if not self._pending:
             self._pending = True
-            asyncio.ensure_future(self._grant_when_idle())
+            asyncio.ensure_future(self._advance_and_grant())
         return True
 
-    async def _grant_when_idle(self) -> None:
-        """Let every task woken by the report run to its next wait, then grant."""
+    @staticmethod
+    async def _idle() -> None:
+        """Return once every task that can run now has run to its next wait."""
+        loop = asyncio.get_running_loop()
+        for _ in range(1000):
+            await asyncio.sleep(0)
+            if not getattr(loop, "_ready", ()):  # nothing else runnable now
+                break
+
+    async def _advance_and_grant(self) -> None:
+        """Move the clock to the time reached, then grant the next stretch.
+
+        The clock moves only once the tasks woken by the frames read before the report
+        (an ACK, a PARAM_VALUE) have run to their next wait, at the time they were sent
+        in: whether the simulator's frames and its report came in one read of the
+        socket or in two then changes nothing. Then the tasks whose time came run, and
+        once nothing is left to run, the grant goes out."""
         try:
-            loop = asyncio.get_running_loop()
-            for _ in range(1000):
-                await asyncio.sleep(0)
-                if not getattr(loop, "_ready", ()):  # nothing else runnable now
-                    break
+            await self._idle()
+            if self.clock.lockstep:
+                self.clock.advance(self._sim_t)
+            await self._idle()
         finally:
             self._pending = False
         if not self.clock.lockstep or self._peer is None:

@@ -18,7 +18,6 @@ inside the publishing calls per sample.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import socket
 import subprocess
@@ -29,6 +28,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from planner import jsonline
 from planner.scenario import load_scenario
 
 from ..bus import BusConfig, FleetBus
@@ -226,7 +226,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     r = bench(args.uavs, args.rate, args.duration, args.nodes, args.planner, args.scenario,
               per_uav=not args.no_per_uav, weights=args.weights)
     if args.json:
-        print(json.dumps(r))
+        print(jsonline.dumps(r))  # strict JSON: an empty figure is null, never NaN
     else:
         print(f"{r['uavs']} UAVs at {r['rate_hz']:g} Hz, {r['nodes']} {r['planner']} node(s), "
               f"loopback; {r['completed']}/{r['samples']} samples answered in full")

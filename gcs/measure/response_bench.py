@@ -5,11 +5,11 @@ law) at ArduCopter's limits."""
 
 from __future__ import annotations
 
-import json
 import sys
 
 import numpy as np
 
+from planner import jsonline
 from planner.config import FlockConfig
 from planner.dynamics import speed_yaw_of
 
@@ -84,4 +84,4 @@ def bench(vehicles: int = 49, ticks: int = 120, seed: int = 0) -> dict[str, floa
 
 if __name__ == "__main__":
     n = int(sys.argv[1]) if len(sys.argv) > 1 else 49
-    print(json.dumps({"vehicles": n, "candidates": len(CANDIDATES), **bench(n)}))
+    print(jsonline.dumps({"vehicles": n, "candidates": len(CANDIDATES), **bench(n)}))
