@@ -44,7 +44,7 @@ def _stream_figures(vehicles: list) -> dict:
 def summary(result: FlightResult, bridge: Bridge, sim_stats: dict | None = None) -> dict:
     """The figures printed after a flight: the fleet's, the flock phase's and its
     metrics, the planner's, the clock's and lockstep's, signing's, the simulator's
-    (``sim_stats``, flock-sim's ``--stats``) and the capacity verdict (issue 17)."""
+    (``sim_stats``, flock-sim's ``--stats``) and the capacity verdict."""
     from ..mavlink.timesync import median_rtt
     reports = result.reports
     rtt = median_rtt(bridge.fleet.by_slot)
@@ -61,7 +61,7 @@ def summary(result: FlightResult, bridge: Bridge, sim_stats: dict | None = None)
                                  and "Collision" in e.text),
         "interrupted": result.interrupted, "speedup": bridge.clock.speedup,
         "link_quality_min": min((v.link_quality for v in bridge.fleet.by_slot), default=None),
-        **bridge.fleet.order_stats(),  # samples_out_of_order, _duplicate (issue 15)
+        **bridge.fleet.order_stats(),  # samples_out_of_order, _duplicate
         "timesync_rtt_ms_median": None if rtt is None else rtt * 1e3,
         "links": result.link_stats,
         **_stream_figures(bridge.fleet.by_slot),
@@ -84,7 +84,7 @@ def summary(result: FlightResult, bridge: Bridge, sim_stats: dict | None = None)
                               "raised": bridge.controller.guard_stats.raised,
                               "cleared": bridge.controller.guard_stats.cleared,
                               "braked": bridge.controller.guard_stats.braked},
-            "missed_ticks": int(fl.missed_ticks), "overrun": fl.overrun,  # issue 15
+            "missed_ticks": int(fl.missed_ticks), "overrun": fl.overrun,
             "prediction_ms_median": float(np.median(bridge.controller.prediction_s) * 1e3)
             if bridge.controller.prediction_s else None,
             **_residual_figures(bridge.controller.residuals),
@@ -115,7 +115,7 @@ def summary(result: FlightResult, bridge: Bridge, sim_stats: dict | None = None)
     if clips is not None:
         out["network_clips"] = clips
     out.update(_runtime_figures(bridge, sim_stats))
-    from .capacity import verdict  # issue 17: did this machine hold the flight
+    from .capacity import verdict  # did this machine hold the flight
     out["capacity"] = verdict(out)
     return out
 
