@@ -1,6 +1,7 @@
 """The import rules of docs/architecture.md, checked on the source."""
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -148,3 +149,27 @@ def test_room_rules_catch_an_upward_import():
     assert _room("gcs.control.loop") == "gcs.control"
     assert "gcs.control" not in ROOMS["gcs.mavlink"]
     assert "gcs.flight" not in ROOMS["gcs.control"] and "gcs.flight" not in ROOMS["gcs.bus"]
+
+
+_ISSUE = re.compile(r"\bissues? #?\d+|\(#\d+\)", re.IGNORECASE)
+
+
+def issue_numbers(text: str) -> list[str]:
+    """The lines of ``text`` that name one of the project's issues by number."""
+    return [line.strip() for line in text.splitlines() if _ISSUE.search(line)]
+
+
+def test_issue_number_check_finds_them() -> None:
+    assert issue_numbers("a\n# fixed in issue 17, item 3\nb") == ["# fixed in issue 17, item 3"]
+    assert issue_numbers("see Issues 15 and 17") and issue_numbers("(#12)")
+    assert issue_numbers("an issue with 3 vehicles; the issue's fix") == []
+
+
+def test_no_issue_numbers_in_code_or_docs() -> None:
+    """A reader of the repository has no issue tracker to look an issue number up in: code,
+    help texts, docstrings and docs say the reason itself."""
+    files = [*ROOT.glob("gcs/**/*.py"), *ROOT.glob("sim/**/*.py"), *ROOT.glob("planner/**/*.py"),
+             *ROOT.glob("tests/*.py"), *ROOT.glob("docs/*.md"), ROOT / "README.md"]
+    bad = [f"{p.relative_to(ROOT)}: {line}" for p in sorted(files) if p.name != Path(__file__).name
+           for line in issue_numbers(p.read_text(encoding="utf-8"))]
+    assert not bad, bad

@@ -1,5 +1,5 @@
 """``gcs bench``: the bridge's latency and CPU at N vehicles, whether a speedup holds, and
-``--sweep`` over N (issue 17, docs/scaling.md).
+``--sweep`` over N (docs/scaling.md).
 
 For each speedup the bridge flies ``--count`` simulated vehicles (``gcs --sitl N
 --airborne``, the scenario's initial state; the flock phase only, so the figures are
@@ -16,7 +16,16 @@ reports:
 A speedup "holds" when the simulator achieved at least 95 % of it, had no lag events
 during the flight and the bridge missed no tick. The flights are on the wall clock
 (``--no-lockstep``: what real vehicles do); ``--lockstep`` flies them in lockstep
-instead, where the achieved speedup is what lockstep costs (issue 15).
+instead, where the achieved speedup is what lockstep costs.
+
+``--sweep N...`` flies one real-time flight per N and prints a table of the figures beside
+their goals (tick p99 under 10 ms up to 49 vehicles and under 20 ms above, the bridge and
+each simulator under half a core, 10 setpoints a vehicle second); ``--write PATH`` writes
+that table as the generated block ``sweep`` of PATH (docs/scaling.md;
+:func:`planner.docblocks.write_block`). Every figure of it is a wall-clock or CPU sample of
+one flight on whatever machine ran it, beside whatever else ran: the block says the load
+average, and no test compares its figures (``tests/test_docs_figures.py`` checks only that
+it is there and stamped).
 """
 
 from __future__ import annotations
@@ -96,7 +105,9 @@ def bench_one(count: int, speedup: float, duration: float, planner: str,
 
 
 SETPOINT_HZ = 10.0
-"""Velocity setpoints a vehicle must get each vehicle second (issue 17: 10 Hz)."""
+"""Velocity setpoints a vehicle must get each vehicle second: the bridge resends each
+vehicle's setpoint at 10 Hz between the 2 Hz ticks (PX4 leaves offboard control when the
+stream falls below 2 Hz), so a flight the machine holds gives at least this."""
 
 
 def _setpoint_hz(summary: dict, count: int, wall: float) -> float | None:
@@ -205,7 +216,8 @@ SITL_MAX = 1000
 """The most vehicles ``gcs --sitl`` flies (250 a simulator and link)."""
 
 SITL_CORE_PER_COPTER = 0.04
-"""Share of one core an ArduPilot SITL copter costs here (issue 17's comparison point)."""
+"""Share of one core an ArduPilot SITL copter costs here (the comparison point: what the
+same fleet would cost as SITL instances)."""
 
 def _goal_p99(n: int) -> float:
     return 10.0 if n <= 49 else 20.0
@@ -382,7 +394,63 @@ def kernel_costs(counts: list[int], reps: int = 5) -> list[dict]:
     return out
 
 
+SWEEP_BLOCK = "sweep"
+"""The name of the sweep table's generated block (docs/scaling.md)."""
+
+
+def _kernels(args: argparse.Namespace) -> int:
+    """``--kernels``: the table of the tick's kernels per N (and ``--out``)."""
+    if any(not 2 <= n <= 1000 for n in args.kernels):
+        print("gcs bench: --kernels: 2 to 1000 vehicles (the paper-N scenarios)",
+              file=sys.stderr)
+        return 2
+    rows = kernel_costs(args.kernels)
+    print("| N | plan ms/tick (neighbour pairs) | plan ms/tick (dense) | setpoint frames "
+          "ms/s | positions parsed ms/s | load |\n|---|---|---|---|---|---|")
+    for r in rows:
+        dense = "-" if r["plan_dense_ms"] is None else f"{r['plan_dense_ms']:.1f}"
+        print(f"| {r['count']} | {r['plan_sparse_ms']:.1f} | {dense} | "
+              f"{r['setpoints_ms_per_s']:.1f} | {r['positions_ms_per_s']:.1f} | "
+              f"{r['load_average']} |")
+    if args.out:
+        with open(args.out, "w") as fh:
+            json.dump(rows, fh, indent=1)
+    return 0
+
+
+def _sweep(args: argparse.Namespace, argv: list[str]) -> int:
+    """``--sweep``: one flight per N, the table (and ``--out``, ``--plot``, ``--write``)."""
+    bad = [n for n in args.sweep if not 1 <= n <= SITL_MAX]
+    if bad:
+        print(f"gcs bench: --sweep {bad[0]}: 1 to {SITL_MAX} vehicles (gcs --sitl's "
+              "range; above 250 they fly over several simulators and links)",
+              file=sys.stderr)
+        return 2
+    load_before = _load()
+    rows = sweep_rows(args.sweep, args.duration, args.planner, args.gcs_arg,
+                      args.lockstep, args.nodes)
+    text = sweep_table(rows)
+    print(text, flush=True)
+    if args.out:
+        with open(args.out, "w") as fh:
+            json.dump(rows, fh, indent=1)
+    if args.plot:
+        sweep_plot(rows, args.plot)
+    if args.write:
+        from planner.docblocks import write_block
+        mode = "in lockstep" if args.lockstep else "on the wall clock (`--no-lockstep`)"
+        body = (f"One flight per N at real time {mode}, `--sitl N --airborne`, the paper-N "
+                f"mission's first {args.duration:g} s, each in a fresh process. **Every figure "
+                "is one sample of a shared machine** (tick and CPU times, link rates, holds): "
+                f"{os.cpu_count()} cores, load average {load_before} before the sweep and in "
+                "the load column after each flight, other jobs beside it; a sample, not a "
+                "bound, and no test compares it.\n\n" + text)
+        write_block(args.write, SWEEP_BLOCK, body, " ".join(["gcs bench", *argv]))
+    return 0 if all(not r.get("failed") for r in rows) else 1
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     p = argparse.ArgumentParser(prog="gcs bench", description=__doc__.splitlines()[0])
     p.add_argument("--count", type=int, default=49)
     p.add_argument("--speedup", type=float, nargs="+", default=[1.0, 10.0])
@@ -395,54 +463,31 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--lockstep", action="store_true",
                    help="fly in lockstep (default: the wall clock, as real vehicles)")
     p.add_argument("--sweep", type=int, nargs="+", metavar="N",
-                   help="issue 17: one real-time flight per N (e.g. 5 49 100 250); prints "
-                   "a table of the figures beside their goals")
+                   help="one real-time flight per N (e.g. 5 49 100 250); prints a table of "
+                   "the figures beside their goals")
     p.add_argument("--plot", metavar="PNG", help="with --sweep: the plot")
     p.add_argument("--out", metavar="JSON", help="with --sweep: the rows")
+    p.add_argument("--write", metavar="PATH", help=f"with --sweep: write the table as block "
+                   f"'{SWEEP_BLOCK}' of PATH (docs/scaling.md)")
     p.add_argument("--kernels", type=int, nargs="+", metavar="N",
-                   help="issue 17: the tick's kernels' CPU at each N in this process (no "
+                   help="the tick's kernels' CPU at each N in this process (no "
                    "flight; any N up to 1000)")
     p.add_argument("--nodes", type=int, default=0, metavar="K",
                    help="plan on K flock-planner node processes (0-16; the bridge flies "
                    "--planner remote, --planner its fallback)")
     p.add_argument("--one", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.write and not (args.sweep and os.path.isfile(args.write)):
+        print(f"gcs bench: --write {args.write}: an existing file, with --sweep",
+              file=sys.stderr)
+        return 2
     if not 0 <= args.nodes <= 16:
         print(f"gcs bench: --nodes {args.nodes}: 0 to 16 planner nodes", file=sys.stderr)
         return 2
     if args.kernels:
-        if any(not 2 <= n <= 1000 for n in args.kernels):
-            print("gcs bench: --kernels: 2 to 1000 vehicles (the paper-N scenarios)",
-                  file=sys.stderr)
-            return 2
-        rows = kernel_costs(args.kernels)
-        print("| N | plan ms/tick (neighbour pairs) | plan ms/tick (dense) | setpoint frames "
-              "ms/s | positions parsed ms/s | load |\n|---|---|---|---|---|---|")
-        for r in rows:
-            dense = "-" if r["plan_dense_ms"] is None else f"{r['plan_dense_ms']:.1f}"
-            print(f"| {r['count']} | {r['plan_sparse_ms']:.1f} | {dense} | "
-                  f"{r['setpoints_ms_per_s']:.1f} | {r['positions_ms_per_s']:.1f} | "
-                  f"{r['load_average']} |")
-        if args.out:
-            with open(args.out, "w") as fh:
-                json.dump(rows, fh, indent=1)
-        return 0
+        return _kernels(args)
     if args.sweep:
-        bad = [n for n in args.sweep if not 1 <= n <= SITL_MAX]
-        if bad:
-            print(f"gcs bench: --sweep {bad[0]}: 1 to {SITL_MAX} vehicles (gcs --sitl's "
-                  "range; above 250 they fly over several simulators and links)",
-                  file=sys.stderr)
-            return 2
-        rows = sweep_rows(args.sweep, args.duration, args.planner, args.gcs_arg,
-                          args.lockstep, args.nodes)
-        print(sweep_table(rows), flush=True)
-        if args.out:
-            with open(args.out, "w") as fh:
-                json.dump(rows, fh, indent=1)
-        if args.plot:
-            sweep_plot(rows, args.plot)
-        return 0 if all(not r.get("failed") for r in rows) else 1
+        return _sweep(args, argv)
     if args.one:  # one flight in this process (each flight gets a fresh process)
         row = bench_one(args.count, args.speedup[0], args.duration, args.planner,
                         args.scenario, args.gcs_arg, args.lockstep, args.nodes)

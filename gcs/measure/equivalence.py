@@ -1,10 +1,12 @@
-"""Equivalence of a bridge flight with the offline closed loop (issue 5, item 8).
+"""Equivalence of a bridge flight with the offline closed loop.
 
-``python -m gcs.measure.equivalence --speedup 10`` flies ``gcs --sitl 5 --scenario paper-5
---airborne`` (the simulator's ideal airframe, started at the scenario's initial state,
-mission t = 0 at its boot), runs ``flock-planner run`` of the same scenario and planner
-offline (:func:`planner.runner.run`), and prints the largest position deviation of any
-UAV over the flight: max over ticks k and UAVs i of |P_bridge(k ts) - P_offline(k ts)|.
+``python -m gcs.measure.equivalence`` flies ``gcs --sitl 5 --scenario paper-5 --airborne``
+(the simulator's ideal airframe, started at the scenario's initial state, mission t = 0
+at its boot; in lockstep, ``gcs --sitl``'s default, so the flight is the same at any
+``--speedup`` and on any load), runs ``flock-planner run`` of the same scenario and
+planner offline (:func:`planner.runner.run`), and prints the largest position deviation
+of any UAV over the flight: max over ticks k and UAVs i of |P_bridge(k ts) -
+P_offline(k ts)|.
 
 The bridge flies with ``--shaped-lead 0`` and ``--no-braking``: its prior for an
 ArduPilot vehicle is the autopilot's shaped response, and a vehicle flying straight never
@@ -15,7 +17,9 @@ changes the law's targets (planner/braking.py) where the offline run does not.
 Positions on the bridge side are its tick snapshots (GLOBAL_POSITION_INT, 1e-7 deg, carried
 to the tick's instant). ``--no-snap`` also runs the offline loop without eq 2's snapping
 (the simulator's airframe integrates eqs 1-2 but does not snap), to attribute the
-deviation.
+deviation. ``--write PATH`` (implies ``--no-snap``) writes the table as the generated
+block ``equivalence`` of PATH (docs/gcs.md; :func:`planner.docblocks.write_block`), which
+``tests/test_docs_figures.py`` flies again and compares.
 """
 
 from __future__ import annotations
@@ -30,7 +34,10 @@ from unittest import mock
 
 import numpy as np
 
-__all__ = ["max_deviation", "offline", "fly", "main"]
+__all__ = ["BLOCK", "max_deviation", "offline", "fly", "measure", "table", "main"]
+
+BLOCK = "equivalence"
+"""The name of the generated block in docs/gcs.md (:mod:`planner.docblocks`)."""
 
 
 def max_deviation(bridge: dict, reference: object) -> tuple[float, np.ndarray]:
@@ -83,35 +90,78 @@ def fly(scenario: str, planner: str, speedup: float, out: Path, duration: float 
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m gcs.measure.equivalence", description=__doc__)
-    p.add_argument("--scenario", default="paper-5")
-    p.add_argument("--planner", default="nn", choices=("nn", "mopso", "fixed"))
-    p.add_argument("--speedup", type=float, nargs="+", default=[1.0, 10.0])
-    p.add_argument("--duration", type=float)
-    p.add_argument("--no-snap", action="store_true",
-                   help="also compare with an offline loop without eq 2's snapping")
-    args = p.parse_args(argv)
+def measure(scenario: str = "paper-5", planner: str = "nn", speedups: tuple[float, ...] = (10.0,),
+            duration: float | None = None, no_snap: bool = True,
+            progress: bool = False) -> list[dict]:
+    """One bridge flight per speedup against the offline loop (and, with ``no_snap``, the
+    loop without eq 2's snapping); one dict of figures per flight."""
     from planner.metrics import load_run
-    ref = offline(args.scenario, args.planner, duration=args.duration)
-    ref_ns = offline(args.scenario, args.planner, snapping=False, duration=args.duration) \
-        if args.no_snap else None
+    ref = offline(scenario, planner, duration=duration)
+    ref_ns = offline(scenario, planner, snapping=False, duration=duration) if no_snap else None
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for k in args.speedup:
+        for k in speedups:
             path = Path(tmp) / f"run-{k:g}.npz"
-            s = fly(args.scenario, args.planner, k, path, args.duration)
+            s = fly(scenario, planner, k, path, duration)
             b = load_run(path)
             dev, per = max_deviation(b, ref)
             row = {"speedup": k, "max_deviation_m": round(dev, 3),
                    "at_t_s": float(b["t"][int(np.argmax(per))]),
+                   "deviation_at_0s_m": round(float(per[0]), 3),
                    "deviation_at_10s_m": round(float(per[min(20, len(per) - 1)]), 3),
                    "missed_ticks": s.get("missed_ticks"),
                    "latency_ms_p99": s.get("latency_ms_p99")}
             if ref_ns is not None:
                 row["max_deviation_no_snap_m"] = round(max_deviation(b, ref_ns)[0], 3)
             rows.append(row)
-            print(json.dumps(row), flush=True)
+            if progress:
+                print(json.dumps(row), flush=True)
+    return rows
+
+
+COLUMNS = ("speedup", "max deviation from `flock-planner run` m", "at t s",
+           "from the same loop without eq 2's snapping m", "at t = 0 m", "missed ticks")
+"""The block's columns (no timing: every figure is the lockstep flight's)."""
+
+
+def table(rows: list[dict]) -> str:
+    """The flights as a Markdown table (:data:`COLUMNS`)."""
+    def f(x: object) -> str:
+        return "-" if x is None else f"{x:.2f}" if isinstance(x, float) else str(x)
+    out = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+    for r in rows:
+        out.append(f"| {r['speedup']:g} | {f(r['max_deviation_m'])} | {r['at_t_s']:.1f} | "
+                   f"{f(r.get('max_deviation_no_snap_m'))} | {f(r['deviation_at_0s_m'])} | "
+                   f"{f(r['missed_ticks'])} |")
+    return "\n".join(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    p = argparse.ArgumentParser(prog="python -m gcs.measure.equivalence", description=__doc__)
+    p.add_argument("--scenario", default="paper-5")
+    p.add_argument("--planner", default="nn", choices=("nn", "mopso", "fixed"))
+    p.add_argument("--speedup", type=float, nargs="+", default=[1.0, 10.0],
+                   help="one flight each (lockstep: the same flight, faster)")
+    p.add_argument("--duration", type=float)
+    p.add_argument("--no-snap", action="store_true",
+                   help="also compare with an offline loop without eq 2's snapping")
+    p.add_argument("--write", metavar="PATH",
+                   help=f"write the table as block '{BLOCK}' of PATH (docs/gcs.md)")
+    args = p.parse_args(argv)
+    if args.write and not Path(args.write).is_file():
+        p.error(f"--write {args.write}: no such file")
+    rows = measure(args.scenario, args.planner, tuple(args.speedup), args.duration,
+                   no_snap=args.no_snap or bool(args.write), progress=True)
+    text = table(rows)
+    print(text)
+    if args.write:
+        from planner.docblocks import write_block
+        body = (f"`gcs --sitl 5 --scenario {args.scenario} --planner {args.planner} "
+                "--airborne --sim-arg=--airframe=ideal --shaped-lead=0 --no-braking` "
+                "(lockstep) against `flock-planner run` of the same scenario; deviations are "
+                "the largest over every tick and UAV.\n\n" + text)
+        write_block(args.write, BLOCK, body, "python -m gcs.measure.equivalence " + " ".join(argv))
     return 0
 
 

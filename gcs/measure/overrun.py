@@ -1,4 +1,4 @@
-"""``python -m gcs.measure.overrun``: the bridge at real time beside CPU-bound processes (issue 15).
+"""``python -m gcs.measure.overrun``: the bridge at real time beside CPU-bound processes.
 
 Per load (0, 1, 2 busy processes this command starts itself: a Python busy loop that
 ends itself after ``--hog-timeout`` wall s whatever happens, and is killed when the
@@ -13,7 +13,14 @@ the lateness of the sends, CTOHA and CTOYA.
 python -m gcs.measure.overrun                          # paper-49, 49 vehicles, loads 0 1 2
 python -m gcs.measure.overrun --loads 2 --gcs-arg=--no-overrun   # the same without the levels
 python -m gcs.measure.overrun --count 5 --scenario paper-5 --loads 0   # a quick look
+python -m gcs.measure.overrun --write docs/reliability.md        # block overrun
 ```
+
+``--write PATH`` writes the table as the generated block ``overrun`` of PATH
+(:func:`planner.docblocks.write_block`, stamped with the command and the commit). Every
+figure in it is one wall-clock flight on whatever machine ran it (the closest pair too:
+without lockstep the flight depends on the machine's timing), so the block is a sample,
+never compared by a test (``tests/test_docs_figures.py`` checks it is there and stamped).
 
 Only :func:`main` exits.
 """
@@ -28,7 +35,10 @@ import sys
 import time
 from collections.abc import Sequence
 
-__all__ = ["fly_loaded", "line", "main"]
+__all__ = ["BLOCK", "HEAD", "fly_loaded", "line", "main"]
+
+BLOCK = "overrun"
+"""The name of the generated block in docs/reliability.md (:mod:`planner.docblocks`)."""
 
 HOG = ("import sys, time\nend = time.monotonic() + float(sys.argv[1])\n"
        "while time.monotonic() < end:\n    pass")
@@ -104,6 +114,7 @@ HEAD = ("| busy processes | exit | true min pair m | >= D_II | sim collisions | 
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     p = argparse.ArgumentParser(prog="python -m gcs.measure.overrun",
                                 description=__doc__.splitlines()[0])
     p.add_argument("--count", type=int, default=49)
@@ -116,12 +127,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--json", action="store_true", help="one JSON line per flight too")
     p.add_argument("--log-dir", help="write each flight's bridge log here "
                    "(overrun-load<N>.log)")
+    p.add_argument("--write", metavar="PATH",
+                   help=f"write the table as block '{BLOCK}' of PATH (docs/reliability.md)")
     args = p.parse_args(argv)
+    if args.write and not os.path.isfile(args.write):
+        p.error(f"--write {args.write}: no such file")
     if any(not 0 <= n <= 8 for n in args.loads):
         p.error("--loads: 0 to 8 busy processes")
     from planner.config import FlockConfig
     print(HEAD, flush=True)
-    ok = True
+    ok, lines, load_before = True, [], _load()
     for load in args.loads:
         s = fly_loaded(load, args.count, args.scenario, args.gcs_arg,
                        hog_timeout=args.hog_timeout,
@@ -129,10 +144,26 @@ def main(argv: Sequence[str] | None = None) -> int:
                        if args.log_dir else None)
         if args.json:
             print(json.dumps(s), file=sys.stderr, flush=True)
-        print(line(s, FlockConfig().d_ii), flush=True)
+        lines.append(line(s, FlockConfig().d_ii))
+        print(lines[-1], flush=True)
         true = (s.get("sim") or {}).get("min_distance_m")
         ok &= s["exit"] == 0 and true is not None and true >= FlockConfig().d_ii
+    if args.write:
+        from planner.docblocks import write_block
+        body = (f"`{s['command']}` beside each count of busy processes, one flight each. "
+                "**Every figure is one sample of a shared machine** (a wall-clock flight: "
+                f"the closest pair too): {os.cpu_count()} cores, load average {load_before} "
+                "before, and in the last column after each flight.\n\n"
+                + "\n".join([HEAD, *lines]))
+        write_block(args.write, BLOCK, body, " ".join(["python -m gcs.measure.overrun", *argv]))
     return 0 if ok else 1
+
+
+def _load() -> float | None:
+    try:
+        return round(os.getloadavg()[0], 2)
+    except OSError:
+        return None
 
 
 if __name__ == "__main__":
