@@ -252,8 +252,10 @@ class _DeafVehicle:
     autopilot, compid = "ardupilot", 1
 
     def __init__(self, lost: int, clock) -> None:
+        import asyncio
         self.sysid = self.target = 7  # fleet-wide id and MAVLink sysid: one link
         self.lost, self.sent, self.acks, self.clock = lost, [], {}, clock
+        self.commanding = asyncio.Lock()
 
     def send(self, msg) -> None:
         import asyncio

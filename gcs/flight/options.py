@@ -136,7 +136,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "levels, docs/reliability.md)")
     fl.add_argument("--seed", type=int, default=0,
                     help="seed of the planner's generator (and, with --sitl, of a random "
-                    "start such as --scenario train's)")
+                    "start such as --scenario train's and of the simulator's faults: "
+                    "--sim-arg=--loss=0.2 is the same flight for the same seed)")
     fl.add_argument("--wall-clock", action="store_true",
                     help="--sitl --no-lockstep: do not follow the simulator's clock when it "
                     "slips")

@@ -43,6 +43,15 @@ class VehicleReport:
     outcomes: list[Outcome] = field(default_factory=list)
 
 
+_IN_AIR = (M.MAV_LANDED_STATE_IN_AIR, M.MAV_LANDED_STATE_TAKEOFF)
+
+
+def _airborne(v: Vehicle, alt: float) -> bool:
+    """Off the ground: EXTENDED_SYS_STATE says in the air or taking off (where sent), or
+    armed and more than 0.5 m above home."""
+    return v.landed_state in _IN_AIR or (v.armed and alt > 0.5)
+
+
 class VehicleSteps:
     """Prepare, modes and the end, per vehicle (see the module docstring)."""
 
@@ -71,7 +80,7 @@ class VehicleSteps:
                 step = "arming"
                 rep.arm_attempts += 1
                 last = await self._command(v, M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
-                if last.ok:
+                if last.ok or v.armed:  # judged by its HEARTBEAT: an ACK may have been lost
                     return True
             if self.clock.now() + mc.arm_retry > deadline:
                 break
@@ -96,9 +105,9 @@ class VehicleSteps:
         else:
             out = await self._command(v, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0,
                                       altitude)
-        if not out.ok:
+        if not out.ok and not await self._taking_off(v):
             rep.failure = f"takeoff refused: {out.describe()}"
-            await self._command(v, M.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
+            await self._abandon(v)
             return False
         deadline = self.clock.now() + self.mission.takeoff_timeout
         while self.fleet.alt[v.slot] < altitude - max(0.5, 0.05 * altitude):
@@ -112,6 +121,28 @@ class VehicleSteps:
                 return False
             await self.clock.sleep(0.1)
         return True
+
+    async def _taking_off(self, v: Vehicle, grace: float = 3.0) -> bool:
+        """Whether ``v``'s state shows its takeoff under way, within ``grace`` s: the
+        vehicle is judged by its state, not by the ACK of the last try (a NAV_TAKEOFF
+        resent after its ACK was lost is refused by a vehicle already climbing)."""
+        deadline = self.clock.now() + grace
+        while True:
+            if _airborne(v, self.fleet.alt[v.slot]):
+                return True
+            if self.clock.now() >= deadline or not v.armed or v.lost:
+                return False
+            await self.clock.sleep(0.1)
+
+    async def _abandon(self, v: Vehicle) -> None:
+        """A vehicle that will not join the flock: landed if it is off the ground (never
+        left in the air outside the plan), else disarmed."""
+        if _airborne(v, self.fleet.alt[v.slot]):
+            self.fleet.event("landing-one", v.sysid, f"vehicle {v.sysid} is off the ground "
+                             "and will not fly with the flock: landing it", "warning")
+            await self._finish_one(v, "land")
+        else:
+            await self._command(v, M.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
 
     async def prepare(self, vehicles: list[Vehicle]) -> list[Vehicle]:
         """Mode, arm, take off every vehicle concurrently; returns those that made it."""

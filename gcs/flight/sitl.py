@@ -47,7 +47,8 @@ class Sitl:
                  part: tuple[int, int] | None = None) -> None:
         """Start ``n`` vehicles sending to the bridge's UDP port ``gcs_port`` at
         ``speedup``: the scenario's own start where it has one for ``n`` (its fixed
-        positions, or its random start drawn from ``seed``), else a grid; ``airborne`` at
+        positions, or its random start drawn from ``seed``), else a grid, its faults seeded
+        by ``seed`` (plus the slice's start); ``airborne`` at
         ``altitude`` m; ``sim_args``: more flock-sim arguments; ``part`` (start, stop):
         only those of the scenario's fixed start (``--slice``, sysids from 1). Raises
         SitlError."""
@@ -64,9 +65,12 @@ class Sitl:
         elif scenario.random_start is not None and scenario.n == n:
             # a random start (the train scenario's eq 16) drawn from --seed, as
             # flock-planner run --seed draws it: the same start offline and live
-            cmd += ["--scenario", scenario.source, "--seed", str(seed)]
+            cmd += ["--scenario", scenario.source]
         else:
             cmd += ["--count", str(n)]
+        # --seed also seeds the simulator's faults (loss, reordering, noise): a lossy flight
+        # is the flight of its seed; each slice's own (its vehicles reuse sysids 1...)
+        cmd += ["--seed", str(seed + (part[0] if part is not None else 0))]
         if airborne:
             cmd += ["--airborne", "--airborne-alt", repr(altitude)]
         cmd += ["--stats", *sim_args]

@@ -123,7 +123,7 @@ def summary(result: FlightResult, bridge: Bridge, sim_stats: dict | None = None)
 SIM_FIGURES = ("achieved_speedup", "cpu_percent", "sim_time_s", "collisions", "setpoints",
                "setpoints_ignored", "setpoints_nonfinite", "lag_events", "min_distance_m",
                "min_distance_at_s", "vehicles", "simulators", "min_distance_scope",
-               "cpu_percent_max")
+               "cpu_percent_max", "dropped_by_faults", "reordered_by_faults")
 """The simulator's ``--stats`` kept in the summary (with its signing_ and lockstep_ ones;
 ``simulators``, ``min_distance_scope`` and ``cpu_percent_max`` with several:
 :func:`gcs.flight.sitl.merge_stats`)."""

@@ -2,9 +2,12 @@
 
 :func:`command` sends one COMMAND_LONG to one vehicle and waits for its COMMAND_ACK;
 without one it resends with ``confirmation`` incremented (MAVLink's rule for
-retransmissions), up to ``retries`` times. MAV_RESULT_IN_PROGRESS keeps waiting for the
-final ACK. The :class:`Outcome` carries the result and, for a refusal, the autopilot's
-reason: the STATUSTEXT it sent with the refusal (ArduPilot's "PreArm: ...").
+retransmissions), up to ``retries`` times. One command is in flight per vehicle at a
+time (a second waits for the first's ACK or time-out), and only an ACK from that vehicle
+addressed to this ground station answers it (:meth:`gcs.mavlink.fleet.Fleet.handle`).
+MAV_RESULT_IN_PROGRESS keeps waiting for the final ACK. The :class:`Outcome` carries the
+result and, for a refusal, the autopilot's reason: the STATUSTEXT it sent with the refusal
+(ArduPilot's "PreArm: ...").
 
 Mode encodings (:func:`mode_params`, :func:`mode_name`):
 
@@ -118,6 +121,13 @@ async def command(vehicle: Vehicle, clock, cmd: int, params: tuple[float, ...] =
     """Send COMMAND_LONG ``cmd`` with ``params`` (up to 7, rest 0) to ``vehicle`` and wait
     for its ACK: ``timeout`` wall s per attempt, ``retries`` resends, ``progress_timeout``
     wall s more after MAV_RESULT_IN_PROGRESS. ``clock`` stamps the refusal reason lookup."""
+    async with vehicle.commanding:  # one command in flight per vehicle
+        return await _command(vehicle, clock, cmd, params, timeout, retries,
+                              progress_timeout)
+
+
+async def _command(vehicle: Vehicle, clock, cmd: int, params: tuple[float, ...],
+                   timeout: float, retries: int, progress_timeout: float) -> Outcome:
     p = [float(x) for x in params] + [0.0] * (7 - len(params))
     acks: asyncio.Queue = asyncio.Queue()
     vehicle.acks[cmd] = acks.put_nowait

@@ -31,6 +31,7 @@ their time passes that sample's (at most :data:`REBOOT_BACK` s; it goes stale me
 
 from __future__ import annotations
 
+import asyncio
 import math
 from collections import deque
 from collections.abc import Callable, Iterable
@@ -141,7 +142,11 @@ class Vehicle:
     setpoint_t: float = -math.inf
     """Clock time of the last setpoint sent to it."""
     acks: dict = field(default_factory=dict)
-    """command -> callback(ack) of commands waiting for a COMMAND_ACK."""
+    """command -> callback(ack) of the command waiting for a COMMAND_ACK."""
+    commanding: asyncio.Lock = field(default_factory=asyncio.Lock, repr=False, compare=False)
+    """Held by the command in flight: one at a time per vehicle, as MAVLink's command
+    protocol asks (an ACK names only its command, so two in flight could take each
+    other's)."""
     timesync: TimeSync = field(default_factory=TimeSync)
     """Its TIMESYNC replies: the clock offset plus downlink delay (:mod:`gcs.control.predict`)."""
 
@@ -466,6 +471,13 @@ class Fleet:
         return out
 
     def _command_ack(self, v: Vehicle, msg: Any) -> None:
+        # an ACK addressed to another ground station (MAVLink 2's target fields; 0 where
+        # an autopilot leaves them unset) answers its command, not ours
+        mav = getattr(v.link, "mav", None)
+        if mav is not None and (getattr(msg, "target_system", 0) not in (0, mav.srcSystem)
+                                or getattr(msg, "target_component", 0)
+                                not in (0, mav.srcComponent)):
+            return
         callback = v.acks.get(msg.command)
         if callback is not None:
             callback(msg)
