@@ -93,6 +93,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="velocity-loop time constant of the ideal airframe, s (1 = eq 3)")
     f = p.add_argument_group("faults")
     f.add_argument("--loss", type=float, default=0.0, help="packet loss probability")
+    f.add_argument("--loss-burst", type=float, default=1.0, metavar="B",
+                   help="mean burst of lost datagrams (Gilbert-Elliott channel each way, "
+                   "mean loss --loss); 1 = independent loss")
     f.add_argument("--latency", type=float, default=0.0, help="one-way latency, sim ms")
     f.add_argument("--reorder", type=float, default=0.0, metavar="P",
                    help="probability that a sent datagram is held back behind its channel's "
@@ -177,8 +180,8 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         flag = {"rate": "--rate", "body_radius": "--body-radius", "velocity_tau": "--tau"}
         raise SimConfigError(flag.get(exc.field, exc.field), exc.value, exc.expected) from None
     kills = [parse_kill_revive(k) for k in args.kill]
-    faults = FaultConfig(loss=args.loss, latency_ms=args.latency, gps_noise=args.gps_noise,
-                         reorder=args.reorder,
+    faults = FaultConfig(loss=args.loss, loss_burst=args.loss_burst, latency_ms=args.latency,
+                         gps_noise=args.gps_noise, reorder=args.reorder,
                          kills=tuple(k for k, _ in kills),
                          revives=tuple(r for _, r in kills if r is not None), seed=args.seed)
     try:

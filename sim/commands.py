@@ -8,6 +8,14 @@ None; messages it asks for (MESSAGE_INTERVAL, AUTOPILOT_VERSION, a requested mes
 go in ``vehicle._after_ack`` and follow the ACK on the same channel. A mixin of
 :class:`sim.vehicle.Vehicle`; state changes go through its flight logic
 (:mod:`sim.flight`: ``arm``, ``set_mode``, ``_start_takeoff``).
+
+Neither autopilot deduplicates a resent command (``confirmation`` is not read): each is
+answered from the vehicle's state then, as ArduCopter 4.7 and PX4 1.15 answer it. A refusal
+carries a STATUSTEXT only where the real autopilot sends one: ArduCopter sends none with a
+refused NAV_TAKEOFF or in-flight disarm; PX4 sends a refused mode change's text only to
+compid 190 and its "Switching to ... is currently not available" at most once a second
+(``printRejectMode()``, Commander.cpp). PX4 answers the SET_MODE message with a
+COMMAND_ACK for MAV_CMD_DO_SET_MODE; ArduCopter does not answer it.
 """
 
 from __future__ import annotations
@@ -27,6 +35,10 @@ __all__ = ["Commands", "COMMANDS", "FORCE_MAGIC"]
 M = mavlink2
 FORCE_MAGIC = 21196
 """param2 of MAV_CMD_COMPONENT_ARM_DISARM that forces arming/disarming."""
+MISSION_PLANNER_COMPID = 190
+"""PX4 sends a refused mode change's text only to this sender compid (Commander.cpp)."""
+_REJECT_PERIOD = 1.0
+"""PX4 ``printRejectMode()``: at most one text per this many simulated s."""
 
 
 class Commands:
@@ -61,9 +73,20 @@ class Commands:
             self.counters["commands_refused"] += 1
         return result
 
-    def _refuse(self, text: str, severity: int = M.MAV_SEVERITY_WARNING) -> int:
-        self.statustext(text, severity)
+    def _refuse(self, text: str | None, severity: int = M.MAV_SEVERITY_WARNING) -> int:
+        """The profile's refusal result, with the STATUSTEXT ``text`` (None or "": none)."""
+        if text:
+            self.statustext(text, severity)
         return self.profile.refuse_result
+
+    def _reject_mode(self, name: str) -> int:
+        """PX4 ``printRejectMode()``: TEMPORARILY_REJECTED, the text at most once a second."""
+        last = self._warned.get("reject_mode")
+        if last is None or self.now - last >= _REJECT_PERIOD:
+            self._warned["reject_mode"] = self.now
+            self.statustext(f"Switching to {name} is currently not available\t",
+                            M.MAV_SEVERITY_CRITICAL)
+        return M.MAV_RESULT_TEMPORARILY_REJECTED
 
     def _cmd_arm(self, channel: Any, p: tuple, frame: Any, msg: Any) -> int:
         if not math.isfinite(p[0]):  # unused params may be NaN (MAVSDK sends NaN)
@@ -72,6 +95,8 @@ class Commands:
         why = self.arm(p[0] > 0.5, force=force)
         if why is None:
             return M.MAV_RESULT_ACCEPTED
+        if not why:  # refused with no text (ArduCopter's in-flight disarm)
+            return self._refuse(None)
         # ArduPilot and PX4 send arming-check failures as CRITICAL
         return self._refuse(why, M.MAV_SEVERITY_CRITICAL)
 
@@ -85,9 +110,9 @@ class Commands:
             number = (int(p[1]) << 16) | (sub << 24)
         else:
             number = int(p[1])
-        return self._mode_by_number(number)
+        return self._mode_by_number(number, msg)
 
-    def _mode_by_number(self, number: int) -> int:
+    def _mode_by_number(self, number: int, msg: Any) -> int:
         mode = self.profile.decode(number)
         if mode is None:
             self.statustext(f"Unknown mode {number}", M.MAV_SEVERITY_WARNING)
@@ -96,37 +121,71 @@ class Commands:
         why = self.set_mode(mode)
         if why is None:
             return M.MAV_RESULT_ACCEPTED
+        if self.profile.name == "px4":  # Commander.cpp: the text only for Mission Planner
+            if msg.get_srcComponent() == MISSION_PLANNER_COMPID:
+                return self._reject_mode(mode.name)
+            return M.MAV_RESULT_TEMPORARILY_REJECTED
         return self._refuse(f"Mode change to {mode.name} failed: {why}"[:50])
 
     def _on_set_mode(self, msg: Any, channel: Any) -> None:
+        """SET_MODE: ArduCopter sends no ACK (``handle_set_mode()``); PX4 makes it a
+        DO_SET_MODE command and ACKs it with command 176 (mavlink_receiver.cpp)."""
         if msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            self._mode_by_number(int(msg.custom_mode))
+            result = self._mode_by_number(int(msg.custom_mode), msg)
+        else:
+            result = M.MAV_RESULT_DENIED
+        if self.profile.name == "px4":
+            self.counters["commands"] += 1
+            self._ack(channel, msg, M.MAV_CMD_DO_SET_MODE, result)
 
     def _cmd_takeoff(self, channel: Any, p: tuple, frame: Any, msg: Any) -> int:
-        ardu = self.profile.name == "ardupilot"
-        if not self.ekf_ready:
-            return self._refuse("Takeoff: need position estimate")
-        if not self.armed:
-            return self._refuse("Takeoff: vehicle not armed" if ardu
-                                else "Takeoff denied: disarmed")
-        if self.flying:
-            return self._refuse("Takeoff: already flying")
-        if ardu:
-            if self.mode.kind != "guided":
-                return self._refuse("Takeoff: not in GUIDED")
-            alt = p[6]
-            if not math.isfinite(alt) or not 0.0 < alt <= 1000.0:
-                return self._refuse("Takeoff: bad altitude")
-            self._start_takeoff(float(alt))
-            return M.MAV_RESULT_ACCEPTED
-        # PX4: param7 is AMSL; NaN means MIS_TAKEOFF_ALT above home
+        """MAV_CMD_NAV_TAKEOFF, param7 the altitude (ArduCopter: m above home; PX4: m AMSL,
+        NaN = MIS_TAKEOFF_ALT above home on the ground, above the vehicle in the air)."""
+        if self.profile.name == "ardupilot":
+            return self._takeoff_ardupilot(p)
+        return self._takeoff_px4(p)
+
+    def _takeoff_ardupilot(self, p: tuple) -> int:
+        """``Mode::do_user_takeoff_U_m()`` (takeoff.cpp) and
+        ``ModeGuided::do_user_takeoff_start_m()``: every refusal is FAILED with no text;
+        while ``land_complete`` (spool-up included) a resend is accepted again."""
+        if not self.armed or not self.land_complete:  # "can't takeoff again!"
+            return self._refuse(None)
+        if self.mode.kind != "guided" or not self.ekf_ready:
+            return self._refuse(None)
         alt = p[6]
-        rel = alt - self.home_amsl if math.isfinite(alt) else self.params.si("takeoff_alt")
-        if not 0.0 < rel <= 1000.0:
+        if not math.isfinite(alt) or not 0.0 < alt <= 1000.0:
+            return self._refuse(None)
+        self._start_takeoff(float(alt))
+        return M.MAV_RESULT_ACCEPTED
+
+    def _takeoff_px4(self, p: tuple) -> int:
+        """Commander.cpp's NAV_TAKEOFF: a switch to Takeoff, accepted disarmed (it waits for
+        the arming), on the ground and in the air (``Takeoff::on_active()`` re-sets the
+        target; one below the vehicle: "Already higher than takeoff altitude", it holds)."""
+        alt = p[6]
+        here = float(self.fleet.alt[self.i])
+        if math.isfinite(alt):
+            rel = alt - self.home_amsl
+        else:
+            rel = self.params.si("takeoff_alt") + (0.0 if self.land_complete else here)
+        if rel > 1000.0:
             return self._refuse("Takeoff denied: bad altitude")
+        if self.armed and not self.ekf_ready:
+            return self._reject_mode("Takeoff")
+        if rel <= here or rel <= 0.0:  # navigator/takeoff.cpp set_takeoff_position()
+            self.statustext("Already higher than takeoff altitude\t", M.MAV_SEVERITY_CRITICAL)
+            if self.land_complete:  # no climb
+                return M.MAV_RESULT_ACCEPTED
+            rel = here
         self.takeoff_alt = float(rel)
-        why = self.set_mode(self.profile.mode(self.profile.takeoff_mode or "AUTO.TAKEOFF"))
-        return M.MAV_RESULT_ACCEPTED if why is None else self._refuse(f"Takeoff: {why}")
+        mode = self.profile.mode(self.profile.takeoff_mode or "AUTO.TAKEOFF")
+        if self.mode.name == mode.name:
+            if self.armed:
+                self._start_takeoff(self.takeoff_alt)
+            return M.MAV_RESULT_ACCEPTED
+        why = self.set_mode(mode)
+        return M.MAV_RESULT_ACCEPTED if why is None else self._reject_mode("Takeoff")
 
     def _cmd_land(self, channel: Any, p: tuple, frame: Any, msg: Any) -> int:
         why = self.set_mode(self.profile.mode(self.profile.land_mode))

@@ -1,6 +1,12 @@
 """Fault injection: loss, latency, GPS noise and silent vehicles, for the reliability tests.
 
 * ``loss``: probability in [0, 1) that a datagram (or TCP chunk) is dropped, each way;
+* ``loss_burst``: mean length of a burst of lost datagrams (>= 1; 1: each datagram is lost
+  independently). Above 1 the loss of each direction is a two-state Gilbert-Elliott
+  channel: the bad state drops every datagram, the good state none, and the mean time in
+  the bad state is ``loss_burst`` datagrams with a stationary loss rate of ``loss``, so
+  p(bad->good) = 1 / loss_burst and p(good->bad) = p(bad->good) * loss / (1 - loss) per
+  datagram (a radio's fades: a run of lost frames, then a clean stretch);
 * ``latency_ms``: one-way delay added to every packet, simulated milliseconds (wall
   delay = latency / speedup);
 * ``reorder``: probability in [0, 1) that a datagram the simulator sends is held back and
@@ -20,6 +26,17 @@ the physics step it passes in and its frame without the sequence byte and checks
 many identical frames passed before it in that step): the same packet in the same step
 meets the same fate whatever else passed or in what order, so a seeded lossy flight is
 the same run to run.
+
+The bursty channel keeps that in lockstep by living on the step grid, not on the packets:
+each direction's state changes once per physics step, the transition at step ``k`` drawn
+from the keyed hash of (seed, direction, ``k``), and every datagram passing in a step meets
+that step's state. A burst of B datagrams is B / r steps at the direction's mean rate r
+datagrams per step (all datagrams of the steps before ``k`` over those steps, counted from
+the direction's first datagram), so p(bad->good) = r / B and p(good->bad) = r / B *
+loss / (1 - loss) per step (both scaled down together if one would pass 1: a burst is at
+least one step, the stationary loss stays ``loss``). The state at a step depends only on
+the seed and the counts of earlier steps, never on the order of packets in a step. On the
+wall clock it is a per-datagram chain drawn from the seeded generator.
 """
 
 from __future__ import annotations
@@ -43,6 +60,8 @@ class FaultConfig:
     """Validated fault settings (all off by default)."""
 
     loss: float = 0.0
+    loss_burst: float = 1.0
+    """Mean burst of lost datagrams (1: independent loss); see the module docstring."""
     latency_ms: float = 0.0
     gps_noise: float = 0.0
     reorder: float = 0.0
@@ -56,6 +75,13 @@ class FaultConfig:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.loss) and 0.0 <= self.loss < 1.0):
             raise SimConfigError("--loss", self.loss, "a probability in [0, 1)")
+        if not (math.isfinite(self.loss_burst) and 1.0 <= self.loss_burst <= 1e6):
+            raise SimConfigError("--loss-burst", self.loss_burst, "1 to 1e6 datagrams")
+        if self.loss_burst > 1.0 and self.loss > 0.0 and \
+                self.loss_burst * (1.0 - self.loss) < self.loss * (1.0 - 1e-9):
+            raise SimConfigError("--loss-burst", self.loss_burst,
+                                 f"at least loss / (1 - loss) = "
+                                 f"{self.loss / (1.0 - self.loss):.6g} for --loss {self.loss}")
         if not (math.isfinite(self.latency_ms) and 0.0 <= self.latency_ms <= 60_000):
             raise SimConfigError("--latency", self.latency_ms, "0 to 60000 ms")
         if not (math.isfinite(self.reorder) and 0.0 <= self.reorder < 1.0):
@@ -112,6 +138,8 @@ class Faults:
         """Digests of the packets that passed in step ``_seen_step`` (lockstep fates)."""
         self._seen_step = -1
         self._pending: deque[tuple[int, Callable[[bytes], None], bytes]] = deque()
+        self._channels = (_BurstChannel(), _BurstChannel())
+        """The Gilbert-Elliott state of each direction (0 sent, 1 received)."""
 
     def use_steps(self, steps: Callable[[], int] | None, dt: float = 0.02) -> None:
         """Delay in simulated time (``steps()``: the physics step now, ``dt`` s each), as in
@@ -149,10 +177,45 @@ class Faults:
 
     def drop(self, buf: bytes = b"", inbound: bool = False) -> bool:
         """True if the packet ``buf`` (sent by the simulator, or ``inbound``) is lost."""
-        if self.cfg.loss > 0.0 and self._chance(int(inbound), buf) < self.cfg.loss:
+        if self.cfg.loss <= 0.0:
+            return False
+        if self.cfg.loss_burst > 1.0:
+            lost = self._bad(int(inbound))
+        else:
+            lost = self._chance(int(inbound), buf) < self.cfg.loss
+        if lost:
             self.dropped += 1
-            return True
-        return False
+        return lost
+
+    def _bad(self, direction: int) -> bool:
+        """The bursty channel's state for one datagram of ``direction`` now (True: bad,
+        the datagram is lost)."""
+        ch = self._channels[direction]
+        p_bg = 1.0 / self.cfg.loss_burst
+        ratio = self.cfg.loss / (1.0 - self.cfg.loss)
+        if self._steps is None:  # wall clock: a per-datagram chain
+            bad = ch.bad
+            u = float(self.rng.random())
+            ch.bad = u >= p_bg if bad else u < p_bg * ratio
+            return bad
+        step = self._steps()
+        if ch.step is None:
+            ch.first = ch.step = step
+        while ch.step < step:  # close step ch.step, then draw step ch.step + 1's state
+            ch.total += ch.now
+            ch.now = 0
+            ch.step += 1
+            q = ch.total / (ch.step - ch.first) * p_bg  # per-step p(bad->good)
+            q_gb = q * ratio
+            top = max(q, q_gb)
+            if top > 1.0:
+                q, q_gb = q / top, q_gb / top
+            head = (4 + direction).to_bytes(1, "little") + ch.step.to_bytes(8, "little")
+            digest = hashlib.blake2b(head, digest_size=8, key=self._key).digest()
+            u = int.from_bytes(digest, "little") / 2.0**64
+            ch.bad = u >= q if ch.bad else u < q_gb
+        ch.now += 1
+        return ch.bad
 
     def _chance(self, kind: int, buf: bytes) -> float:
         """A uniform draw in [0, 1): from the generator on the wall clock; in lockstep the
@@ -171,6 +234,23 @@ class Faults:
             digest = hashlib.blake2b(digest + repeat.to_bytes(4, "little"), digest_size=8,
                                      key=self._key).digest()
         return int.from_bytes(digest, "little") / 2.0**64
+
+
+class _BurstChannel:
+    """One direction's Gilbert-Elliott state (:meth:`Faults._bad`)."""
+
+    __slots__ = ("bad", "step", "first", "total", "now")
+
+    def __init__(self) -> None:
+        self.bad = False
+        self.step: int | None = None
+        """Lockstep: the physics step the state is for."""
+        self.first = 0
+        """Lockstep: the step of the direction's first datagram."""
+        self.total = 0
+        """Lockstep: datagrams in the steps ``first`` .. ``step`` - 1."""
+        self.now = 0
+        """Lockstep: datagrams so far in step ``step``."""
 
 
 def frame_key(buf: bytes) -> bytes:

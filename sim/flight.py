@@ -7,6 +7,14 @@ the vehicle's row of the :class:`sim.physics.Fleet` (``motion``, altitude and po
 targets, speed limits) and the vehicle's ``mode``, ``armed``, ``flying``, ``target`` /
 ``target_mask``, ``rtl_phase`` and ``gcs_failsafe``; :meth:`FlightLogic.update` runs the
 timers at the simulated time ``clock()`` s.
+
+``flying`` is "not landed". A takeoff sets it at once, but the vehicle stays on the ground
+through the spool-up (``liftoff_at`` set, ``land_complete`` still true) as both autopilots
+do: ArduCopter's ``ap.land_complete`` stays true until ``_AutoTakeoff::run()`` (takeoff.cpp)
+sees the throttle ramp lift it (MOT_SPOOL_TIME 0.5 s, then the TKOFF_SLEW_TIME ramp to the
+hover throttle: :data:`ARDUCOPTER_LIFTOFF_S`); PX4's land detector reports landed until
+the motors, spooled up COM_SPOOLUP_TIME after arming (:data:`PX4_SPOOLUP_S`), give thrust.
+A command resent in that window meets a vehicle still on the ground.
 """
 
 from __future__ import annotations
@@ -19,19 +27,37 @@ from .modes import Mode
 from .physics import GROUND, HOLD, LAND, POS, TAKEOFF
 from .typemask import IGNORE_POS, IGNORE_VEL, POSITION_MASK, VELOCITY_ALTITUDE_MASK
 
-__all__ = ["FlightLogic"]
+__all__ = ["FlightLogic", "ARDUCOPTER_LIFTOFF_S", "PX4_SPOOLUP_S"]
 
 M = mavlink2
+ARDUCOPTER_LIFTOFF_S = 1.0
+"""ArduCopter GUIDED takeoff: seconds from the accepted NAV_TAKEOFF to lift-off
+(land_complete cleared): MOT_SPOOL_TIME 0.5 s plus the throttle ramp to the hover throttle
+(TKOFF_SLEW_TIME 2 s to full throttle; a hover throttle near 0.25 takes 0.5 s)."""
+PX4_SPOOLUP_S = 1.0
+"""PX4 COM_SPOOLUP_TIME, s after arming before a takeoff leaves the ground."""
 
 
 class FlightLogic:
     """Modes, arming and timers of :class:`sim.vehicle.Vehicle` (a mixin)."""
 
     # ------------------------------------------------------------------ motion helpers
+    @property
+    def land_complete(self) -> bool:
+        """On the ground: not flying, or a takeoff still spooling up (ArduCopter's
+        ``ap.land_complete``, PX4's land detector ``landed``)."""
+        return not self.flying or self.liftoff_at is not None
+
+    def _ground(self) -> None:
+        """Stay (or stop) on the ground: a takeoff still spooling up is abandoned."""
+        self.flying = False
+        self.liftoff_at = None
+        self.fleet.motion[self.i] = GROUND
+
     def _hold(self) -> None:
         f, i = self.fleet, self.i
-        if not self.flying:
-            f.motion[i] = GROUND
+        if self.land_complete:
+            self._ground()
             return
         f.motion[i] = HOLD
         f.alt_cmd[i] = max(f.alt[i], 0.5)
@@ -51,16 +77,24 @@ class FlightLogic:
 
     # ------------------------------------------------------------------ modes
     def set_mode(self, mode: Mode) -> str | None:
-        """Switch to ``mode``; returns None when done, else the reason it was refused."""
+        """Switch to ``mode``; returns None when done, else the reason it was refused.
+
+        The mode the vehicle is already in is accepted and changes nothing (ArduCopter
+        ``Copter::set_mode()`` returns early, mode.cpp; PX4's nav_state does not change): a
+        resent mode change does not restart a takeoff, drop a target or reset a hold point.
+        PX4 accepts any mode while disarmed (``UserModeIntention::change()``): OFFBOARD
+        without a setpoint stream, AUTO.TAKEOFF (which waits for the arming)."""
         kind = mode.kind
+        if mode.name == self.mode.name:
+            return None
+        px4 = self.profile.name == "px4"
         if kind == "auto":
             return "no mission"
-        if not self.ekf_ready and kind in ("guided", "hold", "rtl", "takeoff"):
+        if not self.ekf_ready and kind in ("guided", "hold", "rtl", "takeoff") and \
+                not (px4 and not self.armed and kind in ("guided", "takeoff")):
             return "need position estimate"
-        if kind == "guided" and self.profile.name == "px4" and not self._setpoint_stream():
+        if kind == "guided" and px4 and self.armed and not self._setpoint_stream():
             return "no offboard setpoint stream"
-        if kind == "takeoff" and not self.armed:
-            return "not armed"
         previous = self.mode
         self.mode = mode
         self.rtl_phase = ""
@@ -78,7 +112,7 @@ class FlightLogic:
             self._start_land()
         elif kind == "rtl":
             self._start_rtl()
-        elif kind == "takeoff":
+        elif kind == "takeoff" and self.armed:
             self._start_takeoff(self.takeoff_alt or self.params.si("takeoff_alt"))
         return None
 
@@ -90,8 +124,8 @@ class FlightLogic:
 
     def _start_land(self) -> None:
         f, i = self.fleet, self.i
-        if not self.flying:
-            f.motion[i] = GROUND
+        if self.land_complete:
+            self._ground()
             return
         f.motion[i] = LAND
         f.vz_mode[i] = True
@@ -100,8 +134,8 @@ class FlightLogic:
 
     def _start_rtl(self) -> None:
         f, i = self.fleet, self.i
-        if not self.flying:
-            f.motion[i] = GROUND
+        if self.land_complete:
+            self._ground()
             return
         self.rtl_phase = "climb"
         f.motion[i] = HOLD
@@ -110,10 +144,20 @@ class FlightLogic:
         self._target_hold()
 
     def _start_takeoff(self, alt: float) -> None:
+        """Climb to ``alt`` m above home; from the ground after the spool-up (a resend
+        during the spool-up re-sets the target and keeps the lift-off time)."""
         f, i = self.fleet, self.i
+        if self.land_complete:
+            if self.liftoff_at is None:
+                if self.profile.name == "ardupilot":
+                    self.liftoff_at = self.now + ARDUCOPTER_LIFTOFF_S
+                else:
+                    self.liftoff_at = max(self.now, self.armed_at + PX4_SPOOLUP_S)
+            f.motion[i] = GROUND
+        else:
+            f.motion[i] = TAKEOFF
         self.flying = True
         self.takeoff_alt = alt
-        f.motion[i] = TAKEOFF
         f.vz_mode[i] = False
         f.alt_cmd[i] = alt
         self._set_speeds()
@@ -137,7 +181,10 @@ class FlightLogic:
 
     # ------------------------------------------------------------------ arming
     def arm(self, arm: bool, force: bool = False) -> str | None:
-        """Arm or disarm; None when done, else the refusal text (PreArm style)."""
+        """Arm or disarm; None when done, else the refusal text ("" for a refusal the
+        autopilot sends no text with). Arming when armed and disarming when disarmed are
+        accepted; disarming is refused while not ``land_complete`` (ArduCopter
+        ``AP_Arming_Copter::disarm()``, no text; PX4 ``Commander::disarm()``)."""
         ardu = self.profile.name == "ardupilot"
         if arm:
             if self.armed:
@@ -155,11 +202,13 @@ class FlightLogic:
             self.armed = True
             self.armed_at = self.now
             self.statustext("Arming motors" if ardu else "Armed by external command")
+            if not ardu and self.mode.kind == "takeoff":  # PX4 Takeoff waited for the arming
+                self._start_takeoff(self.takeoff_alt or self.params.si("takeoff_alt"))
             return None
         if not self.armed:
             return None
-        if self.flying and not force:
-            return "Disarm: vehicle is flying" if ardu else "Disarming denied: not landed"
+        if not self.land_complete and not force:
+            return "" if ardu else "Disarming denied: not landed\t"
         self._disarm("Disarming motors" if ardu else "Disarmed by external command")
         return None
 
@@ -168,8 +217,7 @@ class FlightLogic:
         if self.flying and f.alt[i] > 0.3:
             self.statustext("Disarmed in flight: vehicle fell", M.MAV_SEVERITY_CRITICAL)
         self.armed = False
-        self.flying = False
-        f.motion[i] = GROUND
+        self._ground()
         f.alt[i] = 0.0
         f.vz[i] = 0.0
         f.speed[i] = 0.0
@@ -182,6 +230,10 @@ class FlightLogic:
         f, i = self.fleet, self.i
         if not self.ekf_ready and now >= self.ekf_delay:
             self._on_ekf_ready(announce=True)
+        if self.liftoff_at is not None and now >= self.liftoff_at:
+            self.liftoff_at = None  # spooled up: lift-off
+            if self.flying and f.motion[i] == GROUND:
+                f.motion[i] = TAKEOFF
         motion = int(f.motion[i])
         kind = self.mode.kind
         if motion == TAKEOFF and f.alt[i] >= self.takeoff_alt - 0.1:
@@ -208,7 +260,9 @@ class FlightLogic:
             velocity_like = (self.target_mask & IGNORE_VEL) != IGNORE_VEL or \
                 (self.target_mask & IGNORE_POS) == IGNORE_POS
             px4 = self.profile.name == "px4"
-            if now - self.last_setpoint > timeout and (px4 or velocity_like):
+            # PX4's offboard-loss failsafe acts only when armed
+            if now - self.last_setpoint > timeout and (velocity_like if not px4
+                                                       else self.armed):
                 self.setpoint_expired = True
                 self.counters["setpoint_timeouts"] += 1
                 if px4:

@@ -68,6 +68,10 @@ class Vehicle(FlightLogic, Commands, Setpoints, ParamProtocol):
         self.mode: Mode = profile.mode(profile.boot_mode)
         self.armed = False
         self.flying = False
+        """Not landed (a takeoff sets it at once; see ``liftoff_at``)."""
+        self.liftoff_at: float | None = None
+        """Simulated s at which a takeoff's spool-up ends and it leaves the ground (None:
+        no takeoff spooling up); until then ``land_complete`` is still true."""
         self.ekf_ready = self.ekf_delay <= 0
         self.armed_at = 0.0
         self.silent = False
@@ -133,8 +137,10 @@ class Vehicle(FlightLogic, Commands, Setpoints, ParamProtocol):
 
     @property
     def landed_state(self) -> int:
+        """EXTENDED_SYS_STATE landed_state: ON_GROUND through a takeoff's spool-up, then
+        TAKEOFF while it climbs, then IN_AIR (LANDING while landing)."""
         motion = int(self.fleet.motion[self.i])
-        if not self.flying:
+        if self.land_complete:
             return M.MAV_LANDED_STATE_ON_GROUND
         if motion == TAKEOFF:
             return M.MAV_LANDED_STATE_TAKEOFF

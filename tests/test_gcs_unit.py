@@ -271,10 +271,11 @@ class _DeafVehicle:
         return None
 
 
-@pytest.mark.parametrize("speedup, every", [(1.0, 0.02), (10.0, 0.005)])
+@pytest.mark.parametrize("speedup, every", [(1.0, 0.02), (10.0, 0.05)])
 def test_a_stopping_command_is_resent_at_the_setpoint_period(speedup, every):
-    """Land (and hold, RTL) is resent every 0.02 vehicle s (at least 5 wall ms: 0.02 wall s
-    at speedup 1, 0.005 at 10) until ACKed, not after the 1 s command timeout: a vehicle
+    """Land (and hold, RTL) is resent every 0.02 vehicle s (at least 5 wall ms: in lockstep,
+    where command timeouts count vehicle s, 0.02 at speedup 1 and 0.05 at 10) until ACKed,
+    not after the 1 s command timeout: a vehicle
     that missed it would fly on at flock speed while the others brake (at 30 % loss the
     49-UAV flock's closest pair was 2.1 m at the landing; with resends every 0.1 s 4.1 m,
     in the flight; at 30 % + 200 ms 0.1 s still let one landing of 67 reach 0.83 m).

@@ -248,7 +248,8 @@ def test_px4_offboard_sequence(start):
     c = sim.client
     hb = c.wait("HEARTBEAT", START)
     assert hb.autopilot == M.MAV_AUTOPILOT_PX4
-    assert c.set_mode(1, 6).result == M.MAV_RESULT_TEMPORARILY_REJECTED  # no stream yet
+    # disarmed: PX4 accepts any mode, OFFBOARD without a stream too (UserModeIntention.cpp)
+    assert c.set_mode(1, 6).result == M.MAV_RESULT_ACCEPTED
     with _SetpointStream(c, 1, 0.0, 0.0, -2.0) as stream:  # climb, until the end
         assert wait_until(lambda: stream.sent >= 10, 60, step=0.01)
         assert c.set_mode(1, 6).result == M.MAV_RESULT_ACCEPTED

@@ -162,8 +162,10 @@ def test_guided_needs_position_estimate():
 
 
 def test_px4_offboard_needs_a_setpoint_stream():
+    """Armed (PX4 accepts any mode while disarmed: tests/test_sim_resent_commands.py)."""
     rig = Rig(PX4)
     assert rig.v.mode.name == "AUTO.LOITER"
+    assert rig.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
     assert rig.command(M.MAV_CMD_DO_SET_MODE, 1, 6) == M.MAV_RESULT_TEMPORARILY_REJECTED
     for _ in range(3):
         rig.setpoint(vx=1.0, vz=-1.0)
@@ -183,6 +185,7 @@ def test_px4_offboard_one_setpoint_then_switch():
     assert rig.command(M.MAV_CMD_DO_SET_MODE, 1, 6) == 0
     assert rig.v.mode.name == "OFFBOARD"
     late = Rig(PX4)
+    assert late.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0  # disarmed: always accepted
     late.setpoint(vx=0.0)
     late.run(1.2)  # older than COM_OF_LOSS_T: refused
     assert late.command(M.MAV_CMD_DO_SET_MODE, 1, 6) == M.MAV_RESULT_TEMPORARILY_REJECTED
@@ -195,7 +198,8 @@ def test_takeoff_refused_disarmed_and_outside_guided():
     assert rig.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10) == M.MAV_RESULT_FAILED
     assert rig.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0  # STABILIZE is armable
     assert rig.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10) == M.MAV_RESULT_FAILED
-    assert any("not in GUIDED" in t for t in rig.texts())
+    # ArduCopter refuses a takeoff with no STATUSTEXT (takeoff.cpp do_user_takeoff_U_m())
+    assert not any("Takeoff" in t for t in rig.texts())
 
 
 def test_ardupilot_takeoff_param7_is_relative_altitude():
@@ -213,7 +217,9 @@ def test_px4_takeoff_param7_is_amsl_and_nan_means_mis_takeoff_alt():
         assert rig.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, alt,
                            vehicle=k) == 0
         assert rig.vehicles[k].mode.name == "AUTO.TAKEOFF"
-        assert rig.fleet.motion[k] == TAKEOFF
+        assert rig.vehicles[k].land_complete  # spooling up (COM_SPOOLUP_TIME 1 s)
+    rig.run(1.1)
+    assert list(rig.fleet.motion) == [TAKEOFF, TAKEOFF]
     rig.run(12.0)
     assert rig.fleet.alt[0] == pytest.approx(8.0, abs=0.2)
     assert rig.fleet.alt[1] == pytest.approx(2.5, abs=0.2)

@@ -288,10 +288,14 @@ class Bridge(VehicleSteps):
             await self.clock.sleep(0.25)
 
     def stop_timing(self) -> tuple[float, int]:
-        """(wall s per attempt, resends) of a stopping command (``MissionConfig.stop_resend``;
-        at least 5 wall ms, the same total wait as any other command)."""
+        """(s per attempt on :meth:`gcs.mavlink.clock.Clock.wall_now`, resends) of a stopping
+        command (``MissionConfig.stop_resend``; at least 5 wall ms, the same total wait as
+        any other command)."""
         mc = self.mission
-        every = max(0.005, self.clock.wall(mc.stop_resend))
+        if self.clock.lockstep:  # vehicle s: 5 wall ms are 0.005 x speedup of them
+            every = max(mc.stop_resend, 0.005 * self.clock.speedup)
+        else:
+            every = max(0.005, self.clock.wall(mc.stop_resend))
         total = mc.command_timeout * (mc.command_retries + 1)
         return every, max(mc.command_retries, math.ceil(total / every) - 1)
 

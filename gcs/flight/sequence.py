@@ -109,10 +109,15 @@ class VehicleSteps:
             rep.failure = f"takeoff refused: {out.describe()}"
             await self._abandon(v)
             return False
-        deadline = self.clock.now() + self.mission.takeoff_timeout
+        start = self.clock.now()
+        deadline = start + self.mission.takeoff_timeout
         while self.fleet.alt[v.slot] < altitude - max(0.5, 0.05 * altitude):
-            if self.clock.now() > deadline or v.lost or not v.armed and \
-                    self.clock.now() > deadline - self.mission.takeoff_timeout + 2.0:
+            # disarmed on the ground 5 s after the takeoff (its HEARTBEATs say so; 1 Hz,
+            # some lost on a lossy link): it will not climb. A vehicle climbing is judged by
+            # its altitude, whatever a late HEARTBEAT says
+            grounded = not v.armed and self.fleet.alt[v.slot] <= 0.5
+            if self.clock.now() > deadline or v.lost or grounded and \
+                    self.clock.now() > start + 5.0:
                 rep.failure = (f"did not reach {altitude:g} m within "
                                f"{self.mission.takeoff_timeout:g} s "
                                f"(at {self.fleet.alt[v.slot]:.1f} m, {v.mode}, "
@@ -189,16 +194,31 @@ class VehicleSteps:
             ctl.start_stream(px4)  # a stream running already (mid-flight) covers them
             await self.clock.sleep(1.0)
         stopping = role in ("hold", "brake", "land", "rtl")  # resent fast: see stop_resend
-        outs = await asyncio.gather(*(self._command(v, M.MAV_CMD_DO_SET_MODE, *params,
-                                                    stopping=stopping)
-                                      for v, _, params in todo))
+        outs = await asyncio.gather(*(self._set_mode(v, name, params, stopping)
+                                      for v, name, params in todo))
         refused = []
         for (v, name, _), out in zip(todo, outs, strict=True):
-            if not out.ok:
+            if not out.ok and v.mode != name:
                 refused.append(v)
                 self.fleet.event("refused", v.sysid, f"vehicle {v.sysid}: mode {name} "
                                  f"refused: {out.describe()}", "error")
         return refused
+
+    async def _set_mode(self, v: Vehicle, name: str, params: tuple, stopping: bool,
+                        rounds: int = 2, grace: float = 2.0) -> Outcome:
+        """DO_SET_MODE to ``name``, judged by the vehicle's HEARTBEAT: a mode it shows
+        within ``grace`` s is taken whatever the ACKs said; a command that got no ACK at
+        all (every try or every answer lost) is sent again, ``rounds`` in all."""
+        for _ in range(rounds):
+            out = await self._command(v, M.MAV_CMD_DO_SET_MODE, *params, stopping=stopping)
+            if out.ok:
+                return out
+            deadline = self.clock.now() + grace
+            while v.mode != name and self.clock.now() < deadline and not v.lost:
+                await self.clock.sleep(0.1)
+            if v.mode == name or out.result is not None:
+                return out
+        return out
 
     # ------------------------------------------------------------------ 5. land
     async def _finish_one(self, v: Vehicle, how: str) -> None:

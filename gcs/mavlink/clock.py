@@ -165,17 +165,19 @@ class Clock:
         self._wake_polls()
 
     def wall_now(self) -> float:
-        """Seconds for wall-clock timeouts: the monotonic clock, or in lockstep the
-        lockstep clock's vehicle seconds over the speedup (a stalled machine does not
-        time a command out)."""
-        return self._t / self.speedup if self.lockstep else time.monotonic()
+        """Seconds for command timeouts: the monotonic clock, or in lockstep the vehicles'
+        own seconds. A command then times out after as much of the vehicle's time at any
+        speedup as at real time (at 10x a 1 s timeout is not 10 s of the vehicle's, past
+        ArduCopter's 10 s auto-disarm), so a lossy flight is the same flight at any speedup,
+        and a stalled machine times nothing out."""
+        return self._t if self.lockstep else time.monotonic()
 
     async def wait_for(self, aw, timeout: float):
         """``asyncio.wait_for(aw, timeout)``, ``timeout`` in :meth:`wall_now` seconds."""
         if not self.lockstep:
             return await asyncio.wait_for(aw, timeout)
         task = asyncio.ensure_future(aw)
-        timer = asyncio.ensure_future(self.sleep(timeout * self.speedup))
+        timer = asyncio.ensure_future(self.sleep(timeout))
         try:
             await asyncio.wait({task, timer}, return_when=asyncio.FIRST_COMPLETED)
         except asyncio.CancelledError:
