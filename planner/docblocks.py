@@ -35,17 +35,20 @@ def markers(name: str) -> tuple[str, str]:
 
 def commit_of(where: str | os.PathLike[str] | None = None) -> str:
     """The short commit of the checkout at ``where`` (this file's by default), with
-    ``+changes`` when its tracked files differ from it; ``unknown`` outside git."""
+    ``+changes`` when its tracked files other than the docs (``*.md``, ``*.png``: what the
+    commands write) differ from it; ``unknown`` outside git."""
     cwd = Path(where) if where is not None else Path(__file__).resolve().parent
     try:
         head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=cwd, text=True,
                               capture_output=True, check=True, timeout=10).stdout.strip()
         dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
                                cwd=cwd, text=True, capture_output=True, check=True,
-                               timeout=10).stdout.strip()
+                               timeout=10).stdout
     except (OSError, subprocess.SubprocessError):
         return "unknown"
-    return head + ("+changes" if dirty else "")
+    changed = [line[3:] for line in dirty.splitlines()
+               if not line[3:].strip('"').endswith((".md", ".png"))]
+    return head + ("+changes" if changed else "")
 
 
 def stamp(command: str, commit: str | None = None) -> str:

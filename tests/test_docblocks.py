@@ -53,3 +53,25 @@ def test_parse_table_repeated_headers_and_ragged_rows() -> None:
         parse_table("| a | b | c |\n|---|---|---|\n| 1 | 2 |")
     with pytest.raises(DocBlockError, match="no Markdown table"):
         parse_table("just prose")
+
+
+def test_commit_of_names_code_changes_not_doc_changes(tmp_path) -> None:
+    import subprocess
+
+    from planner.docblocks import commit_of
+
+    def git(*args: str) -> None:
+        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+
+    git("init", "-q")
+    (tmp_path / "a.py").write_text("x = 1\n")
+    (tmp_path / "d.md").write_text("doc\n")
+    git("add", ".")
+    git("-c", "user.email=t@t", "-c", "user.name=t", "commit", "-qm", "c")
+    head = commit_of(tmp_path)
+    assert len(head) >= 7 and "+" not in head
+    (tmp_path / "d.md").write_text("a figure written by a command\n")
+    assert commit_of(tmp_path) == head  # the docs a command writes are not the code
+    (tmp_path / "a.py").write_text("x = 2\n")
+    assert commit_of(tmp_path) == head + "+changes"
+    assert commit_of(tmp_path / "nowhere") == "unknown"
