@@ -57,6 +57,7 @@ def summary(result: FlightResult, bridge: Bridge, sim_stats: dict | None = None)
         "landed": sorted(s for s, r in reports.items() if r.landed),
         "arm_attempts": {str(s): r.arm_attempts for s, r in sorted(reports.items())},
         "not_ready": bridge.refusals.summary(),  # every refusal heard, repeats counted
+        "prepare_s": _prepare_s(result.events),
         "collision_reports": sum(1 for e in result.events if e.kind == "statustext"
                                  and "Collision" in e.text),
         "interrupted": result.interrupted, "speedup": bridge.clock.speedup,
@@ -191,6 +192,11 @@ def print_summary(s: dict) -> None:
     lines.append(f"  link losses          {s['link_losses']}"
                  + (f" (sysids {', '.join(map(str, s['lost_sysids']))})" if s['lost_sysids']
                     else ""))
+    for name, st in s.get("links", {}).items():  # frames a link could not send, if any
+        if isinstance(st, dict) and st.get("unsent"):
+            why = ", ".join(f"{r} {n}" for r, n in st.get("unsent_reasons", {}).items())
+            lines.append(f"  not sent             {st['unsent']} frames on {name}"
+                         + (f" ({why})" if why else ""))
     for sysid, why in s["refused"].items():
         lines.append(f"  vehicle {sysid} did not fly: {why}")
     for r in s.get("not_ready", []):
@@ -207,6 +213,16 @@ def print_summary(s: dict) -> None:
     if s.get("recording"):
         lines.append(f"  recording            {s['recording']}")
     print("\n".join(lines), flush=True)
+
+
+def _prepare_s(events: list) -> float | None:
+    """Vehicle s from the first vehicle heard to the flock phase's start (discovery,
+    streams, arming, takeoff), or None when the flight did not get that far (or started
+    airborne: no preparation)."""
+    heard = [e.t for e in events if e.kind == "discovered"]
+    flock = [e.t for e in events if e.kind == "flock"]
+    armed = any(e.kind == "armed-all" or e.kind == "airborne" for e in events)
+    return float(flock[0] - heard[0]) if heard and flock and armed else None
 
 
 def _vehicles(ids: list[int]) -> str:
