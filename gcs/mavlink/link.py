@@ -21,9 +21,11 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import errno
+import logging
 import os
 import re
 import socket
+from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -44,6 +46,12 @@ GCS_COMPID = 190
 BATCH_BYTES = 1200
 """Largest datagram of batched frames (:meth:`Link.begin_batch`), bytes: under a
 1500-byte Ethernet MTU with IP, UDP and VPN headers, so a batch is never fragmented."""
+
+SERIAL_PENDING_BYTES = 65536
+"""Most bytes a serial link holds while its descriptor is not writable, bytes (about 5.7 s
+of output at 115200 baud); frames past it are counted as not sent, never cut."""
+
+log = logging.getLogger("gcs.mavlink.link")
 
 OnMessage = Callable[["Link", Any, Any], None]
 """``on_message(link, remote_address, msg)``."""
@@ -132,7 +140,7 @@ class _Stream(asyncio.Protocol):
         self.link.feed(data, self.link.endpoint.url)
 
     def connection_lost(self, exc: Exception | None) -> None:
-        self.link.on_stream_lost()
+        self.link.on_stream_lost(exc)
 
 
 class Link:
@@ -165,6 +173,24 @@ class Link:
         """Those frames by message id."""
         self.errors = 0
         """Socket errors (ICMP unreachable, send failures)."""
+        self.unsent = 0
+        """Frames the bridge could not send (link not open, reconnecting, closed, a send
+        error, serial output full); never counted in :attr:`tx`."""
+        self.unsent_bytes = 0
+        """Bytes of those frames."""
+        self.unsent_reasons: dict[str, int] = {}
+        """Those frames by reason."""
+        self.outages = 0
+        """Times a TCP link was lost and started reconnecting."""
+        self.reconnect_s = 1.0
+        """Wait before each reconnect attempt of a lost TCP link, s."""
+        self._down_since: float | None = None
+        """Loop time the TCP link was lost, s; None while up."""
+        self._unsent_at_down = 0
+        self._pending: deque[list[Any]] = deque()
+        """Serial output not yet written: ``[bytes, frames]`` chunks, the first maybe a
+        partly written chunk's tail (its frames count in :attr:`tx` once all is written)."""
+        self._pending_bytes = 0
         self.closed = False
         self._reconnect: asyncio.Task | None = None
         self._batch: dict[Any, list[bytes]] | None = None
@@ -216,17 +242,36 @@ class Link:
         if ep.url not in self.remotes:
             self.remotes.append(ep.url)
 
-    def on_stream_lost(self) -> None:
+    def on_stream_lost(self, exc: Exception | None = None) -> None:
+        """The TCP connection ended: log one WARNING with the reason and reconnect every
+        :attr:`reconnect_s` seconds."""
         self.transport = None
-        if not self.closed and self._reconnect is None:
+        if self.closed:
+            return
+        if self._down_since is None:
+            self._down_since = asyncio.get_running_loop().time()
+            self._unsent_at_down = self.unsent
+            self.outages += 1
+            why = "closed by the peer" if exc is None else \
+                _reason(exc) if isinstance(exc, OSError) else str(exc) or type(exc).__name__
+            log.warning("link %s lost (%s); reconnecting every %.1f s, frames sent meanwhile "
+                        "are counted as not sent", self.name, why, self.reconnect_s)
+        if self._reconnect is None:
             self._reconnect = asyncio.ensure_future(self._reconnect_loop())
 
     async def _reconnect_loop(self) -> None:
+        """Reconnect until up or closed; failed attempts are not logged (one line per
+        change of state: the WARNING when lost, one INFO when back)."""
         try:
             while not self.closed and self.transport is None:
-                await asyncio.sleep(1.0)
+                await asyncio.sleep(self.reconnect_s)
                 with contextlib.suppress(OSError, asyncio.TimeoutError):
                     await self._connect_tcp()
+            if self.transport is not None and self._down_since is not None:
+                down = asyncio.get_running_loop().time() - self._down_since
+                log.info("link %s back after %.1f s down; %d frames not sent meanwhile",
+                         self.name, down, self.unsent - self._unsent_at_down)
+                self._down_since = None
         finally:
             self._reconnect = None
 
@@ -261,7 +306,8 @@ class Link:
             self.feed(data, self.endpoint.device)
 
     def close(self) -> None:
-        """Close the transport (idempotent)."""
+        """Close the transport (idempotent); serial output still pending is counted as
+        not sent."""
         self.closed = True
         if self._reconnect is not None:
             self._reconnect.cancel()
@@ -269,8 +315,11 @@ class Link:
             self.transport.close()
             self.transport = None
         if self.fd is not None:
+            self._drop_pending("closed with output pending")
             with contextlib.suppress(Exception):
-                asyncio.get_running_loop().remove_reader(self.fd)
+                loop = asyncio.get_running_loop()
+                loop.remove_reader(self.fd)
+                loop.remove_writer(self.fd)
             os.close(self.fd)
             self.fd = None
 
@@ -351,25 +400,101 @@ class Link:
         self._send_now(buf, addr)
 
     def _send_now(self, buf: bytes, addr: Any = None, frames: int = 1) -> None:
-        kind = self.endpoint.kind
+        """Send ``buf`` (``frames`` whole frames) now: counted in :attr:`tx` when handed to
+        the transport, else in :attr:`unsent` with the reason."""
+        if self.endpoint.kind == "serial":
+            self._write_serial(buf, frames)
+            return
+        transport = self.transport
+        if transport is None or transport.is_closing():
+            self._drop(frames, len(buf), self._down_reason())
+            return
         try:
-            if kind in ("udpin", "udpout"):
-                if self.transport is None:
-                    return
+            if self.endpoint.kind in ("udpin", "udpout"):
                 for a in ([addr] if addr is not None else self.remotes):
-                    self.transport.sendto(buf, a)
+                    transport.sendto(buf, a)
                     self.tx_bytes += len(buf)
-            elif kind == "tcp":
-                if self.transport is not None and not self.transport.is_closing():
-                    self.transport.write(buf)
-                    self.tx_bytes += len(buf)
-            elif self.fd is not None:
-                os.write(self.fd, buf)
+            else:
+                transport.write(buf)
                 self.tx_bytes += len(buf)
         except OSError:
             self.errors += 1
+            self._drop(frames, len(buf), "send error")
             return
         self.tx += frames
+
+    def _down_reason(self) -> str:
+        """Why this link cannot send now."""
+        if self.closed:
+            return "closed"
+        if self._down_since is not None or self._reconnect is not None:
+            return "reconnecting"
+        return "not open"
+
+    def _drop(self, frames: int, nbytes: int, reason: str) -> None:
+        """Count ``frames`` frames (``nbytes`` bytes) as not sent, for ``reason``."""
+        self.unsent += frames
+        self.unsent_bytes += nbytes
+        self.unsent_reasons[reason] = self.unsent_reasons.get(reason, 0) + frames
+
+    def _write_serial(self, buf: bytes, frames: int) -> None:
+        """Write to the non-blocking serial descriptor; an unwritten tail is kept, in
+        order, and written when the descriptor is writable (the loop's ``add_writer``)."""
+        if self.fd is None:
+            self._drop(frames, len(buf), self._down_reason())
+            return
+        if self._pending:  # behind output already waiting: keep the order
+            if self._pending_bytes + len(buf) > SERIAL_PENDING_BYTES:
+                self._drop(frames, len(buf), "serial output full")
+            else:
+                self._pending.append([buf, frames])
+                self._pending_bytes += len(buf)
+            return
+        try:
+            n = os.write(self.fd, buf)
+        except BlockingIOError:
+            n = 0
+        except OSError:
+            self.errors += 1
+            self._drop(frames, len(buf), "send error")
+            return
+        self.tx_bytes += n
+        if n >= len(buf):
+            self.tx += frames
+            return
+        self._pending.append([memoryview(buf)[n:], frames])
+        self._pending_bytes += len(buf) - n
+        asyncio.get_running_loop().add_writer(self.fd, self._flush_serial)
+
+    def _flush_serial(self) -> None:
+        """Write pending serial output while the descriptor takes it."""
+        while self._pending and self.fd is not None:
+            chunk = self._pending[0]
+            try:
+                n = os.write(self.fd, chunk[0])
+            except BlockingIOError:
+                return
+            except OSError:
+                self.errors += 1
+                self._drop_pending("send error")
+                break
+            self.tx_bytes += n
+            self._pending_bytes -= n
+            if n < len(chunk[0]):
+                chunk[0] = chunk[0][n:]
+                return
+            self._pending.popleft()
+            self.tx += chunk[1]
+        if self.fd is not None:
+            asyncio.get_running_loop().remove_writer(self.fd)
+
+    def _drop_pending(self, reason: str) -> None:
+        """Count every frame of the pending serial output as not sent (a partly written
+        frame included: its tail never left)."""
+        while self._pending:
+            data, frames = self._pending.popleft()
+            self._drop(frames, len(data), reason)
+        self._pending_bytes = 0
 
     def send(self, msg: Any, addr: Any = None) -> None:
         """Encode and send one message (see :meth:`send_bytes`)."""
@@ -444,7 +569,11 @@ class LinkManager:
         for link in self.links:
             link.send(msg)
 
-    def stats(self) -> dict[str, dict[str, int]]:
-        """Counters per link name."""
+    def stats(self) -> dict[str, dict[str, Any]]:
+        """Counters per link name: messages received and sent, corrupt and unknown frames,
+        socket errors, frames not sent (``unsent``, by reason in ``unsent_reasons``) and
+        TCP outages."""
         return {lk.name: {"rx": lk.rx, "tx": lk.tx, "bad": lk.bad, "unknown": lk.unknown,
-                          "errors": lk.errors} for lk in self.links}
+                          "errors": lk.errors, "unsent": lk.unsent,
+                          "unsent_reasons": dict(lk.unsent_reasons), "outages": lk.outages}
+                for lk in self.links}
