@@ -4,6 +4,7 @@ telemetry with (:func:`fleet_telemetry`, :func:`check_command`, :func:`compose_s
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 from collections.abc import Sequence
 from dataclasses import replace
@@ -17,6 +18,13 @@ from .remote import RemoteWeights
 from .schema import Command, SetVelocity
 
 __all__ = ["attach_bus", "fleet_telemetry", "check_command", "compose_setpoints"]
+
+log = logging.getLogger("gcs")
+
+
+def _cause(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
 
 
 def fleet_telemetry(fleet, vehicles: Sequence, now: float) -> dict:
@@ -157,13 +165,33 @@ class _Attachment:
                               **fleet_telemetry(fleet, fleet.by_slot, now),
                               scenario=self.scenario)
             for cmd in bus.commands():
-                ok, why = self.answer(cmd)
+                level = "warning"
+                try:
+                    ok, why = self.answer(cmd)
+                except Exception as exc:  # one command's fault: refused, the server serves on
+                    log.debug("operator %s", cmd.name, exc_info=exc)
+                    ok, why, level = False, f"failed in the bridge: {_cause(exc)}", "error"
                 # every command, accepted or refused, is a fleet event: recorded, on the bus
                 fleet.event("command", 0, f"operator {cmd.name} "
                             f"{'accepted' if ok else 'refused'}: {why}",
-                            "info" if ok else "warning")
+                            "info" if ok else level)
                 bus.ack(cmd, ok, why)
             await bridge.clock.sleep(1.0 / self.rate)
+
+    def served(self, task: asyncio.Future) -> None:
+        """The serving task ended: a failure is a ``task-failed`` error event (logged, kept
+        by the bridge, put on the bus for the operator); the flight flies on without
+        operator commands (the bus is optional)."""
+        if task.cancelled() or task.exception() is None:
+            return
+        exc = task.exception()
+        log.debug("bus command server", exc_info=exc)
+        text = (f"background task bus command server failed: {_cause(exc)}; operator "
+                "commands are no longer served, the flight flies on")
+        try:
+            self.fleet.event("task-failed", 0, text, "error")
+        except Exception as hook_exc:  # the bus itself may be what failed
+            log.error("%s (not put on the bus: %s)", text, _cause(hook_exc))
 
 
 def attach_bus(bridge, bus: FleetBus, rate: float = 10.0, *, remote: bool = False,
@@ -182,7 +210,8 @@ def attach_bus(bridge, bus: FleetBus, rate: float = 10.0, *, remote: bool = Fals
     clock stopped) and ``resume`` continues it; ``set_velocity`` changes the controller's
     V^e and makes every "track" phase fly the commanded heading from the next tick
     (:func:`planner.scenario.apply_guidance`). Every command is acked and recorded as a fleet event.
-    Returns the task (cancel it when done).
+    Returns the task (cancel it when done); one that fails is a ``task-failed`` error event
+    (the flight flies on without operator commands).
 
     ``remote``: plan on the bus: the controller's planner is wrapped in
     :class:`RemoteWeights` (the original becomes the fallback), the tick snapshot is put
@@ -197,4 +226,6 @@ def attach_bus(bridge, bus: FleetBus, rate: float = 10.0, *, remote: bool = Fals
         ctl.planner = remote_planner
     bridge.fleet.event_hooks.append(att.on_event)
     ctl.tick_hooks.append(att.on_tick)
-    return asyncio.ensure_future(att.serve())
+    task = asyncio.ensure_future(att.serve())
+    task.add_done_callback(att.served)
+    return task

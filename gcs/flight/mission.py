@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import logging
 import math
 from dataclasses import dataclass, replace
@@ -55,6 +56,7 @@ from ..record import progress
 from ..record.flightlog import FlightLog, TickRecord
 from . import resume
 from .sequence import VehicleReport, VehicleSteps
+from .supervise import TASK_RESTARTS, cause, failure, watch
 
 __all__ = ["MissionConfig", "MISSION_LIMITS", "VehicleReport", "FlightResult", "Bridge",
            "STREAMS"]
@@ -198,6 +200,9 @@ class Bridge(VehicleSteps):
                                           self.flock, control, np.random.default_rng(seed),
                                           on_tick=self._on_tick)
         self.controller.batch = self.links.batch
+        # a resend task that keeps failing holds the vehicles (gcs/control/sending.py),
+        # before the flock phase too (PX4's stream before OFFBOARD, a take-over)
+        self.controller.set_modes = self.set_modes
         self.reports: dict[int, VehicleReport] = {}
         self._tasks: list[asyncio.Task] = []
         self._streams_set: set[tuple] = set()
@@ -212,6 +217,13 @@ class Bridge(VehicleSteps):
         self.pairs = progress.PairWatch(self.flock.d_ii)
         self.progress: progress.FlightProgress | None = None
         self._streams_done = 0
+        self._streams_ok = 0
+        self.task_failures: list[Event] = []
+        """Every background task that failed (``task-failed`` events, in order): the
+        setpoint resends, the bus command server, the heartbeat, watch and timesync, a
+        vehicle's stream setup."""
+        self._restarts: dict[str, int] = {}
+        self._closed = False
 
     # ------------------------------------------------------------------ plumbing
     def _on_message(self, link: Any, addr: Any, msg: Any) -> None:
@@ -219,16 +231,34 @@ class Bridge(VehicleSteps):
         if v is not None and v.sysid not in self.reports:
             self.reports[v.sysid] = VehicleReport(v.sysid, v.autopilot)
             task = asyncio.ensure_future(self._setup_streams(v))
-            task.add_done_callback(self._stream_set)
+            task.add_done_callback(functools.partial(self._stream_set, v))
             self._tasks.append(task)
 
-    def _stream_set(self, _task: Any) -> None:
+    def _stream_set(self, v: Vehicle, task: asyncio.Future) -> None:
+        """A vehicle's stream setup ended: counted as set only if it succeeded (a failed
+        one is a ``task-failed`` event with its cause); once ``expect`` have ended, the
+        ``streams`` event says on how many of them the streams were set."""
+        if task.cancelled():  # the bridge closing: nothing to count
+            return
         self._streams_done += 1
+        exc = failure(task)
+        if exc is not None:
+            self.fleet.event("task-failed", v.sysid, f"vehicle {v.sysid}: stream setup task "
+                             f"failed: {cause(exc)}; it streams at the autopilot's own rates",
+                             "warning")
+            log.debug("vehicle %d: stream setup", v.sysid, exc_info=exc)
+        else:
+            self._streams_ok += 1
         if self._streams_done == self.mission.expect:
-            self.fleet.event("streams", 0, f"telemetry streams set on {self._streams_done} "
-                             "vehicles")
+            done, ok = self._streams_done, self._streams_ok
+            self.fleet.event("streams", 0, f"telemetry streams set on {ok} vehicles"
+                             if ok == done else
+                             f"telemetry streams set on {ok} of {done} vehicles",
+                             "info" if ok == done else "warning")
 
     def _on_event(self, ev: Event) -> None:
+        if ev.kind == "task-failed":
+            self.task_failures.append(ev)
         if ev.kind == "mode" and self.controller.running and ev.sysid in self.reports \
                 and not ev.text.endswith(mode_params(self.reports[ev.sysid].autopilot,
                                                      "guided")[0]):
@@ -252,11 +282,44 @@ class Bridge(VehicleSteps):
         await self.links.open()
         if self.lockstep is not None:
             self.lockstep.start()
-        self._tasks.append(asyncio.ensure_future(self._heartbeat()))
-        self._tasks.append(asyncio.ensure_future(self._watch()))
-        self._tasks.append(asyncio.ensure_future(self._timesync()))
+        self._start("heartbeat", self._heartbeat)
+        self._start("watch", self._watch)
+        self._start("timesync", self._timesync)
+
+    def _start(self, name: str, factory: Any) -> asyncio.Task:
+        """Run ``factory()`` as background task ``name``, restarted when it fails (at most
+        ``TASK_RESTARTS`` times, each a ``task-failed`` event)."""
+        task = asyncio.ensure_future(factory())
+        self._tasks.append(task)
+        watch(task, name, functools.partial(self._restart, factory))
+        return task
+
+    def _restart(self, factory: Any, name: str, exc: BaseException) -> None:
+        """Background task ``name`` failed with ``exc``: said, and restarted unless the
+        bridge is closing or it has failed too often."""
+        n = self._restarts[name] = self._restarts.get(name, 0) + 1
+        if self._closed:
+            action = "not restarted (the bridge is closing)"
+        elif n > TASK_RESTARTS:
+            action = f"not restarted again (failed {n} times)"
+        else:
+            action = f"restarted ({n} of at most {TASK_RESTARTS})"
+        self.note_task_failure(name, exc, action)
+        if not self._closed and n <= TASK_RESTARTS:
+            self._start(name, factory)
+
+    def note_task_failure(self, name: str, exc: BaseException, action: str) -> Event:
+        """Say that background task ``name`` failed with ``exc`` and what was done
+        (``action``): one ``task-failed`` error event (logged as one ERROR line, kept in
+        :attr:`task_failures` and the flight's events); the traceback at DEBUG."""
+        log.debug("background task %s failed", name, exc_info=exc)
+        return self.fleet.event("task-failed", 0, f"background task {name} failed: "
+                                f"{cause(exc)}; {action}", "error")
 
     def close(self) -> None:
+        """Stop the background tasks (none is restarted after this), the resends and the
+        links."""
+        self._closed = True
         for t in self._tasks:
             t.cancel()
         if self.lockstep is not None:

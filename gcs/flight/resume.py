@@ -104,12 +104,22 @@ def save(path: Path, bridge: Any, vehicles: list, t0: float,
 
 
 def load(path: Path) -> ResumeState | None:
-    """The state at ``path``, or None (missing or unreadable)."""
+    """The state at ``path``, or None: missing, or unreadable or corrupt (one WARNING
+    naming the file and what is wrong with it; the flight starts afresh)."""
     try:
-        d = json.loads(path.read_text())
+        text = path.read_text()
+    except FileNotFoundError:
+        return None
+    except OSError as exc:
+        log.warning("cannot read the resume state %s (%s): not resuming from it", path, exc)
+        return None
+    try:
+        d = json.loads(text)
         return ResumeState(float(d["start_boot"]), tuple(int(s) for s in d["sysids"]),
                            str(d["scenario"]), float(d["written"]))
-    except (OSError, ValueError, KeyError, TypeError):
+    except (ValueError, KeyError, TypeError) as exc:
+        what = f"no {exc}" if isinstance(exc, KeyError) else f"{type(exc).__name__}: {exc}"
+        log.warning("the resume state %s is corrupt (%s): not resuming from it", path, what)
         return None
 
 

@@ -222,6 +222,16 @@ class VehicleSteps:
 
     # ------------------------------------------------------------------ 5. land
     async def _finish_one(self, v: Vehicle, how: str) -> None:
+        """``how`` ("land", "rtl", "hold") for one vehicle at the end; a hold (mode
+        LOITER, AUTO.LOITER: judged by the vehicle's HEARTBEAT too) that is refused is an
+        error event naming the vehicle and the refusal."""
+        if how == "hold":
+            name, params = mode_params(v.autopilot, "hold")
+            out = await self._set_mode(v, name, params, stopping=True)
+            if not out.ok and v.mode != name:
+                self.fleet.event("refused", v.sysid, f"vehicle {v.sysid}: hold at the end "
+                                 f"refused (mode {name}): {out.describe()}", "error")
+            return
         if how == "land":
             out = await self._command(v, M.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, 0, 0, 0,
                                       stopping=True)
