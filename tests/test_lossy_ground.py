@@ -32,10 +32,12 @@ def _fly(tmp_path, autopilot: str, signed: bool, seed: int = 0) -> dict:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("autopilot, signed", [("ardupilot", False), ("px4", False),
-                                               ("ardupilot", True), ("px4", True)])
-def test_every_vehicle_flies_and_lands_at_20_percent_loss(tmp_path, autopilot, signed):
-    s = _fly(tmp_path, autopilot, signed)
+@pytest.mark.parametrize("autopilot, signed, seed", [
+    ("ardupilot", False, 0), ("px4", False, 0), ("ardupilot", True, 0), ("px4", True, 0),
+    # every NAV_TAKEOFF try of vehicle 4 or its ACK lost: asked once more, it flies
+    ("ardupilot", True, 1)])
+def test_every_vehicle_flies_and_lands_at_20_percent_loss(tmp_path, autopilot, signed, seed):
+    s = _fly(tmp_path, autopilot, signed, seed)
     assert s["flew"] == [1, 2, 3, 4, 5], s["refused"]
     assert s["landed"] == [1, 2, 3, 4, 5] and s["refused"] == {}
     assert s["min_distance_m"] > 2.0 and s["sim"]["collisions"] == 0

@@ -100,11 +100,14 @@ class VehicleSteps:
             return False
         if ap == "px4":
             amsl = (v.home_amsl or 0.0) + altitude
-            out = await self._command(v, M.MAV_CMD_NAV_TAKEOFF, -1, 0, 0, math.nan, math.nan,
-                                      math.nan, amsl)
+            params = (-1, 0, 0, math.nan, math.nan, math.nan, amsl)
         else:
-            out = await self._command(v, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0,
-                                      altitude)
+            params = (0, 0, 0, math.nan, 0, 0, altitude)
+        out = await self._command(v, M.MAV_CMD_NAV_TAKEOFF, *params)
+        if out.result is None and v.armed and not await self._taking_off(v):
+            # no ACK to any try and not climbing: the commands themselves may all have been
+            # lost; a vehicle still armed on the ground is asked once more
+            out = await self._command(v, M.MAV_CMD_NAV_TAKEOFF, *params)
         if not out.ok and not await self._taking_off(v):
             rep.failure = f"takeoff refused: {out.describe()}"
             await self._abandon(v)
