@@ -26,6 +26,15 @@ def _fleet_and_vehicle():
     return fleet, link, v, sent
 
 
+async def _settle(until=lambda: False, turns: int = 100) -> None:
+    """Let the loop run until ``until()`` holds or nothing is left to run (``turns`` passes
+    of the loop, no time: the tasks here wait only on each other and on the ACKs)."""
+    for _ in range(turns):
+        if until():
+            return
+        await asyncio.sleep(0)
+
+
 def _ack(cmd: int, result: int, target_system: int = 0, target_component: int = 0,
          src: int = 1):
     msg = M.MAVLink_command_ack_message(cmd, result, 0, 0, target_system, target_component)
@@ -39,7 +48,7 @@ def test_an_ack_for_another_ground_station_is_not_ours() -> None:
     async def fly():
         task = asyncio.ensure_future(command(v, fleet.clock, M.MAV_CMD_COMPONENT_ARM_DISARM,
                                              (1.0,), timeout=5.0, retries=0))
-        await asyncio.sleep(0.01)
+        await _settle(lambda: len(sent) == 1)
         # MAVProxy (sysid 254) hears the same vehicle: its ACK is not ours; nor is an ACK
         # from another vehicle
         fleet.handle(link, ("h", 1), _ack(M.MAV_CMD_COMPONENT_ARM_DISARM,
@@ -47,7 +56,7 @@ def test_an_ack_for_another_ground_station_is_not_ours() -> None:
         fleet.handle(link, ("h", 1), _ack(M.MAV_CMD_COMPONENT_ARM_DISARM,
                                           M.MAV_RESULT_DENIED, target_system=255,
                                           target_component=1))
-        await asyncio.sleep(0.01)
+        await _settle(task.done)  # nothing to run: the task still waits for its ACK
         assert not task.done()
         fleet.handle(link, ("h", 1), _ack(M.MAV_CMD_COMPONENT_ARM_DISARM,
                                           M.MAV_RESULT_ACCEPTED, target_system=255,
@@ -65,7 +74,7 @@ def test_an_ack_without_target_fields_is_taken() -> None:
     async def fly():
         task = asyncio.ensure_future(command(v, fleet.clock, M.MAV_CMD_NAV_LAND, (),
                                              timeout=5.0, retries=0))
-        await asyncio.sleep(0.01)
+        await _settle(lambda: M.MAV_CMD_NAV_LAND in v.acks)
         fleet.handle(link, ("h", 1), _ack(M.MAV_CMD_NAV_LAND, M.MAV_RESULT_ACCEPTED))
         return await task
 
@@ -83,10 +92,10 @@ def test_one_command_in_flight_per_vehicle() -> None:
                                               timeout=5.0, retries=0))
         second = asyncio.ensure_future(command(v, fleet.clock, interval, (24.0, 1e6),
                                                timeout=5.0, retries=0))
-        await asyncio.sleep(0.01)
-        assert [m.param1 for m in sent] == [33.0]  # the second waits
+        await _settle(lambda: len(sent) > 1)  # all that can run runs: the second waits
+        assert [m.param1 for m in sent] == [33.0]
         fleet.handle(link, ("h", 1), _ack(interval, M.MAV_RESULT_ACCEPTED))
-        await asyncio.sleep(0.01)
+        await _settle(lambda: len(sent) == 2)
         assert [m.param1 for m in sent] == [33.0, 24.0] and first.done()
         assert not second.done()
         fleet.handle(link, ("h", 1), _ack(interval, M.MAV_RESULT_DENIED))
